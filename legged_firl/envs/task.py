@@ -1,0 +1,245 @@
+"""Tasks as data: ``tasks/NAME.toml`` validated into a :class:`TaskConfig`, plus the registry.
+
+The registry is a dict of name -> TOML path. It holds the files in this project's ``tasks/``
+folder and any that installed packages declare under the entry-point group
+``legged_firl.tasks`` (an entry point's value is ``"package.module:attr"`` where ``attr`` is the
+path of a TOML file or of a folder of them), so a lab can ship its own tasks without forking.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.metadata
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from legged_firl.config import from_dict, load_toml, parse_value, set_path
+from legged_firl.cost import CostConfig
+from legged_firl.errors import ConfigError
+from legged_firl.paths import data_dir
+from legged_firl.sim import PhysicsConfig
+from legged_firl.terrain import TerrainConfig
+
+ENTRY_POINT_GROUP = "legged_firl.tasks"
+_NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+
+
+def _check_nonneg(section: str, obj: object, names: tuple[str, ...]) -> None:
+    for name in names:
+        value = getattr(obj, name)
+        if not (math.isfinite(value) and value >= 0.0):
+            raise ConfigError(f"{section}.{name}={value} is not allowed; must be a finite number >= 0")
+
+
+def _check_range(section: str, name: str, lo_hi: list[float], lower: float | None = None) -> None:
+    if len(lo_hi) != 2 or not all(math.isfinite(v) for v in lo_hi) or lo_hi[0] > lo_hi[1]:
+        raise ConfigError(f"{section}.{name}={lo_hi} is not allowed; must be [low, high] with low <= high")
+    if lower is not None and lo_hi[0] < lower:
+        raise ConfigError(f"{section}.{name}={lo_hi} is not allowed; values must be >= {lower}")
+
+
+@dataclass(kw_only=True)
+class TerminationConfig:
+    """When an episode ends as a fall."""
+
+    min_base_height_m: float = 0.25
+    """Fall when the base is lower than this above the terrain under it."""
+    max_tilt_deg: float = 60.0
+    """Fall when |roll| or |pitch| exceeds this."""
+    base_contact: bool = True
+    thigh_contact: bool = True
+
+    def validate(self) -> None:
+        """Limits must be positive."""
+        _check_nonneg("termination", self, ("min_base_height_m", "max_tilt_deg"))
+
+
+@dataclass(kw_only=True)
+class RewardConfig:
+    """Reward = progress + success − fall − cost_weight·cost·dt − regularisers (+ annealed shaping).
+
+    Regularisers (action rate, torque, joint acceleration, feet air time, orientation) are rates:
+    their weights are per second and multiplied by the control interval, as in legged_gym.
+    """
+
+    progress: float = 2.0
+    """Per metre of reduction of the xy distance to the goal (potential-based)."""
+    success_bonus: float = 10.0
+    fall_penalty: float = 10.0
+    """The paper's failure penalty M."""
+    cost_weight: float = 0.05
+    """w in −w·c_t·dt, c_t the cost the algorithm asks for (isotropic, finsler or anf)."""
+    goal_heading_shaping: float = 1.0
+    """Per m/s of base velocity toward the goal; annealed to 0 over ``shaping_anneal_steps``."""
+    shaping_anneal_steps: int = 20_000_000
+    """Env steps (summed over worlds) over which the shaping term decays linearly to 0."""
+    action_rate: float = 0.01
+    torque: float = 1e-5
+    orientation: float = 0.5
+    """Penalty on the squared tilt of the base relative to the terrain normal."""
+    joint_acc: float = 2.5e-7
+    feet_air_time: float = 1.0
+    """Reward for steps longer than ``air_time_target_s`` (legged_gym's term), only while moving."""
+    air_time_target_s: float = 0.3
+    alive: float = 0.0
+
+    def validate(self) -> None:
+        """Every weight is a magnitude; signs are fixed by the reward formula."""
+        names = tuple(k for k, v in self.__dict__.items() if isinstance(v, float))
+        _check_nonneg("reward", self, names)
+
+
+@dataclass(kw_only=True)
+class EstimatorConfig:
+    """Terrain-normal estimator feeding β(x) to the cost."""
+
+    mode: str = "footholds"
+    """``footholds`` (least-squares plane of recent stance feet) or ``contact_normal``."""
+    use_ground_truth: bool = False
+    """Ablation: feed the cost the terrain's true normal instead of the estimate."""
+    history: int = 8
+    smoothing: float = 0.5
+
+    def validate(self) -> None:
+        """Mode and filter settings."""
+        if self.mode not in ("footholds", "contact_normal"):
+            raise ConfigError(f"estimator.mode={self.mode!r} is not allowed; allowed: footholds, contact_normal")
+        if not 0.0 <= self.smoothing < 1.0:
+            raise ConfigError(f"estimator.smoothing={self.smoothing} is not allowed; must be in [0, 1)")
+        if self.history < 3:
+            raise ConfigError(f"estimator.history={self.history} is not allowed; must be >= 3")
+
+
+@dataclass(kw_only=True)
+class RandomizationConfig:
+    """Per-episode draws (CVaR needs real stochasticity). Ranges are [low, high]."""
+
+    friction_range: list[float] = field(default_factory=lambda: [0.6, 1.25])
+    added_base_mass_kg: list[float] = field(default_factory=lambda: [-2.0, 5.0])
+    motor_strength_range: list[float] = field(default_factory=lambda: [0.9, 1.1])
+    wind_force_n: list[float] = field(default_factory=lambda: [0.0, 20.0])
+    """Magnitude of a lateral force on the base, constant over an episode, random side."""
+    push_interval_s: float = 8.0
+    push_velocity_mps: float = 0.5
+    """Random planar base velocity kick of up to this magnitude every ``push_interval_s``."""
+    observation_noise: float = 1.0
+    """Scale of the per-channel uniform observation noise (0 disables)."""
+    start_yaw_noise_rad: float = 0.3
+    start_xy_noise_m: float = 0.3
+
+    def validate(self) -> None:
+        """Ranges ordered and physical."""
+        _check_range("randomization", "friction_range", self.friction_range, lower=0.0)
+        _check_range("randomization", "added_base_mass_kg", self.added_base_mass_kg)
+        _check_range("randomization", "motor_strength_range", self.motor_strength_range, lower=0.0)
+        _check_range("randomization", "wind_force_n", self.wind_force_n, lower=0.0)
+        _check_nonneg(
+            "randomization",
+            self,
+            ("push_interval_s", "push_velocity_mps", "observation_noise", "start_yaw_noise_rad", "start_xy_noise_m"),
+        )
+
+
+@dataclass(kw_only=True)
+class CurriculumConfig:
+    """Terrain rows as difficulty levels."""
+
+    enabled: bool = True
+    initial_max_row: int = 0
+    """New worlds start on a random row in [0, initial_max_row]."""
+    eval_row: int = -1
+    """Row used by play.py by default (-1: the top row)."""
+
+
+@dataclass(kw_only=True)
+class TaskConfig:
+    """A goal-reaching locomotion task: robot, terrain, start/goal, terminations, reward, cost, randomisation."""
+
+    name: str
+    description: str = ""
+    robot: str = "anymal_c"
+    episode_length_s: float = 20.0
+    num_envs: int = 4096
+    """Default world count (train.py's --num-envs overrides it)."""
+    control_decimation: int = 4
+    terrain: TerrainConfig = field(default_factory=TerrainConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    termination: TerminationConfig = field(default_factory=TerminationConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
+    curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
+    algo: dict[str, Any] = field(default_factory=dict)
+    """Algorithm overrides this task prefers (``--set algo.KEY=VALUE`` wins over them)."""
+
+    def validate(self) -> None:
+        """Top-level numbers."""
+        if not self.episode_length_s > 0:
+            raise ConfigError(f"episode_length_s={self.episode_length_s} is not allowed; must be > 0")
+        if self.num_envs <= 0:
+            raise ConfigError(f"num_envs={self.num_envs} is not allowed; must be > 0")
+        if self.control_decimation < 1:
+            raise ConfigError(f"control_decimation={self.control_decimation} is not allowed; must be >= 1")
+
+
+def _entry_point_tasks() -> dict[str, Path]:
+    found: dict[str, Path] = {}
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            target = ep.load()
+        except Exception as err:  # a broken third-party package must not break our CLI
+            raise ConfigError(f"task entry point {ep.name!r} ({ep.value}) failed to load: {err}") from None
+        path = Path(str(target))
+        files = sorted(path.glob("*.toml")) if path.is_dir() else [path]
+        for file in files:
+            found.setdefault(file.stem, file)
+    return found
+
+
+def task_registry() -> dict[str, Path]:
+    """All known tasks: this project's ``tasks/*.toml`` and those of installed entry points."""
+    registry = {p.stem: p for p in sorted(data_dir("tasks").glob("*.toml"))}
+    for name, path in _entry_point_tasks().items():
+        registry.setdefault(name, path)
+    return registry
+
+
+def list_tasks() -> list[str]:
+    """Names of all known tasks, sorted."""
+    return sorted(task_registry())
+
+
+def split_overrides(pairs: list[str]) -> list[tuple[str, Any]]:
+    """Parse ``key=value`` strings (``--set``) into (dotted key, value) pairs."""
+    out = []
+    for pair in pairs:
+        key, sep, text = pair.partition("=")
+        key = key.strip()
+        if not sep or not key or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", key):
+            raise ConfigError(f"--set {pair!r} is not allowed; expected key=value with a dotted key like reward.progress=2")
+        out.append((key, parse_value(text.strip())))
+    return out
+
+
+def load_task(name: str, overrides: list[tuple[str, Any]] | None = None) -> TaskConfig:
+    """Load task ``name`` with ``--set`` overrides applied, validated like the file itself."""
+    if not isinstance(name, str) or not _NAME_RE.match(name):
+        raise ConfigError(f"task name {name!r} is not allowed; known tasks: {', '.join(list_tasks())}")
+    registry = task_registry()
+    if name not in registry:
+        raise ConfigError(f"unknown task {name!r}; known tasks: {', '.join(sorted(registry))}")
+    data = load_toml(registry[name])
+    data.setdefault("name", name)
+    for key, value in overrides or []:
+        if key.startswith("algo."):
+            data.setdefault("algo", {})[key[len("algo.") :]] = value
+        else:
+            set_path(data, key, value)
+    try:
+        return from_dict(TaskConfig, data, "")
+    except ConfigError as err:
+        raise ConfigError(f"task {name!r}: {err}") from None

@@ -1,0 +1,167 @@
+"""Batched mujoco-warp worlds with one captured graph per env step and zero-copy torch views."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import mujoco
+import mujoco_warp as mjw
+import numpy as np
+import torch
+import warp as wp
+
+from legged_firl.errors import InputError
+
+PER_WORLD_FIELDS = ("geom_friction", "body_mass", "actuator_gainprm", "actuator_biasprm")
+"""Model fields copied to one row per world so domain randomisation can differ between worlds."""
+
+
+def resolve_device(device: str) -> str:
+    """Check a user's device string (``cpu``, ``cuda``, ``cuda:I``) against this machine."""
+    if device == "cpu":
+        return device
+    if device == "cuda" or (device.startswith("cuda:") and device[5:].isdigit()):
+        if not torch.cuda.is_available():
+            raise InputError(f"--device {device}: no CUDA GPU is available on this machine; allowed here: cpu")
+        index = int(device[5:]) if ":" in device else torch.cuda.current_device()
+        if index >= torch.cuda.device_count():
+            raise InputError(f"--device {device}: only {torch.cuda.device_count()} GPU(s) (cuda:0..)")
+        return f"cuda:{index}"
+    raise InputError(f"--device {device!r} is not allowed; allowed: cpu, cuda, cuda:I")
+
+
+@dataclass
+class CompileReport:
+    """How long building the worlds took (the first mujoco-warp step compiles kernels)."""
+
+    put_s: float
+    first_step_s: float
+    capture_s: float
+
+
+class SimWorld:
+    """``num_worlds`` copies of one MuJoCo model stepped together on warp's ``cpu`` or CUDA device.
+
+    One call to :meth:`step` replays a captured graph holding ``decimation`` physics substeps
+    (a CUDA graph on GPU, a warp CPU graph on CPU). Torch tensors returned by the view
+    properties alias warp's memory, so writes go straight into the simulator and the captured
+    graph never sees a moved array: never rebind them, write into them in place.
+    """
+
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        num_worlds: int,
+        device: str = "cpu",
+        decimation: int = 4,
+        nconmax: int = 24,
+        njmax: int = 128,
+        capture: bool = True,
+    ) -> None:
+        """Put ``model`` on the device for ``num_worlds`` worlds and capture one env step."""
+        wp.config.quiet = True
+        wp.init()
+        self.mj_model = model
+        self.num_worlds = num_worlds
+        self.device = device
+        self.decimation = decimation
+        self.dt = model.opt.timestep * decimation
+        """Control interval (s)."""
+        self.wp_device = wp.get_device(device)
+
+        mj_data = mujoco.MjData(model)
+        if model.nkey > 0:
+            mujoco.mj_resetDataKeyframe(model, mj_data, 0)
+        mujoco.mj_forward(model, mj_data)
+
+        start = time.perf_counter()
+        with wp.ScopedDevice(self.wp_device):
+            self.model = mjw.put_model(model)
+            self.data = mjw.put_data(model, mj_data, nworld=num_worlds, nconmax=nconmax, njmax=njmax)
+            self._expand_per_world_fields()
+        put_s = time.perf_counter() - start
+
+        self.qpos0 = torch.as_tensor(mj_data.qpos, dtype=torch.float32, device=device).clone()  # [nq]
+        self._graph = None
+        start = time.perf_counter()
+        self._substeps()  # compiles every kernel of this model (cached in ~/.cache/warp)
+        wp.synchronize_device(self.wp_device)
+        first_step_s = time.perf_counter() - start
+        start = time.perf_counter()
+        if capture:
+            with wp.ScopedDevice(self.wp_device), self._stream():
+                with wp.ScopedCapture(device=self.wp_device) as cap:
+                    self._substeps()
+            self._graph = cap.graph
+        self.compile_report = CompileReport(put_s, first_step_s, time.perf_counter() - start)
+        self._make_views()
+
+    def _stream(self):
+        """Run warp on torch's current CUDA stream so torch and warp work stay ordered."""
+        if self.wp_device.is_cuda:
+            return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(self.device)))
+        return _NullContext()
+
+    def _expand_per_world_fields(self) -> None:
+        for name in PER_WORLD_FIELDS:
+            arr = getattr(self.model, name)
+            host = arr.numpy()  # [1, n, ...]
+            tiled = np.ascontiguousarray(np.repeat(host, self.num_worlds, axis=0))
+            setattr(self.model, name, wp.array(tiled, dtype=arr.dtype, device=self.wp_device))
+
+    def _substeps(self) -> None:
+        for _ in range(self.decimation):
+            mjw.step(self.model, self.data)
+
+    def _make_views(self) -> None:
+        t = wp.to_torch
+        d, m = self.data, self.model
+        self.qpos = t(d.qpos)  # [N, nq]
+        self.qvel = t(d.qvel)  # [N, nv]
+        self.ctrl = t(d.ctrl)  # [N, nu]
+        self.qacc_warmstart = t(d.qacc_warmstart)  # [N, nv]
+        self.xfrc_applied = t(d.xfrc_applied)  # [N, nbody, 6]
+        self.sensordata = t(d.sensordata)  # [N, nsensordata]
+        self.actuator_force = t(d.actuator_force)  # [N, nu]
+        self.geom_xpos = t(d.geom_xpos)  # [N, ngeom, 3]
+        self.xpos = t(d.xpos)  # [N, nbody, 3]
+        self.time = t(d.time)  # [N]
+        self.geom_friction = t(m.geom_friction)  # [N, ngeom, 3]
+        self.body_mass = t(m.body_mass)  # [N, nbody]
+        self.actuator_gainprm = t(m.actuator_gainprm)  # [N, nu, 10]
+        self.actuator_biasprm = t(m.actuator_biasprm)  # [N, nu, 10]
+
+    def step(self) -> None:
+        """Advance every world by one control interval (``decimation`` physics steps)."""
+        with wp.ScopedDevice(self.wp_device), self._stream():
+            if self._graph is not None:
+                wp.capture_launch(self._graph)
+            else:
+                self._substeps()
+
+    def reset_worlds(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
+        """Overwrite the state of the worlds where ``mask`` ([N] bool) is set; others are untouched.
+
+        ``qpos`` [N, nq] and ``qvel`` [N, nv] hold the new states (rows of unmasked worlds are
+        ignored). Applied forces and the solver warm start of reset worlds are cleared too.
+        """
+        m = mask.unsqueeze(-1)
+        self.qpos.copy_(torch.where(m, qpos, self.qpos))
+        self.qvel.copy_(torch.where(m, qvel, self.qvel))
+        self.qacc_warmstart.masked_fill_(m, 0.0)
+        self.xfrc_applied.masked_fill_(m.unsqueeze(-1), 0.0)
+
+    def sensor_slice(self, name: str) -> slice:
+        """Columns of :attr:`sensordata` belonging to sensor ``name``."""
+        sensor = self.mj_model.sensor(name)
+        adr = int(sensor.adr[0])
+        return slice(adr, adr + int(sensor.dim[0]))
+
+
+class _NullContext:
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, *exc: object) -> None:
+        return None

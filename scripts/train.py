@@ -1,0 +1,64 @@
+#!/usr/bin/env python
+"""Train a policy: ``python scripts/train.py --task ramp_climb --algo firl`` (no options: a short CPU run on ``flat``)."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from legged_firl.eval.cli import OneLineArgumentParser, run_cli  # noqa: E402
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse arguments, validate them all, then train."""
+    parser = OneLineArgumentParser(prog="train.py", description=__doc__)
+    parser.add_argument("--task", default=None, help="task name (see --list-tasks); default: flat")
+    parser.add_argument("--algo", default="ppo", help="firl | ppo | cvar_ppo | qr_ac | ppo_finsler | anf | riemannian_ppo | qrl")
+    parser.add_argument("--num-envs", type=int, default=None, help="parallel worlds (default: 32 on CPU, the task's on GPU)")
+    parser.add_argument("--max-iterations", type=int, default=None, help="learning iterations (default: 25 on CPU)")
+    parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:I")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--run-dir", default=None, help="output folder (default: runs/TASK/ALGO_sSEED_TIME)")
+    parser.add_argument("--resume", default=None, help="checkpoint to continue from")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a task or algo field")
+    parser.add_argument("--save-interval", type=int, default=None, help="iterations between checkpoints")
+    parser.add_argument("--distributed", action="store_true", help="multi-GPU through torchrun (one cuda:LOCAL_RANK per rank)")
+    parser.add_argument("--list-tasks", action="store_true", help="print the known tasks and exit")
+    args = parser.parse_args(argv)
+
+    from legged_firl.envs.task import list_tasks
+
+    if args.list_tasks:
+        print("\n".join(list_tasks()))
+        return 0
+    from legged_firl.training import DEFAULT_TASK, TrainRequest, plan_training, train
+
+    plan = plan_training(
+        TrainRequest(
+            task=args.task or DEFAULT_TASK,
+            algo=args.algo,
+            num_envs=args.num_envs,
+            max_iterations=args.max_iterations,
+            device=args.device,
+            seed=args.seed,
+            run_dir=args.run_dir,
+            resume=args.resume,
+            overrides=args.set,
+            distributed=args.distributed,
+            save_interval=args.save_interval,
+        )
+    )
+    try:
+        run_dir = train(plan)
+    except KeyboardInterrupt:
+        print("train.py: interrupted; checkpoint saved", file=sys.stderr)
+        return 130
+    print(f"run written to {run_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main, "train.py")

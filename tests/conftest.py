@@ -1,0 +1,45 @@
+"""Shared fixtures: one compiled flat-ground env per test session (warp compiles kernels once)."""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+@pytest.fixture(scope="session")
+def flat_env():
+    """The ``flat`` task in 8 CPU worlds (no randomisation noise on observations)."""
+    from legged_firl.envs.locomotion_env import LocomotionEnv
+    from legged_firl.envs.task import load_task
+
+    task = load_task("flat", [("randomization.observation_noise", 0.0)])
+    return LocomotionEnv(task, num_envs=8, device="cpu", seed=0)
+
+
+@pytest.fixture()
+def fresh_flat_env(flat_env):
+    """The session env, fully reset (tests may leave it in any state)."""
+    flat_env.reset()
+    return flat_env
+
+
+def run_script(name: str, *args: str, timeout: float = 900, env: dict | None = None):
+    """Run ``scripts/NAME`` with this interpreter; returns the CompletedProcess."""
+    import subprocess
+
+    full_env = {**os.environ, **(env or {})}
+    return subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / name), *args],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        cwd=str(ROOT),
+        env=full_env,
+    )
