@@ -1,0 +1,391 @@
+"""Multi-seed comparison of evaluated runs: mean ± 95% CI tables (Markdown, CSV) and a Pareto plot.
+
+Input, per run directory ``RUN_DIR``: ``RUN_DIR/metrics.json`` or, when the run's evaluation
+was written below it, ``RUN_DIR/eval/metrics.json`` (play.py's report, see
+:mod:`legged_firl.eval.metrics`). Its ``"run"`` field identifies the run::
+
+    "run": {"task": "ramp_climb", "algo": "firl", "seed": 0,        # required
+            "variant": "alpha=0.1",                                # optional free text, or
+            "overrides": {"algo.alpha": 0.1}}                      # optional --set overrides
+
+An optional ``RUN_DIR/sweep_point.json`` (written by :mod:`legged_firl.eval.sweep`) holds the same
+keys; the report's ``"run"`` field wins where both give one. Runs are grouped by
+(task, algo, variant): ``variant`` when given, else the overrides as ``k=v,k=v`` sorted by key,
+else empty. So the points of a hyper-parameter sweep stay apart while seeds pool.
+
+Every numeric metric is flattened (``estimator_error_deg.mean``, ``failures.height``; the ``"run"``
+and ``"evaluation"`` settings fields are not metrics) and
+summarised over seeds as ``mean ± t₀.₉₇₅(n−1)·s/√n`` (``s`` the sample standard deviation); with
+one seed the CI is NaN, shown as ``–``. With a baseline algorithm, every metric except rates and
+counts (:data:`RAW_METRICS`, which are already on a common scale) is also divided, per task, by
+the baseline's mean, as the paper reports it; the CI divides the same way (the baseline mean is
+treated as a constant). A baseline mean of zero makes that metric's normalised value NaN (``–``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+from legged_firl.errors import InputError
+from legged_firl.eval._atomic import write_text_atomic
+from legged_firl.eval.plots import ParetoPoint, pareto_png
+
+DEFAULT_METRICS: tuple[str, ...] = (
+    "success_rate",
+    "fall_rate",
+    "energy_per_m",
+    "cost_of_transport",
+    "mean_cost",
+    "cvar_cost",
+    "cvar_impact_force",
+    "torque_p95",
+    "cvar_max_pitch",
+    "cvar_max_roll",
+    "estimator_error_deg.mean",
+)
+"""Columns of the table when ``metrics`` is not given."""
+
+RAW_METRICS: frozenset[str] = frozenset({"episodes", "alpha", "success_rate", "fall_rate", "timeout_rate"})
+"""Metrics never normalised to the baseline (besides every ``failures.*`` count)."""
+
+PARETO_AXES: tuple[str, str] = ("energy_per_m", "cvar_cost")
+"""Metrics on the Pareto plot's x and y axes."""
+
+RUN_KEYS: tuple[str, ...] = ("task", "algo", "seed")
+"""Keys the ``"run"`` field must have."""
+
+NON_METRIC_FIELDS: frozenset[str] = frozenset({"run", "evaluation"})
+"""Top-level report fields that describe the run or the evaluation settings, not its results."""
+
+SWEEP_POINT_FILE = "sweep_point.json"
+"""Optional run-info file next to the report, written by the sweep."""
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """One evaluated run: its identity and its flattened numeric metrics."""
+
+    path: Path
+    """The ``metrics.json`` read."""
+    task: str
+    algo: str
+    seed: int
+    variant: str
+    """Hyper-parameter variant within (task, algo); ``""`` when there is none."""
+    metrics: dict[str, float]
+    """Numeric metrics, nested dicts flattened with dots."""
+
+    @property
+    def label(self) -> str:
+        """Method name in tables and plots: ``algo`` or ``algo [variant]``."""
+        return f"{self.algo} [{self.variant}]" if self.variant else self.algo
+
+
+@dataclass(frozen=True)
+class MetricStat:
+    """Mean and 95% CI half-width of one metric over ``n`` seeds."""
+
+    mean: float
+    ci95: float
+    """NaN when ``n < 2``."""
+    n: int
+
+
+@dataclass(frozen=True)
+class GroupSummary:
+    """All seeds of one method on one task."""
+
+    task: str
+    algo: str
+    variant: str
+    label: str
+    seeds: tuple[int, ...]
+    stats: dict[str, MetricStat]
+    """Raw statistics of every metric present in the group's runs."""
+    normalised: dict[str, MetricStat] | None
+    """Statistics divided by the task's baseline mean (``RAW_METRICS`` unchanged); None without baseline."""
+
+
+@dataclass(frozen=True)
+class Comparison:
+    """The result of :func:`compare_runs`."""
+
+    metrics: tuple[str, ...]
+    """Table columns."""
+    baseline: str | None
+    groups: tuple[GroupSummary, ...]
+    """Sorted by task, then label."""
+
+
+def mean_ci95(values: Sequence[float]) -> MetricStat:
+    """Mean ± ``t.ppf(0.975, n−1)·s/√n`` of ``values`` (Student t, sample std); CI NaN for one value."""
+    array = np.asarray(values, dtype=np.float64)
+    n = int(array.size)
+    if n == 0:
+        return MetricStat(math.nan, math.nan, 0)
+    if n == 1:
+        return MetricStat(float(array[0]), math.nan, 1)
+    half_width = stats.t.ppf(0.975, n - 1) * np.std(array, ddof=1) / math.sqrt(n)
+    return MetricStat(float(array.mean()), float(half_width), n)
+
+
+def flatten_metrics(report: dict[str, Any], prefix: str = "") -> dict[str, float]:
+    """Numeric leaves of ``report`` keyed by dotted path; :data:`NON_METRIC_FIELDS` and text are skipped."""
+    flat: dict[str, float] = {}
+    for key, value in report.items():
+        name = f"{prefix}{key}"
+        if not prefix and key in NON_METRIC_FIELDS:
+            continue
+        if isinstance(value, dict):
+            flat.update(flatten_metrics(value, f"{name}."))
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            flat[name] = float(value)
+    return flat
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise InputError(f"{path}: not readable JSON ({err})") from err
+
+
+def _variant(run: dict[str, Any], where: Path) -> str:
+    """The run's variant text: ``variant``, else sorted ``overrides`` as ``k=v,k=v``, else ``""``."""
+    if run.get("variant") not in (None, ""):
+        return str(run["variant"])
+    overrides = run.get("overrides")
+    if not overrides:
+        return ""
+    if isinstance(overrides, dict):
+        pairs = [f"{key}={value}" for key, value in overrides.items()]
+    elif isinstance(overrides, list) and all(isinstance(item, str) for item in overrides):
+        pairs = list(overrides)
+    else:
+        raise InputError(f"{where}: run.overrides {overrides!r}; allowed: a {{key: value}} table or a list of 'k=v'")
+    return ",".join(sorted(pairs))
+
+
+def find_report(run_dir: str | os.PathLike[str]) -> Path:
+    """``RUN_DIR/metrics.json``, else ``RUN_DIR/eval/metrics.json``; InputError naming both if neither exists."""
+    root = Path(run_dir)
+    for candidate in (root / "metrics.json", root / "eval" / "metrics.json"):
+        if candidate.is_file():
+            return candidate
+    raise InputError(f"{root}: no metrics.json; allowed: a run dir holding metrics.json or eval/metrics.json")
+
+
+def load_run(run_dir: str | os.PathLike[str]) -> RunResult:
+    """Read one run's report and identity (see the module docstring for the file format)."""
+    path = find_report(run_dir)
+    report = _read_json(path)
+    if not isinstance(report, dict):
+        raise InputError(f"{path}: top level is {type(report).__name__}; allowed: a JSON object")
+    run: dict[str, Any] = {}
+    sweep_point = Path(run_dir) / SWEEP_POINT_FILE
+    if sweep_point.is_file():
+        point = _read_json(sweep_point)
+        if isinstance(point, dict):
+            run.update(point)
+    reported = report.get("run")
+    if reported is not None and not isinstance(reported, dict):
+        raise InputError(f"{path}: run field is {reported!r}; allowed: an object with {', '.join(RUN_KEYS)}")
+    run.update(reported or {})
+    missing = [key for key in RUN_KEYS if key not in run]
+    if missing:
+        raise InputError(f"{path}: run field lacks {', '.join(missing)}; required: {', '.join(RUN_KEYS)}")
+    seed = run["seed"]
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise InputError(f"{path}: run.seed {seed!r}; allowed: an integer")
+    return RunResult(
+        path=path,
+        task=str(run["task"]),
+        algo=str(run["algo"]),
+        seed=seed,
+        variant=_variant(run, path),
+        metrics=flatten_metrics(report),
+    )
+
+
+def _summarise(runs: list[RunResult]) -> dict[str, MetricStat]:
+    keys = sorted({key for run in runs for key in run.metrics})
+    return {key: mean_ci95([run.metrics[key] for run in runs if key in run.metrics]) for key in keys}
+
+
+def _normalise(summary: dict[str, MetricStat], reference: dict[str, MetricStat]) -> dict[str, MetricStat]:
+    result: dict[str, MetricStat] = {}
+    for key, stat in summary.items():
+        if key in RAW_METRICS or key.startswith("failures."):
+            result[key] = stat
+            continue
+        ref = reference.get(key)
+        if ref is None or not math.isfinite(ref.mean) or ref.mean == 0.0:
+            result[key] = MetricStat(math.nan, math.nan, stat.n)
+        else:
+            result[key] = MetricStat(stat.mean / ref.mean, stat.ci95 / abs(ref.mean), stat.n)
+    return result
+
+
+def _resolve_baseline(baseline: str, groups: dict[tuple[str, str, str], list[RunResult]]) -> dict[str, tuple[str, str, str]]:
+    """Map each task to the group key of its baseline (an algo name, or a label ``algo [variant]``)."""
+    allowed = sorted({runs[0].label for runs in groups.values()} | {key[1] for key in groups})
+    if baseline not in allowed:
+        raise InputError(f"--baseline {baseline!r} is not a method of these runs; allowed: {', '.join(allowed)}")
+    by_task: dict[str, tuple[str, str, str]] = {}
+    for task in sorted({key[0] for key in groups}):
+        exact = [key for key, runs in groups.items() if key[0] == task and runs[0].label == baseline]
+        matches = exact or [key for key in groups if key[0] == task and key[1] == baseline]
+        if not matches:
+            raise InputError(f"--baseline {baseline!r} has no runs on task {task!r}; give runs of it for every task")
+        if len(matches) > 1:
+            labels = ", ".join(repr(groups[key][0].label) for key in matches)
+            raise InputError(f"--baseline {baseline!r} is ambiguous on task {task!r}; allowed: one of {labels}")
+        by_task[task] = matches[0]
+    return by_task
+
+
+def compare_runs(
+    run_dirs: Sequence[str | os.PathLike[str]],
+    metrics: Sequence[str] | None = None,
+    baseline: str | None = None,
+) -> Comparison:
+    """Load ``run_dirs``, group them by (task, algo, variant) and summarise every metric over seeds.
+
+    Raises :class:`~legged_firl.errors.InputError` for a directory without a report, a report
+    without a valid ``"run"`` field, the same (task, algo, variant, seed) twice, a metric in no
+    report, or a baseline that is not one of the runs' methods.
+    """
+    if not run_dirs:
+        raise InputError("RUN_DIRS: none given; allowed: one or more run directories")
+    runs = [load_run(run_dir) for run_dir in run_dirs]
+    groups: dict[tuple[str, str, str], list[RunResult]] = {}
+    seen: dict[tuple[str, str, str, int], Path] = {}
+    for run in runs:
+        identity = (run.task, run.algo, run.variant, run.seed)
+        if identity in seen:
+            raise InputError(f"{run.path}: same task/algo/variant/seed {identity} as {seen[identity]}; give each run once")
+        seen[identity] = run.path
+        groups.setdefault((run.task, run.algo, run.variant), []).append(run)
+    available = sorted({key for run in runs for key in run.metrics})
+    if metrics is None:
+        columns = tuple(key for key in DEFAULT_METRICS if key in available)
+    else:
+        if not metrics:
+            raise InputError(f"--metrics: empty; allowed: comma-separated keys among {', '.join(available)}")
+        unknown = [key for key in metrics if key not in available]
+        if unknown:
+            raise InputError(f"--metrics {','.join(unknown)}: not in the reports; allowed: {', '.join(available)}")
+        columns = tuple(metrics)
+    summaries = {key: _summarise(group) for key, group in groups.items()}
+    baseline_of_task = _resolve_baseline(baseline, groups) if baseline is not None else {}
+    result = []
+    for key in sorted(groups, key=lambda k: (k[0], groups[k][0].label)):
+        group = groups[key]
+        normalised = _normalise(summaries[key], summaries[baseline_of_task[key[0]]]) if baseline is not None else None
+        result.append(
+            GroupSummary(
+                task=key[0],
+                algo=key[1],
+                variant=key[2],
+                label=group[0].label,
+                seeds=tuple(sorted(run.seed for run in group)),
+                stats=summaries[key],
+                normalised=normalised,
+            )
+        )
+    return Comparison(metrics=columns, baseline=baseline, groups=tuple(result))
+
+
+def _shown(group: GroupSummary) -> dict[str, MetricStat]:
+    return group.normalised if group.normalised is not None else group.stats
+
+
+def _fmt(value: float) -> str:
+    return "–" if not math.isfinite(value) else f"{value:.4g}"
+
+
+def to_markdown(comparison: Comparison) -> str:
+    """The table as GitHub Markdown: one row per (task, method), cells ``mean ± ci95``."""
+    lines = []
+    if comparison.baseline is not None:
+        lines.append(
+            f"Values normalised per task to the mean of `{comparison.baseline}` (rates unnormalised); "
+            "mean ± 95% CI over seeds (Student t)."
+        )
+    else:
+        lines.append("Mean ± 95% CI over seeds (Student t); – where undefined (one seed).")
+    lines.append("")
+    lines.append("| task | method | seeds | " + " | ".join(comparison.metrics) + " |")
+    lines.append("|" + "---|" * (3 + len(comparison.metrics)))
+    for group in comparison.groups:
+        shown = _shown(group)
+        cells = []
+        for key in comparison.metrics:
+            stat = shown.get(key, MetricStat(math.nan, math.nan, 0))
+            cells.append(f"{_fmt(stat.mean)} ± {_fmt(stat.ci95)}")
+        lines.append(f"| {group.task} | {group.label} | {len(group.seeds)} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(comparison: Comparison) -> str:
+    """The table as CSV: ``task, algo, variant, n_seeds, seeds`` then ``<m>_mean, <m>_ci95`` per metric
+    and, with a baseline, ``<m>_norm_mean, <m>_norm_ci95``; an undefined value is an empty cell."""
+    header = ["task", "algo", "variant", "n_seeds", "seeds"]
+    for key in comparison.metrics:
+        header += [f"{key}_mean", f"{key}_ci95"]
+    if comparison.baseline is not None:
+        for key in comparison.metrics:
+            header += [f"{key}_norm_mean", f"{key}_norm_ci95"]
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(header)
+    missing = MetricStat(math.nan, math.nan, 0)
+    for group in comparison.groups:
+        row: list[Any] = [group.task, group.algo, group.variant, len(group.seeds), " ".join(map(str, group.seeds))]
+        tables = [group.stats] + ([group.normalised] if group.normalised is not None else [])
+        for table in tables:
+            for key in comparison.metrics:
+                stat = table.get(key, missing)
+                row += ["" if not math.isfinite(v) else repr(v) for v in (stat.mean, stat.ci95)]
+        writer.writerow(row)
+    return buffer.getvalue()
+
+
+def pareto_points(comparison: Comparison) -> list[ParetoPoint]:
+    """One :class:`ParetoPoint` per group on :data:`PARETO_AXES` (normalised with a baseline)."""
+    points = []
+    missing = MetricStat(math.nan, math.nan, 0)
+    for group in comparison.groups:
+        shown = _shown(group)
+        x, y = (shown.get(key, missing) for key in PARETO_AXES)
+        points.append(ParetoPoint(f"{group.task} / {group.label}", x.mean, x.ci95, y.mean, y.ci95))
+    return points
+
+
+def write_comparison(out_dir: str | os.PathLike[str], comparison: Comparison) -> str:
+    """Write ``compare.md``, ``compare.csv`` and (when both axes exist) ``pareto.png``; return the Markdown."""
+    out = Path(out_dir)
+    markdown = to_markdown(comparison)
+    write_text_atomic(out / "compare.md", markdown)
+    write_text_atomic(out / "compare.csv", to_csv(comparison))
+    points = [p for p in pareto_points(comparison) if math.isfinite(p.x) and math.isfinite(p.y)]
+    if points:
+        suffix = f" / {comparison.baseline}" if comparison.baseline is not None else ""
+        pareto_png(
+            out / "pareto.png",
+            points,
+            x_label=f"energy per metre{suffix or ' (J/m)'}",
+            y_label=f"CVaR of episode cost{suffix}",
+        )
+    return markdown

@@ -1,0 +1,339 @@
+"""Evaluation metrics of goal-reaching episodes (pure numpy), and the ``metrics.json`` report.
+
+One :class:`EpisodeRecord` holds what a deterministic rollout logged at every control step
+``t = 0 … T−1`` (step length ``dt``). Definitions, per episode:
+
+- **energy** ``E = Σ_t Σ_j |τ_tj · q̇_tj| · dt`` (J): mechanical joint power, absolute so that
+  negative work (braking) is paid for too, integrated with the rectangle rule over control steps.
+- **progress** ``p = start_goal_distance_m − final_goal_distance_m`` (m); negative when the robot
+  ended farther from the goal than it started.
+- **distance** ``d = Σ_t ‖xy_{t+1} − xy_t‖`` (m): path length of the base in the horizontal plane.
+- **energy_per_m** ``E / max(p, ε_p)`` with ``ε_p`` = :data:`PROGRESS_EPS_M`.
+- **cost_of_transport** ``E / (m·g·max(d, ε_d))`` with ``ε_d`` = :data:`DISTANCE_EPS_M`.
+- **episode cost** ``J = Σ_t c_t``. ``cost[t]`` is the Finsler yardstick cost *charged for step t*,
+  already integrated over the step (``c_t = F(x_t, v_t)·dt`` plus the impact term), so no ``dt``
+  is applied here.
+- **peak impact force**: the largest foot normal contact force of the episode (N).
+- **max pitch / max roll**: the largest ``|pitch|`` / ``|roll|`` of the episode (deg).
+
+Over a set of ``n`` episodes (:func:`aggregate`):
+
+- ``success_rate``, ``fall_rate``, ``timeout_rate``: fractions of episodes with that outcome.
+- ``energy_per_m = Σ_i E_i / max(Σ_i max(p_i, 0), ε_p)``: energy spent per metre gained toward the
+  goal over the whole evaluation. A ratio of sums rather than a mean of ratios, so an episode
+  that stalls (zero progress) charges its energy without producing an unbounded ratio, and an
+  evaluation with no progress at all gives a large but finite value (never NaN).
+- ``cost_of_transport = Σ_i E_i / max(Σ_i m_i·g_i·d_i, mean_i(m_i·g_i)·ε_d)``, the same way
+  (masses may differ per episode under added-mass randomisation).
+- ``mean_cost``: mean of ``J_i``.
+- ``cvar_cost``: CVaR of the cost at level ``alpha``: the mean of the worst (highest) ``⌈α·n⌉``
+  episode costs ``J_i`` (:func:`upper_tail_cvar`). ``alpha = 0.1`` by default.
+- ``cvar_impact_force``, ``cvar_max_pitch``, ``cvar_max_roll``: the same tail mean over each
+  episode's peak impact force (N), max ``|pitch|`` and max ``|roll|`` (deg).
+- ``torque_p95``: 95th percentile (linear interpolation) of ``|τ|`` over all steps, joints and
+  episodes (N·m).
+- ``estimator_error_deg``: ``{"mean", "p95"}`` of the terrain-normal estimator's angular error
+  over all steps of all episodes.
+- ``failures``: number of falls per reason, every reason in :data:`FALL_REASONS` present.
+
+Every value is a finite float or int, so the report is strict JSON.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from legged_firl.errors import InputError
+from legged_firl.eval._atomic import write_text_atomic
+
+OUTCOMES: tuple[str, ...] = ("success", "fall", "timeout")
+"""Allowed values of :attr:`EpisodeRecord.outcome`."""
+
+FALL_REASONS: tuple[str, ...] = ("base_contact", "orientation", "height", "over_torque")
+"""Allowed values of :attr:`EpisodeRecord.fall_reason` for a fall."""
+
+PROGRESS_EPS_M: float = 0.01
+"""Floor (m) of the progress in ``energy_per_m``: 1 cm, below any meaningful advance to a goal."""
+
+DISTANCE_EPS_M: float = 0.01
+"""Floor (m) of the path length in ``cost_of_transport``."""
+
+DEFAULT_ALPHA: float = 0.1
+"""CVaR level of the report (the worst 10% of episodes), as in the paper."""
+
+EPISODE_COLUMNS: tuple[str, ...] = (
+    "outcome",
+    "fall_reason",
+    "steps",
+    "duration_s",
+    "energy_j",
+    "distance_m",
+    "start_goal_distance_m",
+    "final_goal_distance_m",
+    "progress_m",
+    "energy_per_m",
+    "cost_of_transport",
+    "cost",
+    "peak_impact_force_n",
+    "max_abs_pitch_deg",
+    "max_abs_roll_deg",
+    "torque_p95_nm",
+    "estimator_error_deg_mean",
+    "mass_kg",
+)
+"""Keys of :func:`summarize_episode`, in ``episodes.csv`` column order (after ``episode``)."""
+
+
+@dataclass
+class EpisodeRecord:
+    """What one evaluation episode logged, per control step ``t = 0 … T−1``.
+
+    Arrays are converted to ``float64`` and checked on construction: shapes must agree and every
+    value must be finite, otherwise :class:`~legged_firl.errors.InputError` names the field.
+    """
+
+    dt: float
+    """Control step (s)."""
+    torque: np.ndarray
+    """``[T, J]`` joint torques (N·m)."""
+    joint_vel: np.ndarray
+    """``[T, J]`` joint velocities (rad/s)."""
+    base_pos: np.ndarray
+    """``[T, 3]`` base position in the world frame (m)."""
+    roll: np.ndarray
+    """``[T]`` base roll (rad)."""
+    pitch: np.ndarray
+    """``[T]`` base pitch (rad)."""
+    foot_force: np.ndarray
+    """``[T, F]`` foot normal contact forces (N)."""
+    cost: np.ndarray
+    """``[T]`` cost charged for each step, already integrated over the step; ``J = Σ_t cost[t]``."""
+    estimator_error_deg: np.ndarray
+    """``[T]`` angle between the estimated and the true terrain normal (deg)."""
+    start_goal_distance_m: float
+    """Distance from the base to the goal at the start of the episode (m)."""
+    final_goal_distance_m: float
+    """Distance from the base to the goal at the end of the episode (m)."""
+    outcome: str
+    """One of :data:`OUTCOMES`."""
+    fall_reason: str | None
+    """One of :data:`FALL_REASONS` when ``outcome == "fall"``, else ``None``."""
+    mass_kg: float
+    """Robot mass in this episode, added base mass included (kg)."""
+    gravity: float = 9.81
+    """Magnitude of gravity (m/s²)."""
+    lateral: np.ndarray | None = None
+    """``[T]`` lateral coordinate in the tile frame (m), for the visitation heatmap."""
+    progress: np.ndarray | None = None
+    """``[T]`` coordinate along the tile's start→goal axis (m), for the visitation heatmap."""
+
+    def __post_init__(self) -> None:
+        for name in ("dt", "start_goal_distance_m", "final_goal_distance_m", "mass_kg", "gravity"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) or not math.isfinite(value):
+                raise InputError(f"EpisodeRecord.{name}: {value!r} is not a finite number")
+            setattr(self, name, float(value))
+        for name in ("dt", "mass_kg", "gravity"):
+            if getattr(self, name) <= 0.0:
+                raise InputError(f"EpisodeRecord.{name}: {getattr(self, name)!r} must be > 0")
+        self.torque = _array(self.torque, "torque", 2)
+        steps, joints = self.torque.shape
+        if steps < 1 or joints < 1:
+            raise InputError(f"EpisodeRecord.torque: shape {self.torque.shape} needs at least one step and one joint")
+        self.joint_vel = _array(self.joint_vel, "joint_vel", 2, (steps, joints))
+        self.base_pos = _array(self.base_pos, "base_pos", 2, (steps, 3))
+        self.roll = _array(self.roll, "roll", 1, (steps,))
+        self.pitch = _array(self.pitch, "pitch", 1, (steps,))
+        self.foot_force = _array(self.foot_force, "foot_force", 2)
+        if self.foot_force.shape[0] != steps or self.foot_force.shape[1] < 1:
+            raise InputError(f"EpisodeRecord.foot_force: shape {self.foot_force.shape}, expected [{steps}, F≥1]")
+        self.cost = _array(self.cost, "cost", 1, (steps,))
+        self.estimator_error_deg = _array(self.estimator_error_deg, "estimator_error_deg", 1, (steps,))
+        if (self.lateral is None) != (self.progress is None):
+            raise InputError("EpisodeRecord.lateral and .progress: give both (tile-frame coordinates) or neither")
+        if self.lateral is not None:
+            self.lateral = _array(self.lateral, "lateral", 1, (steps,))
+            self.progress = _array(self.progress, "progress", 1, (steps,))
+        if self.outcome not in OUTCOMES:
+            raise InputError(f"EpisodeRecord.outcome: {self.outcome!r} is not allowed; allowed: {', '.join(OUTCOMES)}")
+        if self.outcome == "fall" and self.fall_reason not in FALL_REASONS:
+            raise InputError(
+                f"EpisodeRecord.fall_reason: {self.fall_reason!r} for a fall; allowed: {', '.join(FALL_REASONS)}"
+            )
+        if self.outcome != "fall" and self.fall_reason is not None:
+            raise InputError(f"EpisodeRecord.fall_reason: {self.fall_reason!r} given for outcome {self.outcome!r}; use None")
+
+    @property
+    def steps(self) -> int:
+        """Number of control steps ``T``."""
+        return int(self.torque.shape[0])
+
+
+def _array(value: Any, name: str, ndim: int, shape: tuple[int, ...] | None = None) -> np.ndarray:
+    """Return ``value`` as a finite float64 array of ``ndim`` dimensions (and ``shape`` if given)."""
+    array = np.asarray(value, dtype=np.float64)
+    if array.ndim != ndim or (shape is not None and array.shape != shape):
+        expected = f"[{', '.join(map(str, shape))}]" if shape is not None else f"{ndim}-D"
+        raise InputError(f"EpisodeRecord.{name}: shape {list(array.shape)}, expected {expected}")
+    if not np.all(np.isfinite(array)):
+        raise InputError(f"EpisodeRecord.{name}: contains NaN or infinity")
+    return array
+
+
+def episode_energy_j(rec: EpisodeRecord) -> float:
+    """Mechanical energy ``Σ_t Σ_j |τ_tj · q̇_tj| · dt`` of the episode (J)."""
+    return float(np.sum(np.abs(rec.torque * rec.joint_vel)) * rec.dt)
+
+
+def path_length_m(base_pos: np.ndarray) -> float:
+    """Horizontal path length ``Σ_t ‖xy_{t+1} − xy_t‖`` of ``[T, ≥2]`` positions (m)."""
+    xy = np.asarray(base_pos, dtype=np.float64)[:, :2]
+    return float(np.sum(np.linalg.norm(np.diff(xy, axis=0), axis=1)))
+
+
+def tail_count(n: int, alpha: float) -> int:
+    """Number of samples in the worst ``alpha`` fraction of ``n``: ``⌈α·n⌉``, at least 1.
+
+    The product is rounded to 9 digits first because ``0.07·100`` is ``7.000000000000001`` in
+    floating point and a bare ceiling would take 8 samples instead of 7.
+    """
+    if not (0.0 < alpha <= 1.0):
+        raise InputError(f"alpha: {alpha!r} is not allowed; allowed: 0 < alpha <= 1")
+    if n < 1:
+        raise InputError(f"tail of {n} samples: at least one sample is needed")
+    return max(1, math.ceil(round(alpha * n, 9)))
+
+
+def upper_tail_cvar(values: np.ndarray | list[float], alpha: float = DEFAULT_ALPHA) -> float:
+    """CVaR of a cost at level ``alpha``: the mean of the ``⌈α·n⌉`` largest ``values``.
+
+    Costs are bad when high, so the tail is the upper one; ``alpha = 1`` gives the mean.
+    """
+    array = np.asarray(values, dtype=np.float64).ravel()
+    k = tail_count(array.size, alpha)
+    return float(np.mean(np.sort(array)[-k:]))
+
+
+def summarize_episode(rec: EpisodeRecord) -> dict[str, float | int | str]:
+    """One row of ``episodes.csv``: the per-episode metrics of the module docstring.
+
+    Keys are :data:`EPISODE_COLUMNS`; ``fall_reason`` is ``""`` when the episode did not fall.
+    """
+    energy = episode_energy_j(rec)
+    distance = path_length_m(rec.base_pos)
+    progress = rec.start_goal_distance_m - rec.final_goal_distance_m
+    return {
+        "outcome": rec.outcome,
+        "fall_reason": rec.fall_reason or "",
+        "steps": rec.steps,
+        "duration_s": rec.steps * rec.dt,
+        "energy_j": energy,
+        "distance_m": distance,
+        "start_goal_distance_m": rec.start_goal_distance_m,
+        "final_goal_distance_m": rec.final_goal_distance_m,
+        "progress_m": progress,
+        "energy_per_m": energy / max(progress, PROGRESS_EPS_M),
+        "cost_of_transport": energy / (rec.mass_kg * rec.gravity * max(distance, DISTANCE_EPS_M)),
+        "cost": float(np.sum(rec.cost)),
+        "peak_impact_force_n": float(np.max(rec.foot_force)),
+        "max_abs_pitch_deg": float(np.degrees(np.max(np.abs(rec.pitch)))),
+        "max_abs_roll_deg": float(np.degrees(np.max(np.abs(rec.roll)))),
+        "torque_p95_nm": float(np.percentile(np.abs(rec.torque), 95.0)),
+        "estimator_error_deg_mean": float(np.mean(rec.estimator_error_deg)),
+        "mass_kg": rec.mass_kg,
+    }
+
+
+def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA) -> dict[str, Any]:
+    """The evaluation's metrics over ``records`` (definitions in the module docstring).
+
+    Keys: ``episodes``, ``alpha``, ``success_rate``, ``fall_rate``, ``timeout_rate``,
+    ``energy_per_m``, ``cost_of_transport``, ``mean_cost``, ``cvar_cost``, ``cvar_impact_force``,
+    ``torque_p95``, ``cvar_max_pitch``, ``cvar_max_roll``, ``estimator_error_deg``
+    (``{"mean", "p95"}``), ``failures`` (``{reason: count}``), and the means ``energy_j_mean``,
+    ``distance_m_mean``, ``progress_m_mean``, ``duration_s_mean``.
+    """
+    if not records:
+        raise InputError("records: no episodes to aggregate; at least one is needed")
+    tail_count(len(records), alpha)  # validates alpha before any work
+    rows = [summarize_episode(rec) for rec in records]
+    n = len(rows)
+
+    def column(key: str) -> np.ndarray:
+        return np.array([row[key] for row in rows], dtype=np.float64)
+
+    energy = column("energy_j")
+    progress = column("progress_m")
+    distance = column("distance_m")
+    weight = np.array([rec.mass_kg * rec.gravity for rec in records])  # [n] m·g (N)
+    outcomes = [rec.outcome for rec in records]
+    all_error = np.concatenate([rec.estimator_error_deg for rec in records])
+    return {
+        "episodes": n,
+        "alpha": float(alpha),
+        "success_rate": outcomes.count("success") / n,
+        "fall_rate": outcomes.count("fall") / n,
+        "timeout_rate": outcomes.count("timeout") / n,
+        "energy_per_m": float(energy.sum() / max(np.maximum(progress, 0.0).sum(), PROGRESS_EPS_M)),
+        "cost_of_transport": float(energy.sum() / max(float(np.sum(weight * distance)), weight.mean() * DISTANCE_EPS_M)),
+        "mean_cost": float(np.mean(column("cost"))),
+        "cvar_cost": upper_tail_cvar(column("cost"), alpha),
+        "cvar_impact_force": upper_tail_cvar(column("peak_impact_force_n"), alpha),
+        "torque_p95": float(np.percentile(np.concatenate([np.abs(rec.torque).ravel() for rec in records]), 95.0)),
+        "cvar_max_pitch": upper_tail_cvar(column("max_abs_pitch_deg"), alpha),
+        "cvar_max_roll": upper_tail_cvar(column("max_abs_roll_deg"), alpha),
+        "estimator_error_deg": {"mean": float(np.mean(all_error)), "p95": float(np.percentile(all_error, 95.0))},
+        "failures": {reason: sum(rec.fall_reason == reason for rec in records) for reason in FALL_REASONS},
+        "energy_j_mean": float(energy.mean()),
+        "distance_m_mean": float(distance.mean()),
+        "progress_m_mean": float(progress.mean()),
+        "duration_s_mean": float(np.mean(column("duration_s"))),
+    }
+
+
+def episodes_csv(records: list[EpisodeRecord]) -> str:
+    """``episodes.csv`` text: a header ``episode,`` + :data:`EPISODE_COLUMNS`, one row per episode."""
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=("episode", *EPISODE_COLUMNS), lineterminator="\n")
+    writer.writeheader()
+    for index, rec in enumerate(records):
+        writer.writerow({"episode": index, **summarize_episode(rec)})
+    return buffer.getvalue()
+
+
+def write_report(
+    out_dir: str | os.PathLike[str],
+    records: list[EpisodeRecord],
+    extra: dict[str, Any],
+    alpha: float = DEFAULT_ALPHA,
+) -> dict[str, Any]:
+    """Write ``out_dir/metrics.json`` and ``out_dir/episodes.csv`` atomically; return the metrics.
+
+    ``metrics.json`` is :func:`aggregate` merged with ``extra`` (play.py puts the ``"run"`` field
+    there: ``{"task", "algo", "seed", ...}``, which :mod:`legged_firl.eval.compare` reads). A key of
+    ``extra`` that would overwrite a metric, or a value that is not strict JSON (NaN, infinity,
+    an unserialisable object), raises :class:`~legged_firl.errors.InputError`.
+    """
+    metrics = aggregate(records, alpha)
+    clashes = sorted(set(metrics) & set(extra))
+    if clashes:
+        raise InputError(f"extra: keys {clashes} would overwrite metrics; use other names")
+    metrics.update(extra)
+    try:
+        text = json.dumps(metrics, indent=2, allow_nan=False) + "\n"
+    except (TypeError, ValueError) as err:
+        raise InputError(f"extra: not strict JSON ({err})") from err
+    out = Path(out_dir)
+    # metrics.json last: its presence is what marks an evaluation as finished (sweep, compare).
+    write_text_atomic(out / "episodes.csv", episodes_csv(records))
+    write_text_atomic(out / "metrics.json", text)
+    return metrics

@@ -1,0 +1,37 @@
+"""Compare evaluated runs over seeds: Markdown and CSV tables with 95% CIs, and a Pareto plot.
+
+    python scripts/compare.py RUN_DIR... [--baseline ppo] [--out DIR] [--metrics k1,k2]
+
+Each RUN_DIR holds play.py's metrics.json (or eval/metrics.json) with a "run" field
+{"task", "algo", "seed"}; see legged_firl.eval.compare for the format and the statistics.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from legged_firl.eval.cli import OneLineArgumentParser, run_cli
+from legged_firl.eval.compare import compare_runs, write_comparison
+
+
+def build_parser() -> OneLineArgumentParser:
+    """The command line of this script."""
+    parser = OneLineArgumentParser(prog="compare.py", description=__doc__.splitlines()[0])
+    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run directories (metrics.json or eval/metrics.json)")
+    parser.add_argument("--baseline", default=None, help="algorithm (or 'algo [variant]') to normalise to, per task")
+    parser.add_argument("--out", default="compare", help="output folder for compare.md, compare.csv, pareto.png")
+    parser.add_argument("--metrics", default=None, help="comma-separated metric keys (default: the paper's set)")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Write and print the comparison; returns the exit status."""
+    args = build_parser().parse_args(argv)
+    metrics = [key for key in args.metrics.split(",") if key] if args.metrics is not None else None
+    comparison = compare_runs(args.run_dirs, metrics=metrics, baseline=args.baseline)
+    print(write_comparison(args.out, comparison), end="")
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main, "compare.py")
