@@ -157,6 +157,7 @@ def run_info(plan: TrainPlan, env: LocomotionEnv) -> dict[str, Any]:
         "algo": plan.algo,
         "seed": plan.seed,
         "task_config": to_dict(plan.task),
+        "train_cfg": plan.train_cfg,
         "obs_dims": {k: int(v.shape[-1]) for k, v in obs.items()},
         "num_actions": int(env.num_actions),
     }

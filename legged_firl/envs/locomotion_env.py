@@ -158,6 +158,7 @@ class LocomotionEnv(VecEnv):
         self.rows = torch.zeros(n, dtype=torch.long, device=dev)
         self.cols = torch.zeros(n, dtype=torch.long, device=dev)
         self.goal = z(n, 3)
+        self.start_xy = z(n, 2)
         self.prev_goal_dist = z(n)
         self.friction = torch.ones(n, device=dev)
         self.motor_strength = torch.ones(n, device=dev)
@@ -486,6 +487,7 @@ class LocomotionEnv(VecEnv):
         self.sim.xfrc_applied[:, self._base_body, 0:3] = self.wind_force
 
         self.goal = torch.where(mask[:, None], self._goals[self.rows, self.cols], self.goal)
+        self.start_xy = torch.where(mask[:, None], xy, self.start_xy)
         dist = torch.linalg.norm(self.goal[:, :2] - xy, dim=-1)
         self.prev_goal_dist = torch.where(mask, dist, self.prev_goal_dist)
         zero_j = torch.zeros_like(self.actions)
@@ -505,6 +507,10 @@ class LocomotionEnv(VecEnv):
         self._reset_worlds(all_worlds)
         self._state = self._read_state()
         self._obs = self._observations(self._state)
+
+    def robot_mass_kg(self) -> torch.Tensor:
+        """Total robot mass per world [N], added base mass included."""
+        return self.total_mass_kg - self._base_mass0 + self.sim.body_mass[:, self._base_body]
 
     def curriculum_state(self) -> dict[str, torch.Tensor]:
         """Difficulty rows, for checkpoints (resume continues the curriculum)."""

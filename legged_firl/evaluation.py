@@ -1,0 +1,221 @@
+"""Evaluation behind ``scripts/play.py``: deterministic episodes of a checkpoint, metrics, plots.
+
+Each world runs the same number of episodes (``ceil(N / worlds)``) and the first ``N`` finished
+ones in world order are kept, so short episodes (falls) are not over-represented.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from legged_firl.config import from_dict, to_dict
+from legged_firl.envs.locomotion_env import FALL_REASONS, LocomotionEnv
+from legged_firl.envs.task import TaskConfig, split_overrides
+from legged_firl.config import set_path
+from legged_firl.errors import ConfigError, InputError
+from legged_firl.eval import metrics as metrics_mod
+from legged_firl.eval import plots
+from legged_firl.rl import presets
+from legged_firl.rl.runner import FirlRunner, safe_torch_load
+from legged_firl.sim import resolve_device
+
+EVAL_KEYS = ("eval.action_noise", "eval.row", "eval.friction_scale", "eval.added_mass_kg")
+"""Evaluation-only perturbations accepted by ``--set`` besides task fields."""
+
+
+@dataclass(kw_only=True)
+class PlayRequest:
+    """What play.py was asked to do."""
+
+    checkpoint: str
+    episodes: int = 100
+    out: str | None = None
+    device: str = "cpu"
+    num_envs: int | None = None
+    alpha: float | None = None
+    overrides: list[str] = field(default_factory=list)
+    seed: int = 1
+
+
+def _perturbed_task(base: dict[str, Any], pairs: list[tuple[str, Any]]) -> tuple[TaskConfig, dict[str, Any]]:
+    data = {k: v for k, v in base.items()}
+    eval_opts: dict[str, Any] = {}
+    for key, value in pairs:
+        if key.startswith("eval."):
+            if key not in EVAL_KEYS:
+                raise ConfigError(f"--set {key}: unknown evaluation key; allowed: {', '.join(EVAL_KEYS)}")
+            eval_opts[key[len("eval.") :]] = value
+        elif key.startswith("algo."):
+            raise ConfigError(f"--set {key}: algorithm settings cannot change at evaluation time")
+        else:
+            set_path(data, key, value)
+    task = from_dict(TaskConfig, data, "")
+    if "friction_scale" in eval_opts:
+        scale = float(eval_opts["friction_scale"])
+        if not scale > 0:
+            raise ConfigError(f"--set eval.friction_scale={scale} is not allowed; must be > 0")
+        task.randomization.friction_range = [v * scale for v in task.randomization.friction_range]
+    if "added_mass_kg" in eval_opts:
+        mass = float(eval_opts["added_mass_kg"])
+        task.randomization.added_base_mass_kg = [mass, mass]
+    if "action_noise" in eval_opts and not float(eval_opts["action_noise"]) >= 0:
+        raise ConfigError(f"--set eval.action_noise={eval_opts['action_noise']} is not allowed; must be >= 0")
+    return task, eval_opts
+
+
+def play(req: PlayRequest) -> dict[str, Any]:
+    """Run the evaluation; returns the metrics written to ``OUT/metrics.json``."""
+    if req.episodes <= 0:
+        raise InputError(f"--episodes {req.episodes} is not allowed; must be > 0")
+    if req.alpha is not None and not 0.0 < req.alpha <= 1.0:
+        raise InputError(f"--alpha {req.alpha} is not allowed; must be in (0, 1]")
+    device = resolve_device(req.device)
+    ckpt = Path(req.checkpoint)
+    loaded = safe_torch_load(ckpt, map_location="cpu")
+    infos = loaded.get("infos") or {}
+    for key in ("task", "algo", "task_config", "train_cfg"):
+        if key not in infos:
+            raise InputError(f"checkpoint {str(ckpt)!r} has no {key!r}: not written by legged_firl's train.py")
+    task, eval_opts = _perturbed_task(infos["task_config"], split_overrides(req.overrides))
+    algo = infos["algo"]
+    num_envs = req.num_envs or min(req.episodes, 32)
+    if num_envs <= 0:
+        raise InputError(f"--num-envs {num_envs} is not allowed; must be > 0")
+    out = Path(req.out) if req.out else ckpt.parent / "eval"
+
+    torch.manual_seed(req.seed)
+    env = LocomotionEnv(task, num_envs=num_envs, device=device, seed=req.seed, cost_kind=presets.cost_kind(algo))
+    runner = FirlRunner(env, dict(infos["train_cfg"]), log_dir=None, device=device)
+    runner.run_info = {k: infos[k] for k in ("task", "algo", "obs_dims", "num_actions") if k in infos}
+    runner.load(str(ckpt), load_cfg={"actor": True, "critic": True})
+    policy = runner.get_inference_policy(device)
+    row = int(eval_opts.get("row", task.curriculum.eval_row))
+    row = env.grid.num_rows - 1 if row < 0 else row
+    if not 0 <= row < env.grid.num_rows:
+        raise ConfigError(f"--set eval.row={row} is not allowed; the terrain has rows 0..{env.grid.num_rows - 1}")
+    env.set_rows(torch.full((num_envs,), row, dtype=torch.long))
+    records = _rollout(env, policy, req.episodes, float(eval_opts.get("action_noise", 0.0)), req.alpha, runner)
+
+    out.mkdir(parents=True, exist_ok=True)
+    extra = {
+        "run": {
+            "task": task.name,
+            "algo": algo,
+            "seed": int(infos.get("seed", 0)),
+            "checkpoint": str(ckpt),
+            "iteration": int(loaded.get("iter", -1)),
+        },
+        "evaluation": {
+            "row": row,
+            "difficulty": float(env.grid.difficulty[row]),
+            "difficulty_name": env.grid.difficulty_name,
+            "overrides": list(req.overrides),
+            "alpha": req.alpha,
+            "num_envs": num_envs,
+            "device": device,
+        },
+    }
+    report = metrics_mod.write_report(out, records, extra)
+    _plots(out, env, records, row)
+    return report
+
+
+def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, alpha: float | None, runner) -> list:
+    n = env.num_envs
+    quota = math.ceil(episodes / n)
+    per_world: list[list[metrics_mod.EpisodeRecord]] = [[] for _ in range(n)]
+    buffers: list[dict[str, list]] = [_empty_buffer() for _ in range(n)]
+    start_dist = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1).cpu().numpy()
+    obs = env.get_observations()
+    from legged_firl.rl import alpha as alpha_mod
+
+    limit = env.max_episode_length * (quota + 1) + 10
+    for _ in range(limit):
+        if all(len(r) >= quota for r in per_world):
+            break
+        if alpha is not None:
+            obs = alpha_mod.add_alpha_obs(obs, torch.full((n, 1), alpha, device=env.device))
+        with torch.inference_mode():
+            actions = policy(obs)
+        if action_noise > 0:
+            actions = actions + action_noise * torch.randn_like(actions) / env.recipe.actuator.action_scale
+        masses = env.robot_mass_kg().cpu().numpy()
+        starts = env.start_xy.cpu().numpy()
+        goals = env.goal[:, :2].cpu().numpy()
+        obs, _, done, _ = env.step(actions)
+        rec = env.last_record
+        arrays = {
+            "torque": rec.torque.cpu().numpy(),
+            "joint_vel": rec.joint_vel.cpu().numpy(),
+            "base_pos": rec.base_pos.cpu().numpy(),
+            "rpy": rec.roll_pitch_yaw.cpu().numpy(),
+            "foot_force": rec.foot_force.cpu().numpy(),
+            "cost": rec.yardstick_cost.cpu().numpy(),
+            "est": rec.estimator_error_deg.cpu().numpy(),
+        }
+        dist = rec.goal_distance.cpu().numpy()
+        success, fall, reason = rec.success.cpu().numpy(), rec.fall.cpu().numpy(), rec.fall_reason.cpu().numpy()
+        done_np = done.cpu().numpy()
+        for w in range(n):
+            if len(per_world[w]) >= quota:
+                continue
+            buf = buffers[w]
+            for key, value in arrays.items():
+                buf[key].append(value[w])
+            axis = goals[w] - starts[w]
+            axis = axis / max(float(np.linalg.norm(axis)), 1e-6)
+            rel = arrays["base_pos"][w][:2] - starts[w]
+            buf["progress"].append(float(rel @ axis))
+            buf["lateral"].append(float(rel[0] * -axis[1] + rel[1] * axis[0]))
+            if done_np[w]:
+                outcome = "success" if success[w] else ("fall" if fall[w] else "timeout")
+                per_world[w].append(
+                    metrics_mod.EpisodeRecord(
+                        dt=env.dt,
+                        torque=np.stack(buf["torque"]),
+                        joint_vel=np.stack(buf["joint_vel"]),
+                        base_pos=np.stack(buf["base_pos"]),
+                        roll=np.stack(buf["rpy"])[:, 0],
+                        pitch=np.stack(buf["rpy"])[:, 1],
+                        foot_force=np.stack(buf["foot_force"]),
+                        cost=np.asarray(buf["cost"]),
+                        estimator_error_deg=np.asarray(buf["est"]),
+                        start_goal_distance_m=float(start_dist[w]),
+                        final_goal_distance_m=float(dist[w]),
+                        outcome=outcome,
+                        fall_reason=FALL_REASONS[int(reason[w])] if outcome == "fall" else None,
+                        mass_kg=float(masses[w]),
+                        lateral=np.asarray(buf["lateral"]),
+                        progress=np.asarray(buf["progress"]),
+                    )
+                )
+                buffers[w] = _empty_buffer()
+        if done_np.any():
+            new_dist = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1).cpu().numpy()
+            start_dist = np.where(done_np, new_dist, start_dist)
+    records = [r for world in per_world for r in world]
+    if not records:
+        raise InputError("no episode finished within the step limit")
+    return records[:episodes]
+
+
+def _empty_buffer() -> dict[str, list]:
+    return {k: [] for k in ("torque", "joint_vel", "base_pos", "rpy", "foot_force", "cost", "est", "progress", "lateral")}
+
+
+def _plots(out: Path, env: LocomotionEnv, records: list, row: int) -> None:
+    grid = env.grid
+    ny, nx = grid.heights_m.shape
+    x0, y0 = grid.origin_xy
+    extent = (x0, x0 + (nx - 1) * grid.resolution_m, y0, y0 + (ny - 1) * grid.resolution_m)
+    plots.visitation_png(out / "visitation.png", records)
+    plots.trajectories_png(
+        out / "trajectories.png", records, heightmap=grid.heights_m, extent=extent, goal_xy=tuple(grid.goals[row, 0, :2])
+    )
+    plots.cost_hist_png(out / "cost_hist.png", [float(r.cost.sum()) for r in records])

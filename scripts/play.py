@@ -1,0 +1,59 @@
+#!/usr/bin/env python
+"""Evaluate a checkpoint headless: ``python scripts/play.py --checkpoint runs/.../model_24.pt --episodes 100``.
+
+Writes OUT/metrics.json, OUT/episodes.csv and PNG plots (default OUT: the checkpoint's folder/eval).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from legged_firl.eval.cli import OneLineArgumentParser, run_cli  # noqa: E402
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse arguments and run the evaluation."""
+    parser = OneLineArgumentParser(prog="play.py", description=__doc__)
+    parser.add_argument("--checkpoint", required=True, help="model_*.pt written by train.py")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--out", default=None, help="output folder (default: CHECKPOINT_DIR/eval)")
+    parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:I")
+    parser.add_argument("--num-envs", type=int, default=None, help="parallel worlds (default: min(episodes, 32))")
+    parser.add_argument("--alpha", type=float, default=None, help="risk level for an alpha-conditioned policy")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="evaluation-only override: a task field (randomization.*, terrain.*) or eval.action_noise / eval.row /"
+        " eval.friction_scale / eval.added_mass_kg",
+    )
+    args = parser.parse_args(argv)
+
+    from legged_firl.evaluation import PlayRequest, play
+
+    report = play(
+        PlayRequest(
+            checkpoint=args.checkpoint,
+            episodes=args.episodes,
+            out=args.out,
+            device=args.device,
+            num_envs=args.num_envs,
+            alpha=args.alpha,
+            overrides=args.set,
+            seed=args.seed,
+        )
+    )
+    keys = ("episodes", "success_rate", "fall_rate", "timeout_rate", "mean_cost", "cvar_cost", "energy_per_m")
+    print(json.dumps({k: report[k] for k in keys}))
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main, "play.py")

@@ -1,0 +1,73 @@
+"""Task files are data: loading, validation, --set overrides, and tasks from other installed packages."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import pytest
+
+from legged_firl.envs.task import list_tasks, load_task, split_overrides
+from legged_firl.errors import ConfigError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_flat_task_loads_with_overrides():
+    task = load_task("flat", split_overrides(["reward.progress=3.5", "terrain.num_cols=2", "algo.alpha=0.2"]))
+    assert task.reward.progress == 3.5
+    assert task.terrain.num_cols == 2
+    assert task.algo == {"alpha": 0.2}
+
+
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("reward.progres=1", "progres"),
+        ("reward.progress=fast", "progress"),
+        ("cost.w_drift=-1", "w_drift"),
+        ("cost.w_drift=nan", "w_drift"),
+        ("nonsense=1", "nonsense"),
+        ("terrain.recipe=moon", "moon"),
+    ],
+)
+def test_bad_overrides_name_the_key(override: str, message: str):
+    with pytest.raises(ConfigError, match=message):
+        load_task("flat", split_overrides([override]))
+
+
+def test_task_name_cannot_be_a_path():
+    with pytest.raises(ConfigError):
+        load_task("../../etc/passwd")
+
+
+def test_tasks_from_an_installed_package_are_found(tmp_path: Path):
+    site = tmp_path / "site"
+    pkg_tasks = site / "mylab_tasks" / "tasks"
+    pkg_tasks.mkdir(parents=True)
+    (site / "mylab_tasks" / "__init__.py").write_text(
+        "from pathlib import Path\nTASK_DIR = Path(__file__).parent / 'tasks'\n"
+    )
+    (pkg_tasks / "mylab_flat.toml").write_text((ROOT / "tasks" / "flat.toml").read_text())
+    dist = site / "mylab_tasks-0.1.dist-info"
+    dist.mkdir()
+    (dist / "METADATA").write_text("Metadata-Version: 2.1\nName: mylab-tasks\nVersion: 0.1\n")
+    (dist / "entry_points.txt").write_text("[legged_firl.tasks]\nmylab = mylab_tasks:TASK_DIR\n")
+    code = textwrap.dedent(
+        f"""
+        import sys; sys.path.insert(0, {str(site)!r}); sys.path.insert(0, {str(ROOT)!r})
+        from legged_firl.envs.task import list_tasks, load_task
+        assert "mylab_flat" in list_tasks(), list_tasks()
+        assert "flat" in list_tasks()
+        print(load_task("mylab_flat").name)
+        """
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "mylab_flat"
+
+
+def test_builtin_tasks_listed():
+    assert "flat" in list_tasks()

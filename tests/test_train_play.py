@@ -1,0 +1,71 @@
+"""train.py and play.py through the real CLI: checkpoints, events, resume, exports, metrics."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from conftest import run_script
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory) -> Path:
+    run_dir = tmp_path_factory.mktemp("runs") / "flat_ppo"
+    proc = run_script(
+        "train.py", "--task", "flat", "--num-envs", "16", "--max-iterations", "2", "--device", "cpu",
+        "--run-dir", str(run_dir),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return run_dir
+
+
+def test_train_writes_checkpoint_events_config_and_exports(trained_run: Path):
+    assert (trained_run / "model_1.pt").is_file()
+    assert list(trained_run.glob("events.out.tfevents.*"))
+    config = json.loads((trained_run / "config.json").read_text())
+    assert config["run"]["task"] == "flat" and config["algo"] == "ppo"
+    assert (trained_run / "exported" / "policy.onnx").is_file()
+    assert (trained_run / "exported" / "policy.pt").is_file()
+    ckpt = torch.load(trained_run / "model_1.pt", weights_only=True)
+    assert ckpt["iter"] == 1 and ckpt["infos"]["obs_dims"]["actor"] == 48
+    assert not list(trained_run.glob("*.tmp"))
+
+
+def test_resume_continues_the_iteration_count(trained_run: Path):
+    proc = run_script(
+        "train.py", "--task", "flat", "--num-envs", "16", "--max-iterations", "1", "--device", "cpu",
+        "--resume", str(trained_run / "model_1.pt"), "--run-dir", str(trained_run),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    resumed = torch.load(trained_run / "model_2.pt", weights_only=True)
+    assert resumed["iter"] == 2
+
+
+def test_play_writes_metrics(trained_run: Path, tmp_path: Path):
+    out = tmp_path / "eval"
+    proc = run_script("play.py", "--checkpoint", str(trained_run / "model_1.pt"), "--episodes", "4", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["episodes"] == 4
+    for key in ("success_rate", "fall_rate", "timeout_rate", "energy_per_m", "cvar_cost", "torque_p95"):
+        assert isinstance(metrics[key], (int, float)), key
+    assert metrics["success_rate"] + metrics["fall_rate"] + metrics["timeout_rate"] == pytest.approx(1.0)
+    assert metrics["run"]["task"] == "flat" and metrics["run"]["algo"] == "ppo"
+    for png in ("visitation.png", "trajectories.png", "cost_hist.png"):
+        assert (out / png).stat().st_size > 1000
+
+
+def test_unknown_task_is_one_line_exit_2(tmp_path: Path):
+    proc = run_script("train.py", "--task", "moon_walk", "--run-dir", str(tmp_path / "x"))
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "moon_walk" in lines[0] and "flat" in lines[0]
+    assert not (tmp_path / "x").exists()
+
+
+def test_list_tasks_names_flat():
+    proc = run_script("train.py", "--list-tasks")
+    assert proc.returncode == 0 and "flat" in proc.stdout.split()
