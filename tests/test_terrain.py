@@ -340,6 +340,17 @@ def test_ground_truth_batched_shapes_query_and_clamping(ramp_grid: TerrainGrid) 
     assert torch.equal(far["height"], torch.zeros(2))
 
 
+def test_ground_truth_queries_never_read_tensor_values_on_the_host(ramp_grid: TerrainGrid) -> None:
+    # meta tensors have shapes but no data: .item(), .cpu(), bool(tensor) or data-dependent
+    # indexing raise on them, so this fails if a query would synchronise a GPU rollout
+    gt = GroundTruth(ramp_grid, device="meta")
+    q = gt.query(torch.empty(64, 2, device="meta"))
+    assert all(v.device.type == "meta" for v in q.values())
+    assert q["normal"].shape == (64, 3) and q["support_width_m"].shape == (64,)
+    with pytest.raises(RuntimeError):
+        q["height"].sum().item()  # the probe itself: meta data cannot reach the host
+
+
 # --- config errors -----------------------------------------------------------------------------
 
 

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import copy
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from legged_firl.config import from_dict, load_toml
@@ -150,7 +151,7 @@ _TOP_LEVEL_KEYS = ("tile_size_m", "border_m", "variant_jitter")
 _TABLES = ("difficulty", "start", "goal")
 
 
-def recipe_path(recipe: str) -> Any:
+def recipe_path(recipe: str) -> Path:
     """Path of ``terrains/<recipe>.toml``."""
     return data_dir("terrains") / f"{recipe}.toml"
 
