@@ -1,0 +1,221 @@
+"""FiRL-AC: the Finsler actor–critic with a CVaR critic (paper §4, Alg. 1, eq. 10, App. D, K, M).
+
+The Finsler part is the reward (the env subtracts the Finsler cost); this algorithm is the CVaR
+part. Per iteration:
+
+1. targets (:meth:`FiRLAC.compute_returns`): GAE(λ) on the risk value ``V_α`` and normalised
+   advantages; for the quantile critic also the distributional targets ``r + γ(1 − d)·z(x')`` per
+   atom (optionally TD(``critic_lambda``)), with rsl-rl's time-out bootstrap moved onto the atoms.
+2. actor loss: PPO clipped surrogate (ε = 0.2) + β_KL·KL(π_old‖π), β_KL 0.1 → 0 linearly over
+   3e5 env steps, − entropy bonus (:class:`StepwisePPO`).
+3. critic loss: quantile Huber (κ = 1) on the atoms, plus the VaR head's RU loss for the
+   ``rockafellar_uryasev`` estimator; for ``batch`` (eq. 10 literally) a squared loss on
+   ``y = r + γ(1 − d)·ρ̂_α[V(x')]`` with ρ̂ the bottom-α mean over the batch's next states.
+4. optimizer step with rsl-rl's multi-GPU gradient reduction.
+
+With ``alpha = 1`` and the quantile estimator ``V_α`` is the mean of the atoms and everything
+reduces to a risk-neutral distributional PPO.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+from tensordict import TensorDict
+
+from rsl_rl.algorithms import PPO
+from rsl_rl.env import VecEnv
+from rsl_rl.models import MLPModel
+from rsl_rl.storage import RolloutStorage
+from rsl_rl.utils import resolve_class
+
+from legged_firl.errors import ConfigError
+from legged_firl.rl.alpha import RISK_ALPHA_GROUP, RiskAlphaMixin, add_risk_alpha_group
+from legged_firl.rl.cvar import batch_cvar, check_alpha, rockafellar_uryasev
+from legged_firl.rl.losses import (
+    clipped_value_loss,
+    lambda_returns,
+    normalize_advantages,
+    quantile_huber_loss,
+    quantile_rewards,
+)
+from legged_firl.rl.quantile_critic import QuantileCritic
+from legged_firl.rl.stepwise_ppo import LossTerms, StepwisePPO
+from legged_firl.rl.tails import EpisodeCostTailsMixin
+
+CVaREstimator = Literal["quantile", "rockafellar_uryasev", "batch"]
+"""How ``ρ̂_α`` is estimated: from the critic's quantiles, by RU with a VaR head, or over the batch (eq. 10)."""
+
+CVAR_ESTIMATORS: tuple[str, ...] = ("quantile", "rockafellar_uryasev", "batch")
+
+DEFAULT_ALPHA = 0.1
+DEFAULT_NUM_QUANTILES = 50
+
+
+class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
+    """Finsler actor–critic: PPO-style actor on CVaR advantages, quantile (or batch-CVaR) critic."""
+
+    alpha: float
+    """Risk level α ∈ (0, 1] of the CVaR objective (per-env α overrides it when ``alpha_range`` is set)."""
+
+    cvar_estimator: CVaREstimator
+    """Estimator of ``ρ̂_α`` (see :data:`CVaREstimator`)."""
+
+    huber_kappa: float
+    """κ of the quantile Huber loss."""
+
+    critic_lambda: float
+    """λ of the critic's TD(λ) targets; 0 is the paper's one-step target."""
+
+    def __init__(
+        self,
+        actor: MLPModel,
+        critic: MLPModel,
+        storage: RolloutStorage,
+        alpha: float = DEFAULT_ALPHA,
+        cvar_estimator: CVaREstimator = "quantile",
+        kl_coef_start: float = 0.1,
+        kl_anneal_steps: float = 3e5,
+        num_quantiles: int = DEFAULT_NUM_QUANTILES,
+        huber_kappa: float = 1.0,
+        critic_lambda: float = 0.0,
+        alpha_range: list[float] | None = None,
+        **ppo_kwargs: object,
+    ) -> None:
+        """Build the algorithm; the critic must match the estimator (see :meth:`construct_algorithm`)."""
+        super().__init__(
+            actor, critic, storage, kl_coef_start=kl_coef_start, kl_anneal_steps=kl_anneal_steps, **ppo_kwargs
+        )
+        self.alpha = check_alpha(alpha, "algo.alpha")
+        if cvar_estimator not in CVAR_ESTIMATORS:
+            raise ConfigError(
+                f"algo.cvar_estimator={cvar_estimator!r} is not allowed; allowed: {', '.join(CVAR_ESTIMATORS)}"
+            )
+        self.cvar_estimator = cvar_estimator
+        self._check_critic(critic, num_quantiles)
+        if huber_kappa <= 0.0:
+            raise ConfigError(f"algo.huber_kappa={huber_kappa} is not allowed; must be > 0")
+        if not 0.0 <= critic_lambda <= 1.0:
+            raise ConfigError(f"algo.critic_lambda={critic_lambda} is not allowed; must be in [0, 1]")
+        self.huber_kappa = float(huber_kappa)
+        self.critic_lambda = float(critic_lambda)
+        self._time_outs = torch.zeros(storage.num_transitions_per_env, storage.num_envs, 1, device=self.device)
+        self._target_quantiles: torch.Tensor | None = None  # [T, N, K], set by compute_returns
+        self._init_risk_alpha(alpha_range, self.alpha)
+
+    def _check_critic(self, critic: MLPModel, num_quantiles: int) -> None:
+        """The quantile estimators need a matching QuantileCritic; ``batch`` needs a scalar critic."""
+        if self.cvar_estimator == "batch":
+            if isinstance(critic, QuantileCritic):
+                raise ConfigError("algo.cvar_estimator='batch' needs a scalar critic (rsl_rl.models:MLPModel)")
+            return
+        if not isinstance(critic, QuantileCritic):
+            raise ConfigError(
+                f"algo.cvar_estimator={self.cvar_estimator!r} needs critic class legged_firl.rl.quantile_critic:QuantileCritic"
+            )
+        if critic.num_quantiles != num_quantiles or critic.cvar_estimator != self.cvar_estimator:
+            raise ConfigError(
+                f"critic has {critic.num_quantiles} quantiles / estimator {critic.cvar_estimator!r}, "
+                f"algorithm asks {num_quantiles} / {self.cvar_estimator!r}; build with FiRLAC.construct_algorithm"
+            )
+        critic.alpha = self.alpha
+
+    @staticmethod
+    def construct_algorithm(obs: TensorDict, env: VecEnv, cfg: dict, device: str) -> PPO:
+        """rsl-rl's construction, after passing the critic its quantile settings and adding the α group.
+
+        The algorithm section is the one source of truth: ``num_quantiles``, ``alpha`` and
+        ``cvar_estimator`` are copied into ``cfg["critic"]`` for a :class:`QuantileCritic`, and with
+        ``alpha_range`` the ``"risk_alpha"`` group is added to the observations and obs sets.
+        """
+        alg_cfg = cfg["algorithm"]
+        alpha = check_alpha(alg_cfg.get("alpha", DEFAULT_ALPHA), "algo.alpha")
+        estimator = alg_cfg.get("cvar_estimator", "quantile")
+        critic_class, _ = resolve_class(cfg["critic"])
+        if estimator != "batch" and isinstance(critic_class, type) and issubclass(critic_class, QuantileCritic):
+            cfg["critic"] = {
+                **cfg["critic"],
+                "num_quantiles": alg_cfg.get("num_quantiles", DEFAULT_NUM_QUANTILES),
+                "alpha": alpha,
+                "cvar_estimator": estimator,
+            }
+        if alg_cfg.get("alpha_range") is not None:
+            obs = add_risk_alpha_group(obs, cfg, alpha)
+        return PPO.construct_algorithm(obs, env, cfg, device)
+
+    def process_env_step(
+        self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict[str, torch.Tensor]
+    ) -> None:
+        """Remember which ends were time-outs (the atom bootstrap needs them), then record the step."""
+        time_outs = extras.get("time_outs")
+        step = self.storage.step
+        if time_outs is None:
+            self._time_outs[step] = 0.0
+        else:
+            self._time_outs[step] = time_outs.reshape(-1, 1).to(self._time_outs)
+        super().process_env_step(obs, rewards, dones, extras)
+
+    # ---- step 1: targets ------------------------------------------------------------------------
+
+    def compute_returns(self, obs: TensorDict) -> None:
+        """GAE(λ) on ``V_α`` (normalised advantages) and the critic's targets, from the rollout."""
+        st = self.storage
+        obs = self._with_alpha(obs)
+        last_values = self.critic(obs).detach()  # [N, 1]
+        next_values = torch.cat([st.values[1:], last_values[None]])  # [T, N, 1]
+        if self.cvar_estimator == "batch":
+            next_values = self._batch_bootstrap(next_values)
+            st.returns.copy_(lambda_returns(st.rewards, next_values, st.dones, self.gamma, self.critic_lambda))
+        else:
+            self._target_quantiles = self._quantile_targets(obs)
+        gae_returns = lambda_returns(st.rewards, next_values, st.dones, self.gamma, self.lam)  # [T, N, 1]
+        if self.cvar_estimator != "batch":
+            st.returns.copy_(gae_returns)  # logged/kept for rsl-rl; the critic learns the atoms
+        advantages = gae_returns - st.values
+        st.advantages.copy_(advantages if self.normalize_advantage_per_mini_batch else normalize_advantages(advantages))
+
+    def _batch_bootstrap(self, next_values: torch.Tensor) -> torch.Tensor:
+        """Eq. 10's ``ρ̂_α[V(x')]``: bottom-α mean of all next-state values of the batch, ``[T, N, 1]``."""
+        if RISK_ALPHA_GROUP in self.storage.observations.keys():
+            return batch_cvar(next_values, self.storage.observations[RISK_ALPHA_GROUP])
+        return batch_cvar(next_values, self.alpha).expand_as(next_values)
+
+    def _quantile_targets(self, last_obs: TensorDict) -> torch.Tensor:
+        """Per-atom TD(``critic_lambda``) targets ``[T, N, K]`` from the rollout's critic atoms."""
+        st = self.storage
+        num_steps, num_envs = st.num_transitions_per_env, st.num_envs
+        # The critic has not changed during the rollout (no update, no normalizer step), so one
+        # batched pass gives exactly the atoms it had at act() time.
+        atoms = self.critic.quantiles(st.observations.flatten(0, 1)).reshape(num_steps, num_envs, -1)  # [T, N, K]
+        last_atoms = self.critic.quantiles(last_obs)  # [N, K]
+        next_atoms = torch.cat([atoms[1:], last_atoms[None]])  # [T, N, K]
+        rewards = quantile_rewards(st.rewards, st.values, atoms, self._time_outs, self.gamma)  # [T, N, K]
+        return lambda_returns(rewards, next_atoms, st.dones, self.gamma, self.critic_lambda)
+
+    def _rollout_extras(self) -> dict[str, torch.Tensor]:
+        """The distributional targets travel with the mini-batches."""
+        if self._target_quantiles is None:
+            return {}
+        return {"target_quantiles": self._target_quantiles}
+
+    # ---- step 3: critic loss (steps 2 and 4 are StepwisePPO's) ------------------------------------
+
+    def _critic_loss(self, batch: RolloutStorage.Batch, extra: dict[str, torch.Tensor]) -> LossTerms:
+        """Quantile Huber loss on the atoms (+ RU VaR-head loss), or eq. 10's squared loss for ``batch``."""
+        if self.cvar_estimator == "batch":
+            values = self.critic(batch.observations)
+            loss = clipped_value_loss(values, batch.values, batch.returns, self.clip_param, self.use_clipped_value_loss)  # type: ignore[arg-type]
+            return LossTerms(loss, {"value": loss})
+        critic: QuantileCritic = self.critic  # type: ignore[assignment]
+        head = critic.head(batch.observations)  # [B, K(+1)]
+        atoms = head[:, : critic.num_quantiles]  # [B, K]
+        loss = quantile_huber_loss(atoms, extra["target_quantiles"], critic.taus, self.huber_kappa)
+        logs = {"value": loss}
+        if self.cvar_estimator == "rockafellar_uryasev":
+            # Maximising RU over ν alone (atoms held fixed) is the α-pinball loss: ν → VaR_α.
+            nu = head[:, critic.num_quantiles]  # [B]
+            var_loss = -rockafellar_uryasev(atoms.detach(), nu, critic.risk_level(batch.observations)).mean()
+            logs["var_head"] = var_loss
+            loss = loss + var_loss
+        return LossTerms(loss, logs)

@@ -1,0 +1,109 @@
+"""Loss terms and return targets shared by our rsl-rl algorithms (pure tensor functions).
+
+Rollout tensors follow rsl-rl's storage layout: time first, ``[T, N, ...]`` with ``T`` steps per
+env and ``N`` envs; ``dones[t] = 1`` when the episode ended at step ``t`` (termination or time-out).
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+def quantile_midpoints(num_quantiles: int, device: torch.device | str = "cpu") -> torch.Tensor:
+    """Quantile levels ``τ_i = (2i − 1)/2N``, ``i = 1..N`` (N = 50 gives 0.01, 0.03, ..., 0.99). Shape ``[N]``."""
+    return (2.0 * torch.arange(1, num_quantiles + 1, device=device, dtype=torch.float32) - 1.0) / (2.0 * num_quantiles)
+
+
+def quantile_huber_loss(
+    quantiles: torch.Tensor, targets: torch.Tensor, taus: torch.Tensor, kappa: float = 1.0
+) -> torch.Tensor:
+    """QR-DQN quantile Huber loss (Dabney et al. 2018), averaged over the batch.
+
+    ``quantiles`` ``[B, K]`` are the predictions θ_i at levels ``taus`` ``[K]``; ``targets`` ``[B, K']``
+    are target atoms (treated as constants). For every pair (i, j) with ``u = T_j − θ_i``:
+    ``ρ_τ(u) = |τ_i − 1[u < 0]| · H_κ(u)/κ`` with the Huber function ``H_κ``; the loss sums over ``i``
+    and averages over ``j`` and the batch, as in QR-DQN.
+    """
+    u = targets.detach()[:, None, :] - quantiles[:, :, None]  # [B, K, K']
+    abs_u = u.abs()
+    huber = torch.where(abs_u <= kappa, 0.5 * u.pow(2), kappa * (abs_u - 0.5 * kappa))  # [B, K, K']
+    weight = (taus[None, :, None] - (u.detach() < 0).to(u.dtype)).abs()  # [B, K, K']
+    return (weight * huber / kappa).mean(dim=2).sum(dim=1).mean()
+
+
+def lambda_returns(
+    rewards: torch.Tensor, next_values: torch.Tensor, dones: torch.Tensor, gamma: float, lam: float
+) -> torch.Tensor:
+    """TD(λ) returns ``G_t = r_t + γ(1 − d_t)·((1 − λ)·V_{t+1} + λ·G_{t+1})``, bootstrapped at the end.
+
+    ``rewards`` ``[T, N, 1]`` or ``[T, N, K]``, ``next_values`` ``[T, N, K]`` (the value or the K
+    quantile atoms of ``x_{t+1}``; row ``T-1`` is the last observation's), ``dones`` ``[T, N, 1]``.
+    ``G − V`` with a scalar value is exactly rsl-rl's GAE(λ) advantage, so this one recursion gives
+    both PPO's advantages and (per atom) the distributional λ-returns. Per atom the recursion mixes
+    quantile functions (comonotone), which is the standard cheap approximation of the λ-mixture of
+    distributions; at ``λ = 0`` it is the exact one-step target ``r + γ(1 − d)·z(x')``.
+    """
+    not_done = 1.0 - dones.float()  # [T, N, 1]
+    returns = torch.empty_like(next_values + rewards)  # [T, N, K]
+    following = next_values[-1]  # [N, K]: G_T := V_T so that G_{T-1} is the plain one-step target
+    for step in reversed(range(rewards.shape[0])):
+        mixed = (1.0 - lam) * next_values[step] + lam * following
+        returns[step] = rewards[step] + gamma * not_done[step] * mixed
+        following = returns[step]
+    return returns
+
+
+def quantile_rewards(
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    quantiles: torch.Tensor,
+    time_outs: torch.Tensor,
+    gamma: float,
+) -> torch.Tensor:
+    """Per-atom rewards with rsl-rl's time-out bootstrap moved from the scalar value to the atoms.
+
+    rsl-rl's ``process_env_step`` adds ``γ·V_α(x_t)`` to the stored reward on time-outs, because the
+    true last state before the reset is not returned by a ``VecEnv``. For the distributional target
+    we replace that scalar by the atoms of the same state: ``r + γ·z_j(x_t)``. Why the current
+    state: ``x_{t+1}`` before the reset is lost, ``x_t`` is one control step away (the same
+    approximation rsl-rl makes), and since CVaR is translation-equivariant and positively
+    homogeneous, ``CVaR_α(r + γ z(x_t)) = r + γ V_α(x_t)`` for the quantile estimator, so the atom
+    bootstrap and the scalar one that GAE sees agree.
+
+    ``rewards`` ``[T, N, 1]`` as stored by rsl-rl (bootstrap included), ``values`` ``[T, N, 1]``
+    (the ``V_α`` that was added), ``quantiles`` ``[T, N, K]`` of ``x_t``, ``time_outs`` ``[T, N, 1]``.
+    Returns ``[T, N, K]``.
+    """
+    return rewards + gamma * time_outs.float() * (quantiles - values)
+
+
+def normalize_advantages(advantages: torch.Tensor) -> torch.Tensor:
+    """Zero-mean, unit-std advantages over the whole batch (rsl-rl's convention, 1e-8 guard)."""
+    return (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+
+
+def kl_coef(env_steps: float, start: float, anneal_steps: float) -> float:
+    """β_KL annealed linearly from ``start`` to 0 over ``anneal_steps`` env steps (App. D, M), then 0."""
+    if anneal_steps <= 0:
+        return 0.0
+    return start * max(0.0, 1.0 - env_steps / anneal_steps)
+
+
+def clipped_surrogate(
+    log_prob: torch.Tensor, old_log_prob: torch.Tensor, advantages: torch.Tensor, clip: float
+) -> torch.Tensor:
+    """PPO's clipped surrogate loss (to minimise): ``−E[min(ρA, clip(ρ, 1±ε)A)]``. Inputs ``[B]`` or ``[B, 1]``."""
+    ratio = torch.exp(log_prob.reshape(-1) - old_log_prob.reshape(-1))  # [B]
+    advantages = advantages.reshape(-1)  # [B]
+    clipped = torch.clamp(ratio, 1.0 - clip, 1.0 + clip)
+    return torch.max(-advantages * ratio, -advantages * clipped).mean()
+
+
+def clipped_value_loss(
+    values: torch.Tensor, old_values: torch.Tensor, returns: torch.Tensor, clip: float, use_clipping: bool
+) -> torch.Tensor:
+    """rsl-rl's squared value loss, optionally clipped around the rollout's values. Inputs ``[B, 1]``."""
+    if not use_clipping:
+        return (returns - values).pow(2).mean()
+    value_clipped = old_values + (values - old_values).clamp(-clip, clip)
+    return torch.max((values - returns).pow(2), (value_clipped - returns).pow(2)).mean()

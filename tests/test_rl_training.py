@@ -1,0 +1,240 @@
+"""Every algorithm trains with the real rsl-rl OnPolicyRunner on the fake env, logs, saves and loads."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import torch
+
+from rsl_rl.runners import OnPolicyRunner
+
+from legged_firl.errors import ConfigError
+from legged_firl.rl.alpha import RISK_ALPHA_GROUP, add_alpha_obs, set_deploy_alpha
+from legged_firl.rl.cvar import cvar_from_quantiles, cvar_of_costs
+from legged_firl.rl.presets import ALGORITHMS, allowed_keys, cost_kind, make_train_cfg
+from rl_fake_env import PointGoalEnv
+
+SMALL = {"hidden_dims": [16, 16]}
+STEPS = 8
+
+OWN_TERMS = {
+    "ppo": {"value", "surrogate", "entropy"},
+    "ppo_finsler": {"value", "surrogate", "entropy"},
+    "cvar_ppo": {"value", "surrogate", "entropy", "return_cap"},
+    "riemannian_ppo": {"value", "surrogate", "entropy"},
+    "qrl": {"value", "triangle", "surrogate", "kl", "entropy"},
+    "firl": {"value", "surrogate", "kl", "kl_coef", "entropy"},
+    "anf": {"value", "surrogate", "kl", "kl_coef", "entropy"},
+    "qr_ac": {"value", "surrogate", "kl", "kl_coef", "entropy"},
+}
+TAIL_TERMS = {"episode_cost_mean", "episode_cost_cvar10"}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _one_thread() -> Iterator[None]:
+    # Tiny tensors: thread fan-out only costs time on a shared 2-core machine.
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
+
+
+def _runner(algo: str, overrides: dict, log_dir: Path | None, seed: int = 0) -> OnPolicyRunner:
+    torch.manual_seed(seed)
+    env = PointGoalEnv(num_envs=16, max_episode_length=6, seed=seed)
+    cfg = make_train_cfg(algo, {**SMALL, **overrides}, num_steps_per_env=STEPS)
+    with contextlib.redirect_stdout(io.StringIO()):
+        return OnPolicyRunner(env, cfg, log_dir=None if log_dir is None else str(log_dir))
+
+
+def _record_updates(runner: OnPolicyRunner) -> list[dict[str, float]]:
+    records: list[dict[str, float]] = []
+    update = runner.alg.update
+
+    def recording_update() -> dict[str, float]:
+        loss_dict = update()
+        records.append(loss_dict)
+        return loss_dict
+
+    runner.alg.update = recording_update  # type: ignore[method-assign]
+    return records
+
+
+CASES = [(algo, {}) for algo in ALGORITHMS] + [
+    ("firl", {"cvar_estimator": "rockafellar_uryasev"}),
+    ("firl", {"cvar_estimator": "batch"}),
+]
+
+
+@pytest.mark.parametrize(("algo", "overrides"), CASES, ids=[f"{a}-{o.get('cvar_estimator', '')}" for a, o in CASES])
+def test_trains_logs_saves_and_loads(algo: str, overrides: dict, tmp_path: Path) -> None:
+    runner = _runner(algo, overrides, tmp_path)
+    records = _record_updates(runner)
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner.learn(2)
+    assert len(records) == 2
+    expected = set(OWN_TERMS[algo]) | TAIL_TERMS
+    if overrides.get("cvar_estimator") == "rockafellar_uryasev":
+        expected.add("var_head")
+    for loss_dict in records:
+        assert expected <= set(loss_dict), f"missing {expected - set(loss_dict)}"
+        assert all(torch.isfinite(torch.tensor(v)) for v in loss_dict.values()), loss_dict
+    params = [*runner.alg.actor.parameters(), *runner.alg.critic.parameters()]
+    assert all(torch.isfinite(p).all() for p in params)
+    assert any(tmp_path.glob("events.out.tfevents*"))
+
+    path = tmp_path / "model_test.pt"
+    runner.save(str(path))
+    fresh = _runner(algo, overrides, None, seed=1)
+    before = {k: v.clone() for k, v in fresh.alg.actor.state_dict().items()}
+    fresh.load(str(path))
+    for key, value in runner.alg.actor.state_dict().items():
+        assert torch.equal(fresh.alg.actor.state_dict()[key], value)
+    for key, value in runner.alg.critic.state_dict().items():
+        assert torch.equal(fresh.alg.critic.state_dict()[key], value)
+    assert any(not torch.equal(before[k], v) for k, v in runner.alg.actor.state_dict().items())
+    assert fresh.current_learning_iteration == runner.current_learning_iteration
+    if hasattr(runner.alg, "env_steps"):
+        assert fresh.alg.env_steps == runner.alg.env_steps == 2 * 16 * STEPS
+
+
+def test_episode_cost_tails_match_a_manual_count(tmp_path: Path) -> None:
+    runner = _runner("ppo", {}, tmp_path)
+    records = _record_updates(runner)
+    env = runner.env
+    step = env.step
+    seen: list[tuple[torch.Tensor, torch.Tensor]] = []
+
+    def recording_step(actions: torch.Tensor):  # type: ignore[no-untyped-def]
+        out = step(actions)
+        seen.append((out[3]["yardstick_cost"].clone(), out[2].clone()))
+        return out
+
+    env.step = recording_step  # type: ignore[method-assign]
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner.learn(1)
+    running = torch.zeros(env.num_envs)
+    finished: list[float] = []
+    for cost, done in seen:
+        running += cost
+        finished += running[done].tolist()
+        running[done] = 0.0
+    assert finished, "the fake env must end episodes within one iteration"
+    costs = torch.tensor(finished)
+    assert records[0]["episode_cost_mean"] == pytest.approx(costs.mean().item(), rel=1e-5)
+    assert records[0]["episode_cost_cvar10"] == pytest.approx(cvar_of_costs(costs, 0.1).item(), rel=1e-5)
+
+
+def test_no_finished_episode_reports_no_tail(tmp_path: Path) -> None:
+    runner = _runner("ppo", {}, tmp_path)
+    runner.env.max_episode_length = 10_000
+    runner.env.step = _no_ends(runner.env.step)  # type: ignore[method-assign]
+    records = _record_updates(runner)
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner.learn(1)
+    assert not TAIL_TERMS & set(records[0])
+
+
+def _no_ends(step):  # type: ignore[no-untyped-def]
+    def step_without_ends(actions: torch.Tensor):  # type: ignore[no-untyped-def]
+        obs, rewards, dones, extras = step(actions)
+        return obs, rewards, torch.zeros_like(dones), {**extras, "time_outs": torch.zeros_like(dones)}
+
+    return step_without_ends
+
+
+def test_riemannian_ppo_scales_advantages_by_metric(tmp_path: Path) -> None:
+    runner = _runner("riemannian_ppo", {}, None)
+    alg = runner.alg
+    obs = runner.env.get_observations()
+    with torch.inference_mode():
+        for _ in range(STEPS):
+            obs, rewards, dones, extras = runner.env.step(alg.act(obs))
+            extras = {**extras, "metric_scale": torch.where(torch.arange(16) < 8, 1.0, 0.0)}
+            alg.process_env_step(obs, rewards, dones, extras)
+        alg.compute_returns(obs)
+    advantages = alg.storage.advantages[..., 0]  # [T, N]
+    # Zero metric on envs 8..15: their scaled advantages all collapse to one normalised value.
+    assert torch.allclose(advantages[:, 8:], advantages[0, 8].expand(STEPS, 8), atol=1e-5)
+    assert advantages[:, :8].std() > 0.1
+
+
+def test_alpha_conditioned_training_and_deploy(tmp_path: Path) -> None:
+    runner = _runner("firl", {"alpha_range": [0.05, 0.5]}, tmp_path)
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner.learn(2)
+    alg = runner.alg
+    stored_alpha = alg.storage.observations[RISK_ALPHA_GROUP]  # [T, N, 1]
+    assert stored_alpha.min() >= 0.05 and stored_alpha.max() <= 0.5 and stored_alpha.std() > 0
+    assert RISK_ALPHA_GROUP in runner.cfg["obs_groups"]["actor"]
+    assert RISK_ALPHA_GROUP in runner.cfg["obs_groups"]["critic"]
+
+    env_obs = runner.env.get_observations()
+    alphas = torch.linspace(0.05, 0.5, 16)
+    with torch.inference_mode():
+        conditioned = add_alpha_obs(env_obs, alphas)
+        # The critic's CVaR uses each env's α.
+        expected = cvar_from_quantiles(alg.critic.quantiles(conditioned), alphas)
+        assert torch.allclose(alg.critic(conditioned)[:, 0], expected, atol=1e-6)
+
+    # Play-style: a reloaded policy, α chosen at deployment, env obs without the α group.
+    path = tmp_path / "model.pt"
+    runner.save(str(path))
+    player = _runner("firl", {"alpha_range": [0.05, 0.5]}, None, seed=4)
+    player.load(str(path))
+    policy = player.get_inference_policy()
+    with torch.inference_mode():
+        set_deploy_alpha(policy, 0.3)
+        implicit = policy(env_obs)
+        explicit = policy(add_alpha_obs(env_obs, 0.3))
+        set_deploy_alpha(player.alg, 0.05)
+        cautious = policy(env_obs)
+    assert torch.equal(implicit, explicit)
+    assert not torch.allclose(implicit, cautious)
+    with pytest.raises(ConfigError, match="trained for alpha in"):
+        set_deploy_alpha(policy, 0.9)
+    with pytest.raises(ConfigError, match="must be in"):
+        set_deploy_alpha(policy, 0.0)
+    with pytest.raises(ConfigError, match="not trained alpha-conditioned"):
+        set_deploy_alpha(_runner("firl", {}, None).get_inference_policy(), 0.1)
+
+
+def test_presets_shape_and_matched_networks() -> None:
+    cfgs = {algo: make_train_cfg(algo) for algo in ALGORITHMS}
+    for algo, cfg in cfgs.items():
+        assert cfg["actor"]["hidden_dims"] == cfg["critic"]["hidden_dims"] == [256, 128, 64]
+        assert cfg["actor"]["activation"] == "elu" and cfg["actor"]["obs_normalization"] is True
+        assert cfg["algorithm"]["learning_rate"] == 3e-4 and cfg["algorithm"]["num_learning_epochs"] == 5
+        assert cfg["obs_groups"] == {"actor": ["actor"], "critic": ["critic"]}
+        assert cfg["num_steps_per_env"] == 24 and cfg["save_interval"] == 50
+        assert cost_kind(algo) in ("isotropic", "finsler", "anf")
+    assert cfgs["firl"]["critic"]["class_name"].endswith(":QuantileCritic")
+    assert cfgs["ppo"]["critic"]["class_name"] == "rsl_rl.models:MLPModel"
+    assert cfgs["qr_ac"]["algorithm"]["kl_coef_start"] == 0.0
+    assert cfgs["firl"]["algorithm"]["kl_coef_start"] == 0.1
+    assert (cost_kind("firl"), cost_kind("anf"), cost_kind("ppo")) == ("finsler", "anf", "isotropic")
+    assert make_train_cfg("firl", {"algo.alpha": 0.2})["algorithm"]["alpha"] == 0.2
+
+
+def test_config_errors() -> None:
+    with pytest.raises(ConfigError, match=r"^algo\.alpha=1\.5 is not allowed; must be in \(0, 1\]$"):
+        make_train_cfg("firl", {"alpha": 1.5})
+    with pytest.raises(ConfigError, match="unknown key 'algo.bogus'.*alpha"):
+        make_train_cfg("firl", {"bogus": 1})
+    with pytest.raises(ConfigError, match="unknown key 'algo.alpha'"):
+        make_train_cfg("ppo", {"alpha": 0.1})  # ppo has no risk level
+    with pytest.raises(ConfigError, match="unknown algorithm 'sac'; known: firl, ppo"):
+        make_train_cfg("sac")
+    with pytest.raises(ConfigError, match="unknown algorithm"):
+        cost_kind("sac")
+    with pytest.raises(ConfigError, match="cvar_estimator"):
+        make_train_cfg("firl", {"cvar_estimator": "median"})
+    with pytest.raises(ConfigError, match="alpha_range"):
+        make_train_cfg("firl", {"alpha_range": [0.5, 0.1]})
+    with pytest.raises(ConfigError, match="learning_rate"):
+        make_train_cfg("ppo", {"learning_rate": "fast"})
+    assert "triangle_coef" in allowed_keys("qrl") and "alpha" not in allowed_keys("ppo")
