@@ -1,0 +1,90 @@
+"""The paper's three quadruped tasks: robots rest on ramp, step and beam; curriculum; randomisation; training."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from conftest import run_script
+from legged_firl.envs import curriculum
+from legged_firl.envs.locomotion_env import LocomotionEnv
+from legged_firl.envs.task import load_task, split_overrides
+
+SMALL = ["terrain.num_rows=2", "terrain.num_cols=1", "randomization.observation_noise=0.0"]
+
+
+def _settle_at(env: LocomotionEnv, xy: torch.Tensor, seconds: float = 1.5) -> torch.Tensor:
+    """Drop every world's robot at ``xy`` [N, 2] in the standing pose; return base height above ground."""
+    n = env.num_envs
+    qpos = env.sim.qpos0.expand(n, -1).clone()
+    qpos[:, 0:2] = xy
+    qpos[:, 2] = env.ground.height(xy) + env.recipe.base_height_m
+    all_worlds = torch.ones(n, dtype=torch.bool)
+    env.sim.reset_worlds(all_worlds, qpos, torch.zeros_like(env.sim.qvel))
+    env.sim.xfrc_applied.zero_()
+    for _ in range(int(seconds / env.dt)):
+        env.sim.ctrl[:, env._act_idx] = env.default_joint_pos
+        env.sim.step()
+    assert torch.isfinite(env.sim.qpos).all()
+    base = env.sim.qpos[:, :3]
+    return base[:, 2] - env.ground.height(base[:, :2])
+
+
+@pytest.mark.parametrize(
+    "task, local_xy",
+    [
+        ("ramp_climb", (3.25, 4.0)),  # middle of the ramp face
+        ("staircase", (3.5, 4.0)),  # on the steps
+        ("platform_beam", (3.5, 5.0)),  # on the beam, over the drop
+    ],
+)
+def test_robot_comes_to_rest_at_standing_height(task: str, local_xy: tuple[float, float]):
+    env = LocomotionEnv(load_task(task, split_overrides(SMALL)), num_envs=2, device="cpu", seed=0)
+    tile_x0 = env.grid.starts[0, 0, 0] - 1.0 if task != "platform_beam" else env.grid.starts[0, 0, 0] - 1.5
+    tile_y0 = env.grid.starts[0, 0, 1] - 4.0 if task != "platform_beam" else env.grid.starts[0, 0, 1] - 5.0
+    xy = torch.tensor([[tile_x0 + local_xy[0], tile_y0 + local_xy[1]]]).expand(2, 2).clone()
+    ground = env.ground.height(xy)
+    if task == "platform_beam":
+        assert float(ground[0]) > 0.5, "the drop point must be on the beam"
+    clearance = _settle_at(env, xy)
+    # Standing ANYmal-C carries its base ~0.5 m above the ground under it.
+    assert ((clearance > 0.38) & (clearance < 0.65)).all(), clearance
+
+
+def test_curriculum_moves_rows():
+    gen = torch.Generator().manual_seed(0)
+    rows = torch.tensor([0, 2, 4, 4, 0, 3])
+    success = torch.tensor([True, False, True, False, False, False])
+    fall = torch.tensor([False, True, False, False, True, False])
+    new = curriculum.update_rows(rows, success, fall, num_rows=5, generator=gen)
+    assert new[0] == 1 and new[1] == 1 and new[3] == 4 and new[4] == 0 and new[5] == 3
+    assert 0 <= int(new[2]) < 5  # past the top row: a random row
+
+
+def test_randomisation_in_range_and_seeded(flat_env: LocomotionEnv):
+    env = flat_env
+    rc = env.task.randomization
+    draws = []
+    for seed in (5, 5, 6):
+        env.generator.manual_seed(seed)
+        env.reset()
+        draws.append((env.friction.clone(), env.motor_strength.clone(), env.wind_force.clone()))
+        assert ((env.friction >= rc.friction_range[0]) & (env.friction <= rc.friction_range[1])).all()
+        lo, hi = rc.motor_strength_range
+        assert ((env.motor_strength >= lo) & (env.motor_strength <= hi)).all()
+        assert (env.wind_force.norm(dim=-1) <= rc.wind_force_n[1] + 1e-5).all()
+        added = env.sim.body_mass[:, env._base_body] - env._base_mass0
+        assert ((added >= rc.added_base_mass_kg[0] - 1e-4) & (added <= rc.added_base_mass_kg[1] + 1e-4)).all()
+        assert torch.allclose(env.sim.geom_friction[:, env._terrain_geom, 0], env.friction)
+    assert all(torch.equal(a, b) for a, b in zip(draws[0], draws[1]))
+    assert not torch.equal(draws[0][0], draws[2][0])
+
+
+@pytest.mark.parametrize("task", ["ramp_climb", "staircase", "platform_beam"])
+def test_each_task_trains_one_iteration(task: str, tmp_path):
+    args = ["--task", task, "--num-envs", "8", "--max-iterations", "1", "--device", "cpu", "--run-dir", str(tmp_path / task)]
+    for override in SMALL:
+        args += ["--set", override]
+    proc = run_script("train.py", *args)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / task / "model_0.pt").is_file()
