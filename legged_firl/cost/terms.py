@@ -51,7 +51,10 @@ def lateral_direction(heading_world: Tensor, normal: Tensor) -> Tensor:
 
 
 def lateral_friction(cfg: CostConfig, v: Tensor, inp: CostInputs) -> Tensor:
-    """lambda * ||P_lat v|| / mu, times ``narrow_support_gain`` where the support is narrower than the threshold (eq. 3, D.1). [N]"""
+    """lambda * ||P_lat v|| / mu, times ``narrow_support_gain`` on support narrower than the threshold. [N]
+
+    Eq. 3 with the friction and support-width scaling of App. D.1.
+    """
     lateral = lateral_direction(inp.heading_world, inp.normal)  # [N, 3]
     lateral_speed = torch.abs((v * lateral).sum(dim=-1))  # [N] = ||P_lat v|| for a rank-1 projector
     scale = cfg.lam / torch.clamp(inp.friction, min=cfg.friction_floor)  # [N]
@@ -61,7 +64,10 @@ def lateral_friction(cfg: CostConfig, v: Tensor, inp: CostInputs) -> Tensor:
 
 
 def impact(cfg: CostConfig, inp: CostInputs) -> Tensor:
-    """Max foot normal force over the interval, normalised by ``impact_scale_n`` (a state feature, not part of the metric). [N]"""
+    """Max foot normal force over the interval / ``impact_scale_n``. [N]
+
+    A state feature, not part of the metric: it does not scale with v.
+    """
     return torch.clamp(inp.impact_n, min=0.0) / cfg.impact_scale_n
 
 

@@ -10,7 +10,7 @@ _FLAT_SIN = 1e-6
 
 
 def uphill_and_slope(normal: Tensor) -> tuple[Tensor, Tensor]:
-    """Unit uphill tangent direction [N, 3] (zero on flat ground) and slope angle [N] (rad) of unit up-normals [N, 3]."""
+    """Unit uphill tangent direction [N, 3] (zero on flat ground) and slope [N] (rad) of up-normals [N, 3]."""
     sin_theta = torch.linalg.vector_norm(normal[..., :2], dim=-1)  # [N]
     slope_rad = torch.atan2(sin_theta, normal[..., 2])  # [N], accurate for small and large angles
     up = torch.zeros_like(normal)

@@ -37,13 +37,14 @@ class TerrainNormalEstimator:
     """Estimate the terrain normal under each robot from stance feet.
 
     ``mode="footholds"``: a recency-weighted total-least-squares plane through the last ``history``
-    touchdown positions (world frame, from forward kinematics). A foothold is recorded when a foot
-    touches down, not at every stance step: re-recording a standing foot would fill the buffer with
-    copies of two or three points and make the plane degenerate. The fit is rejected, and the
-    previous estimate held, when fewer than ``min_footholds`` are stored or when they are nearly
-    collinear (second principal spread below ``min_spread_m``), e.g. feet in a line on a beam.
+    touchdown positions (world frame, from forward kinematics), refitted on each step with a new
+    touchdown. A foothold is recorded when a foot touches down, not at every stance step:
+    re-recording a standing foot would fill the buffer with copies of two or three points and make
+    the plane degenerate. The fit is rejected, and the previous estimate held, when fewer than
+    ``min_footholds`` are stored or when they are nearly collinear (second principal spread below
+    ``min_spread_m``), e.g. feet in a line on a beam.
     ``mode="contact_normal"``: the mean of the simulator's contact normals of the feet in contact.
-    A fit is made only on a step with a new touchdown. Either way the estimate is held while airborne and smoothed by an exponential filter
+    Either way the estimate is held while airborne and smoothed by an exponential filter
     (``smoothing`` = weight of the previous estimate). After a reset a world's estimate is flat
     (0, 0, 1) until its first accepted measurement, which replaces it unfiltered.
     Limitation: a plane is one slope; on stairs it gives the mean incline of the recent footholds.
@@ -120,8 +121,10 @@ class TerrainNormalEstimator:
             # refit only on new footholds: the stored ones are already in the estimate, and
             # re-filtering them each step while airborne would let it drift
             ok = ok & touched
+        elif contact_normal is None:  # unreachable: _check_shapes rejects it; kept for the type checker
+            raise InputError("estimator.update: mode 'contact_normal' needs contact_normal")
         else:
-            raw, ok = self._mean_contact_normal(contact_normal.to(self.device, self._normal.dtype), contact)  # type: ignore[union-attr]
+            raw, ok = self._mean_contact_normal(contact_normal.to(self.device, self._normal.dtype), contact)
         self._prev_contact = contact
         self._filter(raw, ok)
         uphill, slope = uphill_and_slope(self._normal)
