@@ -28,7 +28,8 @@ def ramp_state(slope_deg: float, uphill_az_deg: float = 0.0, heading_az_deg: flo
     heading = heading - (heading @ normal) * normal
     heading = heading / heading.norm()
     return CostInputs(
-        v_world=torch.zeros(n, 3, dtype=DT), heading_world=heading.expand(n, 3).clone(), normal=normal.expand(n, 3).clone(),
+        v_world=torch.zeros(n, 3, dtype=DT), heading_world=heading.expand(n, 3).clone(),
+        normal=normal.expand(n, 3).clone(),
         slope_rad=torch.full((n,), th, dtype=DT), uphill_dir=uphill.expand(n, 3).clone(),
         friction=torch.full((n,), friction, dtype=DT), support_width_m=torch.full((n,), support_width_m, dtype=DT),
         impact_n=torch.zeros(n, dtype=DT), yaw_rate=torch.zeros(n, dtype=DT),

@@ -53,7 +53,9 @@ def trot(ramp: Ramp, heading: torch.Tensor, steps: int, noise_m: float, seed: in
         yield pos + noise_m * torch.randn(pos.shape, generator=gen), contact
 
 
-def run_trot(noise_m: float, steps: int = 150, n: int = 32, **kw) -> tuple[TerrainNormalEstimator, Ramp, list[torch.Tensor]]:
+def run_trot(
+    noise_m: float, steps: int = 150, n: int = 32, **kw: float
+) -> tuple[TerrainNormalEstimator, Ramp, list[torch.Tensor]]:
     gen = torch.Generator().manual_seed(1)
     ramp = Ramp(torch.rand(n, generator=gen) * 2 * math.pi)
     heading = torch.rand(n, generator=gen) * 2 * math.pi

@@ -101,8 +101,10 @@ def step_violations(mdp: GridMDP, step_cost: StepCostFn, tol: float = 1e-9) -> t
 
 def check_variant(grid: GridConfig, cost_cfg: CostConfig, alpha: float, gamma: float, seed: int,
                   discounted_triangle: bool = True) -> dict:
-    """All checks on one slope profile; keys as in theory.json (the discounted triangle check is optional: it
-    doubles the run time)."""
+    """All checks on one slope profile; keys as in theory.json.
+
+    The discounted triangle check is optional because it doubles the run time.
+    """
     rng = np.random.default_rng(seed)
     mdp = build_grid(grid)
     speed = grid.nominal_speed_mps
@@ -116,12 +118,11 @@ def check_variant(grid: GridConfig, cost_cfg: CostConfig, alpha: float, gamma: f
     d_a, it_a, ch_a = goal_distances(mdp, anf, alpha, 1.0)
     tri_f, exc_f = triangle_violations(d_f)
     tri_a, exc_a = triangle_violations(d_a)
-    discounted = {}
+    discounted: dict[str, int] = {}
     if discounted_triangle:
-        discounted = {
-            f"triangle_violations_value_discounted_{name}": triangle_violations(goal_distances(mdp, c, alpha, gamma)[0])[0]
-            for name, c in (("finsler", fins), ("anf", anf))
-        }
+        for name, table in (("finsler", fins), ("anf", anf)):
+            d_gamma, _, _ = goal_distances(mdp, table, alpha, gamma)
+            discounted[f"triangle_violations_value_discounted_{name}"] = triangle_violations(d_gamma)[0]
     step_f, moves = step_violations(mdp, finsler_step_cost(cost_cfg, speed))
     step_a, _ = step_violations(mdp, anf_step_cost(cost_cfg, speed))
     step_a_move, _ = step_violations(mdp, anf_per_move_cost(cost_cfg))
