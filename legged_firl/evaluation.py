@@ -14,14 +14,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from legged_firl.config import from_dict, to_dict
+from legged_firl.config import from_dict, set_path
+from legged_firl.envs.kinds import config_class, make_env
 from legged_firl.envs.locomotion_env import FALL_REASONS, LocomotionEnv
 from legged_firl.envs.task import TaskConfig, split_overrides
-from legged_firl.config import set_path
 from legged_firl.errors import ConfigError, InputError
 from legged_firl.eval import metrics as metrics_mod
 from legged_firl.eval import plots
 from legged_firl.rl import presets
+from legged_firl.rl.alpha import set_deploy_alpha
 from legged_firl.rl.runner import FirlRunner, safe_torch_load
 from legged_firl.sim import resolve_device
 
@@ -55,7 +56,7 @@ def _perturbed_task(base: dict[str, Any], pairs: list[tuple[str, Any]]) -> tuple
             raise ConfigError(f"--set {key}: algorithm settings cannot change at evaluation time")
         else:
             set_path(data, key, value)
-    task = from_dict(TaskConfig, data, "")
+    task = from_dict(config_class(data.get("env", "locomotion")), data, "")
     if "friction_scale" in eval_opts:
         scale = float(eval_opts["friction_scale"])
         if not scale > 0:
@@ -90,17 +91,19 @@ def play(req: PlayRequest) -> dict[str, Any]:
     out = Path(req.out) if req.out else ckpt.parent / "eval"
 
     torch.manual_seed(req.seed)
-    env = LocomotionEnv(task, num_envs=num_envs, device=device, seed=req.seed, cost_kind=presets.cost_kind(algo))
+    env = make_env(task, num_envs=num_envs, device=device, seed=req.seed, cost_kind=presets.cost_kind(algo))
     runner = FirlRunner(env, dict(infos["train_cfg"]), log_dir=None, device=device)
     runner.run_info = {k: infos[k] for k in ("task", "algo", "obs_dims", "num_actions") if k in infos}
     runner.load(str(ckpt), load_cfg={"actor": True, "critic": True})
     policy = runner.get_inference_policy(device)
+    if req.alpha is not None:
+        set_deploy_alpha(policy, req.alpha)
     row = int(eval_opts.get("row", task.curriculum.eval_row))
     row = env.grid.num_rows - 1 if row < 0 else row
     if not 0 <= row < env.grid.num_rows:
         raise ConfigError(f"--set eval.row={row} is not allowed; the terrain has rows 0..{env.grid.num_rows - 1}")
     env.set_rows(torch.full((num_envs,), row, dtype=torch.long))
-    records = _rollout(env, policy, req.episodes, float(eval_opts.get("action_noise", 0.0)), req.alpha, runner)
+    records = _rollout(env, policy, req.episodes, float(eval_opts.get("action_noise", 0.0)))
 
     out.mkdir(parents=True, exist_ok=True)
     extra = {
@@ -126,21 +129,18 @@ def play(req: PlayRequest) -> dict[str, Any]:
     return report
 
 
-def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, alpha: float | None, runner) -> list:
+def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float) -> list:
     n = env.num_envs
     quota = math.ceil(episodes / n)
     per_world: list[list[metrics_mod.EpisodeRecord]] = [[] for _ in range(n)]
     buffers: list[dict[str, list]] = [_empty_buffer() for _ in range(n)]
     start_dist = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1).cpu().numpy()
     obs = env.get_observations()
-    from legged_firl.rl import alpha as alpha_mod
 
     limit = env.max_episode_length * (quota + 1) + 10
     for _ in range(limit):
         if all(len(r) >= quota for r in per_world):
             break
-        if alpha is not None:
-            obs = alpha_mod.add_alpha_obs(obs, torch.full((n, 1), alpha, device=env.device))
         with torch.inference_mode():
             actions = policy(obs)
         if action_noise > 0:

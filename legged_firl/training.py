@@ -20,6 +20,7 @@ import numpy as np
 import torch
 
 from legged_firl.config import to_dict
+from legged_firl.envs.kinds import make_env
 from legged_firl.envs.locomotion_env import LocomotionEnv
 from legged_firl.envs.task import TaskConfig, load_task, split_overrides
 from legged_firl.errors import InputError
@@ -146,7 +147,7 @@ def seed_everything(seed: int) -> None:
 
 def build_env(task: TaskConfig, algo: str, num_envs: int, device: str, seed: int) -> LocomotionEnv:
     """The env for ``task`` with the reward cost ``algo`` asks for."""
-    return LocomotionEnv(task, num_envs=num_envs, device=device, seed=seed, cost_kind=presets.cost_kind(algo))
+    return make_env(task, num_envs=num_envs, device=device, seed=seed, cost_kind=presets.cost_kind(algo))
 
 
 def run_info(plan: TrainPlan, env: LocomotionEnv) -> dict[str, Any]:

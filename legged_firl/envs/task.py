@@ -159,6 +159,8 @@ class TaskConfig:
     """A goal-reaching locomotion task: robot, terrain, start/goal, terminations, reward, cost, randomisation."""
 
     name: str
+    env: str = "locomotion"
+    """Env kind (see :mod:`legged_firl.envs.kinds`)."""
     description: str = ""
     robot: str = "anymal_c"
     episode_length_s: float = 20.0
@@ -225,7 +227,7 @@ def split_overrides(pairs: list[str]) -> list[tuple[str, Any]]:
     return out
 
 
-def load_task(name: str, overrides: list[tuple[str, Any]] | None = None) -> TaskConfig:
+def load_task(name: str, overrides: list[tuple[str, Any]] | None = None) -> Any:
     """Load task ``name`` with ``--set`` overrides applied, validated like the file itself."""
     if not isinstance(name, str) or not _NAME_RE.match(name):
         raise ConfigError(f"task name {name!r} is not allowed; known tasks: {', '.join(list_tasks())}")
@@ -239,7 +241,9 @@ def load_task(name: str, overrides: list[tuple[str, Any]] | None = None) -> Task
             data.setdefault("algo", {})[key[len("algo.") :]] = value
         else:
             set_path(data, key, value)
+    from legged_firl.envs.kinds import check_kind, config_class
+
     try:
-        return from_dict(TaskConfig, data, "")
+        return from_dict(config_class(check_kind(data.get("env", "locomotion"))), data, "")
     except ConfigError as err:
         raise ConfigError(f"task {name!r}: {err}") from None
