@@ -9,6 +9,9 @@ an "uphill" +y penalty) and ``metric_scale``. Episodes end on reaching the goal,
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
+import pytest
 import torch
 from tensordict import TensorDict
 
@@ -78,3 +81,13 @@ class PointGoalEnv(VecEnv):
         }
         self._reset(dones)
         return self.get_observations(), rewards, dones, extras
+
+
+@pytest.fixture(autouse=True, scope="module")
+def single_torch_thread() -> Iterator[None]:
+    """Run a test module on one torch thread: its tensors are tiny, and thread fan-out on a shared
+    2-core machine only costs time. Import it into a test module to enable it there."""
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-from collections.abc import Iterator
 
 import pytest
 import torch
@@ -15,16 +14,7 @@ from rsl_rl.runners import OnPolicyRunner
 from legged_firl.rl.firl_ac import FiRLAC
 from legged_firl.rl.losses import kl_coef, lambda_returns, quantile_huber_loss, quantile_midpoints, quantile_rewards
 from legged_firl.rl.presets import make_train_cfg
-from rl_fake_env import PointGoalEnv
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread() -> Iterator[None]:
-    # Tiny tensors: thread fan-out only costs time on a shared 2-core machine.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 
 
 def test_quantile_midpoints() -> None:

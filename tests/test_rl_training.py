@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import io
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -16,7 +15,7 @@ from legged_firl.errors import ConfigError
 from legged_firl.rl.alpha import RISK_ALPHA_GROUP, add_alpha_obs, set_deploy_alpha
 from legged_firl.rl.cvar import cvar_from_quantiles, cvar_of_costs
 from legged_firl.rl.presets import ALGORITHMS, allowed_keys, cost_kind, make_train_cfg
-from rl_fake_env import PointGoalEnv
+from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 
 SMALL = {"hidden_dims": [16, 16]}
 STEPS = 8
@@ -32,15 +31,6 @@ OWN_TERMS = {
     "qr_ac": {"value", "surrogate", "kl", "kl_coef", "entropy"},
 }
 TAIL_TERMS = {"episode_cost_mean", "episode_cost_cvar10"}
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread() -> Iterator[None]:
-    # Tiny tensors: thread fan-out only costs time on a shared 2-core machine.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
 
 
 def _runner(algo: str, overrides: dict, log_dir: Path | None, seed: int = 0) -> OnPolicyRunner:

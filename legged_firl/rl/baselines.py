@@ -17,7 +17,7 @@ from rsl_rl.storage import RolloutStorage
 from legged_firl.errors import ConfigError
 from legged_firl.rl.cvar import check_alpha, tail_count
 from legged_firl.rl.losses import normalize_advantages
-from legged_firl.rl.stepwise_ppo import LossTerms, StepwisePPO
+from legged_firl.rl.stepwise_ppo import LossTerms, StepwisePPO, record_extra
 from legged_firl.rl.tails import EpisodeCostTailsMixin
 
 METRIC_SCALE_KEY = "metric_scale"
@@ -87,12 +87,7 @@ class RiemannianPPO(EpisodeCostTailsMixin, PPO):
         self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict[str, torch.Tensor]
     ) -> None:
         """Store this transition's metric scale (1 if the env gives none), then record the step."""
-        scale = extras.get(METRIC_SCALE_KEY)
-        step = self.storage.step
-        if scale is None:
-            self._metric_scale[step] = 1.0
-        else:
-            self._metric_scale[step] = scale.reshape(-1, 1).to(self._metric_scale)
+        record_extra(self._metric_scale, self.storage.step, extras, METRIC_SCALE_KEY, 1.0)
         super().process_env_step(obs, rewards, dones, extras)
 
     def compute_returns(self, obs: TensorDict) -> None:

@@ -41,7 +41,7 @@ from legged_firl.rl.losses import (
     quantile_rewards,
 )
 from legged_firl.rl.quantile_critic import QuantileCritic
-from legged_firl.rl.stepwise_ppo import LossTerms, StepwisePPO
+from legged_firl.rl.stepwise_ppo import LossTerms, StepwisePPO, record_extra
 from legged_firl.rl.tails import EpisodeCostTailsMixin
 
 CVaREstimator = Literal["quantile", "rockafellar_uryasev", "batch"]
@@ -148,12 +148,7 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
         self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict[str, torch.Tensor]
     ) -> None:
         """Remember which ends were time-outs (the atom bootstrap needs them), then record the step."""
-        time_outs = extras.get("time_outs")
-        step = self.storage.step
-        if time_outs is None:
-            self._time_outs[step] = 0.0
-        else:
-            self._time_outs[step] = time_outs.reshape(-1, 1).to(self._time_outs)
+        record_extra(self._time_outs, self.storage.step, extras, "time_outs", 0.0)
         super().process_env_step(obs, rewards, dones, extras)
 
     # ---- step 1: targets ------------------------------------------------------------------------

@@ -36,6 +36,20 @@ class LossTerms:
     """Detached-or-not scalar terms, averaged over mini-batches and logged as ``Loss/<name>``."""
 
 
+def record_extra(
+    buffer: torch.Tensor, step: int, extras: dict[str, torch.Tensor], key: str, default: float
+) -> None:
+    """Write ``extras[key]`` ``[N]`` into row ``step`` of a rollout buffer ``[T, N, 1]`` (``default`` if absent).
+
+    In place and without a host sync, so it can run inside the rollout's inference mode.
+    """
+    value = extras.get(key)
+    if value is None:
+        buffer[step] = default
+    else:
+        buffer[step] = value.reshape(-1, 1).to(buffer)
+
+
 class StepwisePPO(PPO):
     """PPO whose update is ``_mini_batches`` → ``_actor_loss`` → ``_critic_loss`` → ``_optimizer_step``."""
 
