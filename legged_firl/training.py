@@ -11,6 +11,7 @@ import os
 import random
 import re
 import signal
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,7 +26,8 @@ from legged_firl.envs.locomotion_env import LocomotionEnv
 from legged_firl.envs.task import TaskConfig, load_task, split_overrides
 from legged_firl.errors import InputError
 from legged_firl.rl import presets
-from legged_firl.rl.runner import FirlRunner, safe_torch_load
+from legged_firl.eval._atomic import write_text_atomic
+from legged_firl.rl.runner import FirlRunner, TrainingStopped, safe_torch_load
 from legged_firl.sim import resolve_device
 
 DEFAULT_TASK = "flat"
@@ -165,32 +167,39 @@ def run_info(plan: TrainPlan, env: LocomotionEnv) -> dict[str, Any]:
 
 
 def train(plan: TrainPlan) -> Path:
-    """Run the plan: writes config, events, atomic ``model_*.pt`` and the exported policy into the run dir."""
+    """Run the plan: writes config, events, atomic ``model_*.pt`` and the exported policy into the run dir.
+
+    The run dir is created only once the env is built and a ``--resume`` checkpoint has been
+    checked against it, so a checkpoint of another observation size leaves nothing behind.
+    A SIGINT stops at the end of the current iteration and saves ``model_<that iteration>.pt``
+    (:class:`TrainingStopped`, a ``KeyboardInterrupt``, carries its path); a second SIGINT stops
+    at once without a new checkpoint (the last periodic one stays valid).
+    """
     seed_everything(plan.seed)
     env = build_env(plan.task, plan.algo, plan.num_envs, plan.device, plan.seed)
     write = plan.rank == 0
-    if write:
-        plan.run_dir.mkdir(parents=True, exist_ok=True)
     runner = FirlRunner(env, plan.train_cfg, log_dir=str(plan.run_dir) if write else None, device=plan.device)
     runner.run_info = run_info(plan, env)
-    if write:
-        resolved = {"task": to_dict(plan.task), "algo": plan.algo, "train_cfg": plan.train_cfg, "run": runner.run_info}
-        (plan.run_dir / "config.json").write_text(json.dumps(resolved, indent=2, default=str))
     if plan.resume is not None:
         runner.load(str(plan.resume))
-
-    interrupted = {"flag": False}
+    if write:
+        plan.run_dir.mkdir(parents=True, exist_ok=True)
+        resolved = {"task": to_dict(plan.task), "algo": plan.algo, "train_cfg": plan.train_cfg, "run": runner.run_info}
+        write_text_atomic(plan.run_dir / "config.json", json.dumps(resolved, indent=2, default=str))
 
     def on_sigint(signum, frame):  # noqa: ARG001
-        interrupted["flag"] = True
-        raise KeyboardInterrupt
+        if runner.stop_requested:
+            raise KeyboardInterrupt
+        runner.stop_requested = True
 
     previous = signal.signal(signal.SIGINT, on_sigint)
     try:
         runner.learn(plan.max_iterations)
-    except KeyboardInterrupt:
+    except TrainingStopped as stop:
         if write:
-            runner.save(str(plan.run_dir / f"model_{runner.current_learning_iteration}.pt"))
+            path = plan.run_dir / f"model_{stop.iteration}.pt"
+            runner.save(str(path))
+            stop.checkpoint = str(path)
         raise
     finally:
         signal.signal(signal.SIGINT, previous)

@@ -1,0 +1,174 @@
+"""Throughput of the stack in one run: bare mujoco-warp, the env step, and end-to-end training.
+
+- ``bare_physics_steps_per_s``: ``mjw.step`` of the task's compiled model, captured as one graph
+  per physics step, random position targets, no env around it.
+- ``env_physics_steps_per_s``: the captured decimation graph that ``env.step`` replays, timed
+  alone on the env's own worlds (physics steps = worlds × decimation per replay).
+- ``env_steps_per_s``: whole ``env.step`` calls (physics + observations, cost, reward, resets).
+- ``train_steps_per_s``: rsl-rl iterations (collection + update) of the chosen algorithm.
+Ratios: ``physics_ratio = env_physics / bare`` (the env's overhead on the physics itself) and
+``env_over_bare_env_bound = env_steps·decimation / bare`` (the whole step against the physics bound).
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from dataclasses import dataclass
+from importlib.metadata import version
+from typing import Any
+
+import mujoco_warp as mjw
+import torch
+import warp as wp
+
+from legged_firl.envs.task import load_task, split_overrides
+from legged_firl.rl import presets
+from legged_firl.rl.runner import FirlRunner
+from legged_firl.training import build_env
+from legged_firl.sim import resolve_device
+
+
+@dataclass(kw_only=True)
+class BenchRequest:
+    """What to measure."""
+
+    task: str = "flat"
+    algo: str = "ppo"
+    device: str = "cpu"
+    num_envs: list[int]
+    steps: int = 50
+    """Timed env steps (and bare physics steps × decimation) per measurement, after warm-up."""
+    train_iterations: int = 3
+    overrides: list[str]
+
+
+def _sync(device: str) -> None:
+    if device.startswith("cuda"):
+        torch.cuda.synchronize(device)
+    wp.synchronize()
+
+
+def _timed(fn, repeats: int, device: str) -> float:
+    _sync(device)
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    _sync(device)
+    return time.perf_counter() - start
+
+
+def bare_physics(env, steps: int) -> float:
+    """Physics steps/s of plain captured ``mjw.step`` on a fresh copy of the env's model and data."""
+    sim = env.sim
+    device = sim.wp_device
+    m = env.sim.model
+    with wp.ScopedDevice(device):
+        d = mjw.put_data(sim.mj_model, _fresh_data(sim.mj_model), nworld=sim.num_worlds, nconmax=24, njmax=128)
+        ctrl = wp.to_torch(d.ctrl)
+        ctrl.copy_(env.default_joint_pos.expand_as(ctrl) + 0.1 * torch.randn_like(ctrl))
+        mjw.step(m, d)
+        with sim._stream():
+            with wp.ScopedCapture(device=device) as cap:
+                mjw.step(m, d)
+        graph = cap.graph
+
+        def one() -> None:
+            with sim._stream():
+                wp.capture_launch(graph)
+
+        for _ in range(3):
+            one()
+        seconds = _timed(one, steps * sim.decimation, env.device)
+    return sim.num_worlds * steps * sim.decimation / seconds
+
+
+def _fresh_data(model):
+    import mujoco
+
+    data = mujoco.MjData(model)
+    if model.nkey:
+        mujoco.mj_resetDataKeyframe(model, data, 0)
+    mujoco.mj_forward(model, data)
+    return data
+
+
+def measure(req: BenchRequest) -> dict[str, Any]:
+    """Run every measurement for each world count; returns the JSON-ready report."""
+    device = resolve_device(req.device)
+    task = load_task(req.task, split_overrides(req.overrides))
+    rows = []
+    for num_envs in req.num_envs:
+        start = time.perf_counter()
+        env = build_env(task, req.algo, num_envs, device, seed=0)
+        build_s = time.perf_counter() - start
+        gen = torch.Generator(device=device).manual_seed(0)
+        actions = 0.3 * torch.randn(num_envs, env.num_actions, device=device, generator=gen)
+
+        for _ in range(5):
+            env.step(actions)
+        env_s = _timed(lambda: env.step(actions), req.steps, device)
+        physics_s = _timed(env.sim.step, req.steps, device)
+        bare = bare_physics(env, req.steps)
+
+        cfg = presets.make_train_cfg(req.algo, dict(task.algo))
+        cfg["check_for_nan"] = False
+        runner = FirlRunner(env, cfg, log_dir=None, device=device)
+        runner.learn(1)  # warm-up: allocations, first backward
+        _sync(device)
+        t0 = time.perf_counter()
+        runner.learn(req.train_iterations)
+        _sync(device)
+        train_s = time.perf_counter() - t0
+        steps_per_iter = cfg["num_steps_per_env"] * num_envs
+
+        env_sps = num_envs * req.steps / env_s
+        env_physics = num_envs * env.sim.decimation * req.steps / physics_s
+        rows.append(
+            {
+                "num_envs": num_envs,
+                "env_build_s": build_s,
+                "first_step_compile_s": env.sim.compile_report.first_step_s,
+                "bare_physics_steps_per_s": bare,
+                "env_physics_steps_per_s": env_physics,
+                "env_steps_per_s": env_sps,
+                "train_steps_per_s": steps_per_iter * req.train_iterations / train_s,
+                "train_iteration_s": train_s / req.train_iterations,
+                "physics_ratio": env_physics / bare,
+                "env_over_bare_env_bound": env_sps * env.sim.decimation / bare,
+                "decimation": env.sim.decimation,
+            }
+        )
+        del runner, env
+    return {
+        "task": req.task,
+        "algo": req.algo,
+        "device": device,
+        "device_name": torch.cuda.get_device_name(device) if device.startswith("cuda") else platform.processor() or platform.machine(),
+        "cpu_count": __import__("os").cpu_count(),
+        "versions": {
+            p: version(p) for p in ("torch", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib")
+        },
+        "results": rows,
+    }
+
+
+def table(report: dict[str, Any]) -> str:
+    """Plain-text table of a report."""
+    head = ["envs", "bare phys/s", "env phys/s", "ratio", "env steps/s", "train steps/s", "iter s"]
+    lines = [
+        f"{report['task']} / {report['algo']} on {report['device']} ({report['device_name']})",
+        "  ".join(f"{h:>13}" for h in head),
+    ]
+    for r in report["results"]:
+        vals = [
+            r["num_envs"],
+            f"{r['bare_physics_steps_per_s']:.0f}",
+            f"{r['env_physics_steps_per_s']:.0f}",
+            f"{r['physics_ratio']:.2f}",
+            f"{r['env_steps_per_s']:.0f}",
+            f"{r['train_steps_per_s']:.0f}",
+            f"{r['train_iteration_s']:.3f}",
+        ]
+        lines.append("  ".join(f"{v:>13}" for v in vals))
+    return "\n".join(lines)

@@ -1,0 +1,55 @@
+#!/usr/bin/env python
+"""Measure bare physics, env and training throughput: ``python scripts/benchmark.py --task ramp_climb --device cuda --num-envs 8192``."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from legged_firl.eval.cli import OneLineArgumentParser, run_cli  # noqa: E402
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Parse arguments, measure, print a table and write JSON."""
+    parser = OneLineArgumentParser(prog="benchmark.py", description=__doc__)
+    parser.add_argument("--task", default="flat")
+    parser.add_argument("--algo", default="ppo")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--num-envs", type=int, nargs="+", default=[64])
+    parser.add_argument("--steps", type=int, default=50, help="timed env steps per measurement")
+    parser.add_argument("--train-iterations", type=int, default=3)
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--out", default=None, help="JSON file to write (default: print only)")
+    args = parser.parse_args(argv)
+    from legged_firl.errors import InputError
+
+    if any(n <= 0 for n in args.num_envs):
+        raise InputError(f"--num-envs {args.num_envs} is not allowed; every count must be > 0")
+    if args.steps <= 0 or args.train_iterations <= 0:
+        raise InputError("--steps and --train-iterations must be > 0")
+    from legged_firl.benchmark import BenchRequest, measure, table
+
+    report = measure(
+        BenchRequest(
+            task=args.task,
+            algo=args.algo,
+            device=args.device,
+            num_envs=args.num_envs,
+            steps=args.steps,
+            train_iterations=args.train_iterations,
+            overrides=args.set,
+        )
+    )
+    print(table(report))
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(report, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    run_cli(main, "benchmark.py")
