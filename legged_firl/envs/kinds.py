@@ -13,6 +13,7 @@ from legged_firl.errors import ConfigError
 
 ENV_KINDS: dict[str, tuple[str, str]] = {
     "locomotion": ("legged_firl.envs.task:TaskConfig", "legged_firl.envs.locomotion_env:LocomotionEnv"),
+    "planar": ("legged_firl.envs.planar_task:PlanarTaskConfig", "legged_firl.envs.planar_env:PlanarEnv"),
 }
 """kind -> (config dataclass, env class)."""
 
