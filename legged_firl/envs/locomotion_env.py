@@ -165,13 +165,16 @@ class LocomotionEnv(VecEnv):
         self.wind_force = z(n, 3)
         self.feet_air_time = z(n, f)
         self.last_contact = torch.zeros(n, f, dtype=torch.bool, device=dev)
-        self.alpha_obs = None
         self._nan_resets = torch.zeros((), device=dev)
         self._episodes_done = torch.zeros((), device=dev)
         self._episodes_success = torch.zeros((), device=dev)
         self._episodes_fall = torch.zeros((), device=dev)
         self.last_record: StepRecord | None = None
-        self._alpha_scale = torch.ones(n, device=dev)
+        # Constants used every step live on the device once (no per-step host-to-device copies).
+        self._up = torch.tensor([0.0, 0.0, 1.0], device=dev).expand(n, 3)
+        self._forward = torch.tensor([1.0, 0.0, 0.0], device=dev).expand(n, 3)
+        self._metric_diag = torch.tensor(self.task.cost.metric_diag, device=dev)  # [3]
+        self._noise_scale = self._noise_vector() * self.task.randomization.observation_noise  # [48]
 
     # ------------------------------------------------------------------------------ VecEnv API
     def get_observations(self) -> TensorDict:
@@ -299,9 +302,7 @@ class LocomotionEnv(VecEnv):
         foot_force = torch.linalg.norm(sensordata[:, self._foot_force_cols], dim=-1)  # [N, F]
         foot_contact = sensordata[:, self._foot_found_col] > 0.5  # [N, F]
         finite = torch.isfinite(qpos).all(-1) & torch.isfinite(qvel).all(-1) & (qvel.abs().max(-1).values < 1e3)
-        n = self.num_envs
-        up = torch.tensor([0.0, 0.0, 1.0], device=self.device).expand(n, 3)
-        fwd = torch.tensor([1.0, 0.0, 0.0], device=self.device).expand(n, 3)
+        up, fwd = self._up, self._forward
         return {
             "base_pos": base_pos,
             "base_quat": base_quat,
@@ -345,7 +346,7 @@ class LocomotionEnv(VecEnv):
             dim=-1,
         )  # [N, 48]
         proprio = torch.nan_to_num(proprio, nan=0.0, posinf=0.0, neginf=0.0)
-        noise_scale = self._noise_vector() * self.task.randomization.observation_noise
+        noise_scale = self._noise_scale
         actor = proprio + noise_scale * (2.0 * torch.rand(proprio.shape, device=self.device, generator=self.generator) - 1.0)
 
         gt = self.ground.query(s["base_pos"][:, :2])
@@ -387,7 +388,7 @@ class LocomotionEnv(VecEnv):
     # ----------------------------------------------------------------------- reward and falls
     def _falls(self, s: dict[str, torch.Tensor], ground_height: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         term = self.task.termination
-        tilt = torch.deg2rad(torch.tensor(term.max_tilt_deg, device=self.device))
+        tilt = math.radians(term.max_tilt_deg)
         orientation = (s["rpy"][:, 0].abs() > tilt) | (s["rpy"][:, 1].abs() > tilt)
         height = (s["base_pos"][:, 2] - ground_height) < term.min_base_height_m
         contact = torch.zeros_like(height)
@@ -441,8 +442,7 @@ class LocomotionEnv(VecEnv):
 
     def _metric_scale(self, s: dict[str, torch.Tensor]) -> torch.Tensor:
         """Per-world scale for Riemannian PPO: 1 / (1 + vᵀMv) with the cost's metric M."""
-        m = torch.tensor(self.task.cost.metric_diag, device=self.device)
-        return 1.0 / (1.0 + (torch.nan_to_num(s["lin_vel_w"]).square() * m).sum(-1))
+        return 1.0 / (1.0 + (torch.nan_to_num(s["lin_vel_w"]).square() * self._metric_diag).sum(-1))
 
     # --------------------------------------------------------------------------------- resets
     def _apply_pushes(self) -> None:
