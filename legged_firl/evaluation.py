@@ -93,7 +93,13 @@ def play(req: PlayRequest) -> dict[str, Any]:
     torch.manual_seed(req.seed)
     env = make_env(task, num_envs=num_envs, device=device, seed=req.seed, cost_kind=presets.cost_kind(algo))
     runner = FirlRunner(env, dict(infos["train_cfg"]), log_dir=None, device=device)
-    runner.run_info = {k: infos[k] for k in ("task", "algo", "obs_dims", "num_actions") if k in infos}
+    # What this env really has, so a checkpoint made for other observation sizes is refused.
+    runner.run_info = {
+        "task": task.name,
+        "algo": algo,
+        "obs_dims": {k: int(v.shape[-1]) for k, v in env.get_observations().items()},
+        "num_actions": int(env.num_actions),
+    }
     runner.load(str(ckpt), load_cfg={"actor": True, "critic": True})
     policy = runner.get_inference_policy(device)
     if req.alpha is not None:

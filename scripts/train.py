@@ -51,10 +51,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             save_interval=args.save_interval,
         )
     )
+    from legged_firl.rl.runner import TrainingStopped
+
     try:
         run_dir = train(plan)
+    except TrainingStopped as stop:
+        print(f"train.py: interrupted after iteration {stop.iteration}; checkpoint saved to {stop.checkpoint}", file=sys.stderr)
+        return 130
     except KeyboardInterrupt:
-        print("train.py: interrupted; checkpoint saved", file=sys.stderr)
+        print("train.py: interrupted; stopped without a new checkpoint", file=sys.stderr)
         return 130
     print(f"run written to {run_dir}")
     return 0

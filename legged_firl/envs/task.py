@@ -235,7 +235,10 @@ def load_task(name: str, overrides: list[tuple[str, Any]] | None = None) -> Any:
     if name not in registry:
         raise ConfigError(f"unknown task {name!r}; known tasks: {', '.join(sorted(registry))}")
     data = load_toml(registry[name])
-    data.setdefault("name", name)
+    # The name is the task's identity in checkpoints and run folders (runs/NAME/...): it must be the
+    # registry name, never a path a task file could smuggle in.
+    if data.setdefault("name", name) != name:
+        raise ConfigError(f"task {name!r}: name = {data['name']!r} in {registry[name]} is not allowed; it must be {name!r}")
     for key, value in overrides or []:
         if key.startswith("algo."):
             data.setdefault("algo", {})[key[len("algo.") :]] = value

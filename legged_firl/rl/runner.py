@@ -3,19 +3,28 @@
 rsl-rl's own ``load`` unpickles with ``weights_only=False``, which runs any code a crafted file
 carries; ours only accepts tensors, numbers, strings and plain containers. Its ``save`` writes in
 place, so a kill mid-write leaves a truncated file; ours writes a temporary file and renames it.
+
+What "resume without gaps" means after a ``kill -9``: a checkpoint ``model_K.pt`` (``iter`` = K,
+the last finished iteration) is only written after the tensorboard events of iterations ``<= K``
+are flushed, and a resumed run continues at ``K + 1`` and writes a tensorboard ``SessionLog.START``
+marker at step ``K + 1``. Events a killed run flushed for iterations after its last checkpoint
+are therefore superseded: TensorBoard (and ``EventAccumulator``) hides them, and the merged
+scalars show each iteration once, from the run that produced the kept checkpoint chain.
 """
 
 from __future__ import annotations
 
 import os
 import pickle
+import re
 import tempfile
-import zipfile
+import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
 from rsl_rl.runners import OnPolicyRunner
+from tensorboard.compat.proto.event_pb2 import Event, SessionLog
 
 from legged_firl.errors import InputError
 
@@ -44,14 +53,21 @@ def safe_torch_load(path: str | os.PathLike, map_location: str | None = None) ->
     if not path.is_file():
         raise InputError(f"checkpoint {str(path)!r} does not exist")
     try:
-        loaded = torch.load(path, weights_only=True, map_location=map_location)
+        with warnings.catch_warnings():
+            # torch warns (a second stderr line) about pickle protocols it did not write itself.
+            warnings.simplefilter("ignore", UserWarning)
+            loaded = torch.load(path, weights_only=True, map_location=map_location)
     except pickle.UnpicklingError as err:
-        first = str(err).strip().splitlines()[0] if str(err).strip() else "unpickling refused"
-        raise InputError(
-            f"checkpoint {str(path)!r} refused: it holds objects other than tensors, numbers, strings and plain"
-            f" containers ({first[:160]})"
-        ) from None
-    except (RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError) as err:
+        text = re.sub(r"\x1b\[[0-9;]*m", "", str(err))
+        found = re.search(r"Unsupported global: GLOBAL ([\w.]+)", text)
+        if found:
+            raise InputError(
+                f"checkpoint {str(path)!r} refused: loading it would call {found.group(1)}; only tensors, numbers,"
+                " strings and plain containers are accepted"
+            ) from None
+        detail = next((line.strip() for line in text.splitlines() if line.strip().startswith("Unsupported")), "")
+        raise InputError(f"checkpoint {str(path)!r} is truncated or corrupt (not a pickle: {detail[:80]})") from None
+    except Exception as err:  # noqa: BLE001 - garbage bytes fail deep inside the unpickler (IndexError, KeyError, ...)
         raise InputError(f"checkpoint {str(path)!r} is truncated or corrupt ({type(err).__name__})") from None
     if not isinstance(loaded, dict) or "actor_state_dict" not in loaded:
         raise InputError(f"checkpoint {str(path)!r} is not an rsl-rl/legged_firl checkpoint (no actor_state_dict)")
@@ -72,9 +88,59 @@ class FirlRunner(OnPolicyRunner):
         """Construct like OnPolicyRunner; ``run_info`` is written into every checkpoint."""
         super().__init__(env, train_cfg, log_dir=log_dir, device=device)
         self.run_info = dict(run_info or {})
+        self.stop_requested = False
+        """Set (e.g. by a SIGINT handler) to stop at the end of the current iteration."""
+        self.last_finished_iteration: int | None = None
+        """Index of the last iteration whose update and logging finished in this process."""
+        self._restart_step: int | None = None
+        # rsl-rl's loop has no per-iteration hook; Logger.log runs exactly once per finished
+        # iteration (after the update, before the periodic save), so it is the boundary we use.
+        self._log_iteration = self.logger.log
+        self.logger.log = self._log_and_maybe_stop  # type: ignore[method-assign]
+
+    def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
+        """rsl-rl's loop, plus: a restart marker for tensorboard on resume, a stop at an iteration
+        boundary when :attr:`stop_requested` is set (raises :class:`TrainingStopped`), and the
+        event file closed at the end. Zero iterations train and save nothing (rsl-rl would save
+        the untouched state under the next iteration's number, which a later resume would skip).
+        """
+        if num_learning_iterations <= 0:
+            return
+        start = self.current_learning_iteration
+        self._restart_step = start if start > 0 else None
+        try:
+            super().learn(num_learning_iterations, init_at_random_ep_len)
+        finally:
+            self.close_writer()
+
+    def _log_and_maybe_stop(self, *args: Any, **kwargs: Any) -> None:
+        writer = self.logger.writer
+        if self._restart_step is not None and getattr(writer, "file_writer", None) is not None:
+            # What SummaryWriter(purge_step=) writes: readers drop earlier events with step >= this.
+            writer.file_writer.add_event(
+                Event(step=self._restart_step, session_log=SessionLog(status=SessionLog.START))
+            )
+            self._restart_step = None
+        self._log_iteration(*args, **kwargs)
+        self.last_finished_iteration = int(kwargs["it"] if "it" in kwargs else args[0])
+        if self.stop_requested:
+            raise TrainingStopped(self.last_finished_iteration)
+
+    def flush_writer(self) -> None:
+        """Write buffered tensorboard events to disk."""
+        writer = self.logger.writer
+        if writer is not None and hasattr(writer, "flush"):
+            writer.flush()
+
+    def close_writer(self) -> None:
+        """Flush and close the tensorboard writer (rsl-rl only stops its own LogWriter classes)."""
+        writer = self.logger.writer
+        if writer is not None and hasattr(writer, "close"):
+            writer.close()
 
     def save(self, path: str, infos: dict | None = None) -> None:
-        """Write the checkpoint atomically (temporary file + rename)."""
+        """Write the checkpoint atomically (temporary file + rename), after flushing the events it covers."""
+        self.flush_writer()
         saved = self.alg.save()
         saved["iter"] = self.current_learning_iteration
         saved["infos"] = {**self.run_info, **(infos or {}), "format": CHECKPOINT_FORMAT}
@@ -90,7 +156,8 @@ class FirlRunner(OnPolicyRunner):
         try:
             load_iteration = self.alg.load(loaded, load_cfg, strict)
         except (RuntimeError, KeyError) as err:
-            raise InputError(f"checkpoint {str(path)!r} does not fit this model ({str(err).splitlines()[0][:160]})") from None
+            detail = " ".join(line.strip() for line in str(err).splitlines()[:2])
+            raise InputError(f"checkpoint {str(path)!r} does not fit this model ({detail[:240]})") from None
         if load_iteration:
             # rsl-rl saves the index of the last finished iteration; continuing from it again
             # would log and save that index twice.
@@ -98,6 +165,17 @@ class FirlRunner(OnPolicyRunner):
         if "curriculum" in loaded and hasattr(self.env, "load_curriculum_state"):
             self.env.load_curriculum_state(loaded["curriculum"])
         return loaded.get("infos") or {}
+
+
+class TrainingStopped(KeyboardInterrupt):
+    """Training stopped at an iteration boundary because :attr:`FirlRunner.stop_requested` was set."""
+
+    def __init__(self, iteration: int) -> None:
+        super().__init__(f"stopped after iteration {iteration}")
+        self.iteration = iteration
+        """The last finished iteration (the one a checkpoint should be saved for)."""
+        self.checkpoint: str | None = None
+        """Where the caller saved it, if it did."""
 
 
 def check_compatible(loaded: dict[str, Any], run_info: dict[str, Any], path: str | os.PathLike) -> None:
