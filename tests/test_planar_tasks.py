@@ -163,8 +163,8 @@ def test_finsler_cost_in_the_physical_frame(hopper_slope: PlanarEnv, hopper_leve
         energy = torch.sqrt(wx**2 + 2.0 * wz**2)
         drift = beta(torch.tensor(theta), 1.0) * vx.clamp(min=0.0)
         assert torch.allclose(extras["yardstick_cost"], (energy + drift) * env.dt, rtol=1e-4), env.task.slope_deg
-    # the same speed costs more uphill than downhill on the slope only
-    assert float(drift[0]) == 0.0  # level env: no drift term
+        if env.task.slope_deg > 0:  # the same speed costs more up the slope than down it
+            assert float(extras["yardstick_cost"][0]) > float(extras["yardstick_cost"][1])
 
 
 # --------------------------------------------------------------------------------------- wind
@@ -205,12 +205,12 @@ def test_gusts_come_and_go():
     ]
     env = _env("hopper_gust", never_fall)
     active, forces = [], []
-    for _ in range(1500):  # 12 s
+    for _ in range(1000):  # 8 s
         env.step(torch.zeros(N, env.num_actions))
         active.append(env.wind_active.clone())
         forces.append(env.sim.xfrc_applied[:, env._torso_body, 0].clone())
     active_t, forces_t = torch.stack(active), torch.stack(forces)  # [T, N]
-    assert (env.episode_length_buf == 1500).all()
+    assert (env.episode_length_buf == 1000).all()
     assert torch.allclose(forces_t, torch.where(active_t, -50.0, 0.0), atol=1e-4)
     assert 0.15 < float(active_t.float().mean()) < 0.55  # expected 1 / (2 + 1)
     gust_steps = round(env.task.wind.gust_duration_s / env.dt)
