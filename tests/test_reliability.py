@@ -297,13 +297,23 @@ def test_set_values_and_task_files_are_data_never_code(tmp_path: Path):
 # 2. NaN worlds inside a real rsl-rl training iteration.
 
 
-def test_nan_worlds_reset_during_training_and_never_reach_the_optimiser(fresh_flat_env, tmp_path: Path):
+def _own_flat_env():
+    """A flat env of 8 worlds for tests that train on it: after rsl-rl's inference-mode rollout the
+    env cannot be reset outside inference mode (see the xfail test below), so the session env is
+    left alone."""
+    from legged_firl.envs.locomotion_env import LocomotionEnv
+    from legged_firl.envs.task import load_task
+
+    return LocomotionEnv(load_task("flat", [("randomization.observation_noise", 0.0)]), num_envs=8, device="cpu", seed=0)
+
+
+def test_nan_worlds_reset_during_training_and_never_reach_the_optimiser(tmp_path: Path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     from legged_firl.rl.presets import make_train_cfg
     from legged_firl.rl.runner import FirlRunner
 
-    env = fresh_flat_env
+    env = _own_flat_env()
     poisoned = [2, 5]
     poison_at = 3  # the 4th env step of the rollout
     seen: dict = {"calls": 0}
@@ -353,6 +363,17 @@ def test_nan_worlds_reset_during_training_and_never_reach_the_optimiser(fresh_fl
     events.Reload()
     logged = events.Scalars("Health/nan_resets")
     assert [e.step for e in logged] == [0] and logged[0].value > seen["before"]
+
+
+@pytest.mark.xfail(strict=True, raises=RuntimeError, reason="estimator buffers rebound during rsl-rl's inference-mode"
+                   " rollout are inference tensors; TerrainNormalEstimator.reset updates them in place")
+def test_env_can_be_reset_after_training():
+    from legged_firl.rl.presets import make_train_cfg
+    from legged_firl.rl.runner import FirlRunner
+
+    env = _own_flat_env()
+    FirlRunner(env, make_train_cfg("ppo", num_steps_per_env=2), log_dir=None).learn(1)
+    env.reset()
 
 
 # --------------------------------------------------------------------------------------------
@@ -476,6 +497,21 @@ def test_curriculum_rows_are_restored_on_resume(tmp_path: Path):
     resumed = FirlRunner(fresh, make_train_cfg("ppo"), log_dir=None)
     resumed.load(str(tmp_path / "model_0.pt"))
     assert torch.equal(fresh.rows, saved_rows) and resumed.current_learning_iteration == 1
+
+
+def test_resume_with_zero_iterations_saves_nothing(fresh_flat_env, tmp_path: Path):
+    """rsl-rl's learn(0) would save the loaded state as model_{K+1}.pt, an iteration never trained
+    that a later resume would skip."""
+    from legged_firl.rl.presets import make_train_cfg
+    from legged_firl.rl.runner import FirlRunner
+
+    runner = FirlRunner(fresh_flat_env, make_train_cfg("ppo", num_steps_per_env=4), log_dir=str(tmp_path))
+    runner.save(str(tmp_path / "model_0.pt"))
+    resumed = FirlRunner(fresh_flat_env, make_train_cfg("ppo", num_steps_per_env=4), log_dir=str(tmp_path))
+    resumed.load(str(tmp_path / "model_0.pt"))
+    resumed.learn(0)
+    assert sorted(p.name for p in tmp_path.glob("model_*.pt")) == ["model_0.pt"]
+    assert oct((tmp_path / "model_0.pt").stat().st_mode & 0o777) == oct(0o644)
 
 
 # --------------------------------------------------------------------------------------------

@@ -37,6 +37,8 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        # mkstemp makes the file private (0600); checkpoints are shared like torch.save's output.
+        os.chmod(tmp, 0o644)
         with os.fdopen(fd, "wb") as fh:
             torch.save(obj, fh)
             fh.flush()
