@@ -22,6 +22,7 @@ import mujoco_warp as mjw
 import torch
 import warp as wp
 
+from legged_firl.envs.locomotion_env import LocomotionEnv
 from legged_firl.envs.task import load_task, split_overrides
 from legged_firl.rl import presets
 from legged_firl.rl.runner import FirlRunner
@@ -41,6 +42,8 @@ class BenchRequest:
     """Timed env steps (and bare physics steps × decimation) per measurement, after warm-up."""
     train_iterations: int = 3
     overrides: list[str]
+    eager: bool = False
+    """Also time env.step with eager (uncaptured) physics, for the capture speed-up."""
 
 
 def _sync(device: str) -> None:
@@ -111,6 +114,13 @@ def measure(req: BenchRequest) -> dict[str, Any]:
         physics_s = _timed(env.sim.step, req.steps, device)
         bare = bare_physics(env, req.steps)
 
+        eager_sps = None
+        if req.eager:
+            eager_env = LocomotionEnv(task, num_envs=num_envs, device=device, seed=0, capture=False)
+            eager_steps = max(req.steps // 5, 5)
+            eager_sps = num_envs * eager_steps / _timed(lambda: eager_env.step(actions), eager_steps, device)
+            del eager_env
+
         cfg = presets.make_train_cfg(req.algo, dict(task.algo))
         cfg["check_for_nan"] = False
         runner = FirlRunner(env, cfg, log_dir=None, device=device)
@@ -137,6 +147,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
                 "physics_ratio": env_physics / bare,
                 "env_over_bare_env_bound": env_sps * env.sim.decimation / bare,
                 "decimation": env.sim.decimation,
+                "env_steps_per_s_eager": eager_sps,
             }
         )
         del runner, env

@@ -23,6 +23,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=50, help="timed env steps per measurement")
     parser.add_argument("--train-iterations", type=int, default=3)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    parser.add_argument("--eager", action="store_true", help="also time uncaptured (eager) physics")
     parser.add_argument("--out", default=None, help="JSON file to write (default: print only)")
     args = parser.parse_args(argv)
     from legged_firl.errors import InputError
@@ -42,6 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             steps=args.steps,
             train_iterations=args.train_iterations,
             overrides=args.set,
+            eager=args.eager,
         )
     )
     print(table(report))
