@@ -365,8 +365,6 @@ def test_nan_worlds_reset_during_training_and_never_reach_the_optimiser(tmp_path
     assert [e.step for e in logged] == [0] and logged[0].value > seen["before"]
 
 
-@pytest.mark.xfail(strict=True, raises=RuntimeError, reason="estimator buffers rebound during rsl-rl's inference-mode"
-                   " rollout are inference tensors; TerrainNormalEstimator.reset updates them in place")
 def test_env_can_be_reset_after_training():
     from legged_firl.rl.presets import make_train_cfg
     from legged_firl.rl.runner import FirlRunner

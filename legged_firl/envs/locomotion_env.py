@@ -200,7 +200,7 @@ class LocomotionEnv(VecEnv):
         self.sim.ctrl[:, self._act_idx] = targets
         self._apply_pushes()
         self.sim.step()
-        self.episode_length_buf += 1
+        self.episode_length_buf = self.episode_length_buf + 1
         self.common_step_counter += 1
 
         state = self._read_state()

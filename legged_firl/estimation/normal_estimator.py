@@ -100,10 +100,12 @@ class TerrainNormalEstimator:
     def reset(self, env_mask: Tensor) -> None:
         """Forget the footholds of the worlds in ``env_mask`` [N] bool and set their estimate flat."""
         mask = env_mask.to(self.device, torch.bool)  # [N]
-        self._valid &= ~mask[:, None]
+        # Out of place: buffers rebound inside rsl-rl's inference-mode rollout are inference
+        # tensors, which cannot be updated in place outside it.
+        self._valid = self._valid & ~mask[:, None]
         self._next = torch.where(mask, torch.zeros_like(self._next), self._next)
-        self._prev_contact &= ~mask[:, None]
-        self._has_estimate &= ~mask
+        self._prev_contact = self._prev_contact & ~mask[:, None]
+        self._has_estimate = self._has_estimate & ~mask
         flat = torch.zeros_like(self._normal)
         flat[:, 2] = 1.0
         self._normal = torch.where(mask[:, None], flat, self._normal)
