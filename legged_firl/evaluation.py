@@ -7,6 +7,7 @@ ones in world order are kept, so short episodes (falls) are not over-represented
 from __future__ import annotations
 
 import math
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,8 @@ class PlayRequest:
     device: str = "cpu"
     num_envs: int | None = None
     alpha: float | None = None
+    video: bool = False
+    """Render the first ``VIDEO_EPISODES`` episodes of world 0 to ``OUT/episodes.gif``."""
     overrides: list[str] = field(default_factory=list)
     seed: int = 1
 
@@ -109,7 +112,8 @@ def play(req: PlayRequest) -> dict[str, Any]:
     if not 0 <= row < env.grid.num_rows:
         raise ConfigError(f"--set eval.row={row} is not allowed; the terrain has rows 0..{env.grid.num_rows - 1}")
     env.set_rows(torch.full((num_envs,), row, dtype=torch.long))
-    records = _rollout(env, policy, req.episodes, float(eval_opts.get("action_noise", 0.0)))
+    recorder, video_note = _video_recorder(env) if req.video else (None, None)
+    records = _rollout(env, policy, req.episodes, float(eval_opts.get("action_noise", 0.0)), recorder)
 
     out.mkdir(parents=True, exist_ok=True)
     extra = {
@@ -130,12 +134,34 @@ def play(req: PlayRequest) -> dict[str, Any]:
             "device": device,
         },
     }
+    if recorder is not None and recorder.frames:
+        extra["evaluation"]["video"] = str(recorder.save(out / "episodes.gif"))
+        recorder.close()
+    elif video_note is not None:
+        extra["evaluation"]["video"] = None
+        print(f"play.py: --video skipped: {video_note}", file=sys.stderr)
     report = metrics_mod.write_report(out, records, extra)
     _plots(out, env, records, row)
     return report
 
 
-def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float) -> list:
+VIDEO_EPISODES = 2
+"""Episodes of world 0 that ``--video`` renders."""
+VIDEO_EVERY = 2
+"""Render every this many control steps (50 Hz control -> a 25 fps GIF)."""
+
+
+def _video_recorder(env):
+    """A recorder for world 0, or (None, reason) where no OpenGL context can be made."""
+    from legged_firl.eval.video import VideoRecorder, VideoUnavailable
+
+    try:
+        return VideoRecorder(env.sim.mj_model, fps=1.0 / (env.dt * VIDEO_EVERY)), None
+    except VideoUnavailable as err:
+        return None, str(err)
+
+
+def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, recorder=None) -> list:
     n = env.num_envs
     quota = math.ceil(episodes / n)
     per_world: list[list[metrics_mod.EpisodeRecord]] = [[] for _ in range(n)]
@@ -144,13 +170,17 @@ def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float) -> 
     obs = env.get_observations()
 
     limit = env.max_episode_length * (quota + 1) + 10
-    for _ in range(limit):
+    for step in range(limit):
         if all(len(r) >= quota for r in per_world):
             break
+        if recorder is not None and len(per_world[0]) < VIDEO_EPISODES and step % VIDEO_EVERY == 0:
+            recorder.add(env.sim.qpos[0].cpu().numpy())
         with torch.inference_mode():
             actions = policy(obs)
         if action_noise > 0:
-            actions = actions + action_noise * torch.randn_like(actions) / env.recipe.actuator.action_scale
+            # Std as a fraction of one action unit: the actuator's normalised range for the planar
+            # models, ``action_scale`` rad of joint-position target for the quadruped.
+            actions = actions + action_noise * torch.randn_like(actions)
         masses = env.robot_mass_kg().cpu().numpy()
         starts = env.start_xy.cpu().numpy()
         goals = env.goal[:, :2].cpu().numpy()

@@ -94,6 +94,9 @@ def plan_training(req: TrainRequest) -> TrainPlan:
         if world_size > 1:
             device = f"cuda:{local_rank}"
     device = resolve_device(device)
+    # rsl-rl's per-step NaN check is three host syncs per step; the env already resets and counts
+    # non-finite worlds and never returns NaN, so on a GPU the check only costs time.
+    train_cfg["check_for_nan"] = device == "cpu"
 
     on_cpu = device == "cpu"
     num_envs = req.num_envs if req.num_envs is not None else (DEFAULT_CPU_NUM_ENVS if on_cpu else task.num_envs)

@@ -7,11 +7,15 @@ Writes OUT/metrics.json, OUT/episodes.csv and PNG plots (default OUT: the checkp
 from __future__ import annotations
 
 import json
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+if "--video" in sys.argv and "MUJOCO_GL" not in os.environ:
+    # Headless offscreen rendering; must be chosen before mujoco is first imported.
+    os.environ["MUJOCO_GL"] = "egl"
 
 from legged_firl.eval.cli import OneLineArgumentParser, run_cli  # noqa: E402
 
@@ -34,6 +38,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="evaluation-only override: a task field (randomization.*, terrain.*) or eval.action_noise / eval.row /"
         " eval.friction_scale / eval.added_mass_kg",
     )
+    parser.add_argument("--video", action="store_true", help="render 2 episodes of world 0 to OUT/episodes.gif (EGL)")
     args = parser.parse_args(argv)
 
     from legged_firl.evaluation import PlayRequest, play
@@ -48,6 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             alpha=args.alpha,
             overrides=args.set,
             seed=args.seed,
+            video=args.video,
         )
     )
     keys = ("episodes", "success_rate", "fall_rate", "timeout_rate", "mean_cost", "cvar_cost", "energy_per_m")

@@ -69,3 +69,32 @@ def test_unknown_task_is_one_line_exit_2(tmp_path: Path):
 def test_list_tasks_names_flat():
     proc = run_script("train.py", "--list-tasks")
     assert proc.returncode == 0 and "flat" in proc.stdout.split()
+
+
+def _gl_available() -> bool:
+    import mujoco
+
+    try:
+        renderer = mujoco.Renderer(mujoco.MjModel.from_xml_string("<mujoco><worldbody/></mujoco>"), 8, 8)
+    except Exception:
+        return False
+    renderer.close()
+    return True
+
+
+def test_play_video_writes_a_gif(trained_run: Path, tmp_path: Path):
+    out = tmp_path / "video"
+    proc = run_script(
+        "play.py", "--checkpoint", str(trained_run / "model_1.pt"), "--episodes", "2", "--num-envs", "2",
+        "--out", str(out), "--video", env={"MUJOCO_GL": "egl"},
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    if not _gl_available():
+        assert "--video skipped" in proc.stderr
+        pytest.skip("no OpenGL context here: play.py skipped the video with a one-line message")
+    from PIL import Image
+
+    gif = Image.open(out / "episodes.gif")
+    assert gif.n_frames >= 5 and gif.size == (480, 360)
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["evaluation"]["video"].endswith("episodes.gif")

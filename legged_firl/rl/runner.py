@@ -19,6 +19,7 @@ import pickle
 import re
 import tempfile
 import warnings
+from collections import deque
 from pathlib import Path
 from typing import Any
 
@@ -99,6 +100,17 @@ class FirlRunner(OnPolicyRunner):
         # iteration (after the update, before the periodic save), so it is the boundary we use.
         self._log_iteration = self.logger.log
         self.logger.log = self._log_and_maybe_stop  # type: ignore[method-assign]
+        # rsl-rl's Logger moves finished episodes to Python lists every step (a host sync per
+        # step, which stalls a GPU rollout); ours sums them on the device and hands the
+        # iteration's means to the logger once per iteration. Its "Mean reward" / "Mean episode
+        # length" are then the means over the episodes that finished in that iteration.
+        self._rsl_process_env_step = self.logger.process_env_step
+        self.logger.process_env_step = self._process_env_step_on_device  # type: ignore[method-assign]
+        self.logger.rewbuffer = deque(maxlen=1)
+        self.logger.lenbuffer = deque(maxlen=1)
+        self._episodes_done = torch.zeros((), device=self.device)
+        self._episodes_reward = torch.zeros((), device=self.device)
+        self._episodes_length = torch.zeros((), device=self.device)
 
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
         """rsl-rl's loop, plus: a restart marker for tensorboard on resume, a stop at an iteration
@@ -115,7 +127,39 @@ class FirlRunner(OnPolicyRunner):
         finally:
             self.close_writer()
 
+    def _process_env_step_on_device(
+        self, rewards: torch.Tensor, dones: torch.Tensor, extras: dict, intrinsic_rewards: torch.Tensor | None = None
+    ) -> None:
+        lg = self.logger
+        if lg.writer is None:
+            return
+        if intrinsic_rewards is not None:  # RND bookkeeping: leave it to rsl-rl
+            self._rsl_process_env_step(rewards, dones, extras, intrinsic_rewards)
+            return
+        if "episode" in extras:
+            lg.ep_extras.append(extras["episode"])
+        elif "log" in extras:
+            lg.ep_extras.append(extras["log"])
+        lg.cur_reward_sum += rewards
+        lg.cur_episode_length += 1
+        done = (dones > 0).float()  # [N]
+        self._episodes_done += done.sum()
+        self._episodes_reward += (lg.cur_reward_sum * done).sum()
+        self._episodes_length += (lg.cur_episode_length * done).sum()
+        lg.cur_reward_sum *= 1.0 - done
+        lg.cur_episode_length *= 1.0 - done
+
+    def _flush_episode_stats(self) -> None:
+        count = float(self._episodes_done)
+        if count > 0:
+            self.logger.rewbuffer.append(float(self._episodes_reward) / count)
+            self.logger.lenbuffer.append(float(self._episodes_length) / count)
+        self._episodes_done.zero_()
+        self._episodes_reward.zero_()
+        self._episodes_length.zero_()
+
     def _log_and_maybe_stop(self, *args: Any, **kwargs: Any) -> None:
+        self._flush_episode_stats()
         writer = self.logger.writer
         if self._restart_step is not None and getattr(writer, "file_writer", None) is not None:
             # What SummaryWriter(purge_step=) writes: readers drop earlier events with step >= this.
