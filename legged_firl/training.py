@@ -32,7 +32,7 @@ from legged_firl.sim import resolve_device
 
 DEFAULT_TASK = "flat"
 DEFAULT_CPU_NUM_ENVS = 32
-DEFAULT_CPU_ITERATIONS = 25
+DEFAULT_CPU_ITERATIONS = 300
 _RUN_NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 

@@ -18,7 +18,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--task", default=None, help="task name (see --list-tasks); default: flat")
     parser.add_argument("--algo", default="ppo", help="firl | ppo | cvar_ppo | qr_ac | ppo_finsler | anf | riemannian_ppo | qrl")
     parser.add_argument("--num-envs", type=int, default=None, help="parallel worlds (default: 32 on CPU, the task's on GPU)")
-    parser.add_argument("--max-iterations", type=int, default=None, help="learning iterations (default: 25 on CPU)")
+    parser.add_argument("--max-iterations", type=int, default=None, help="learning iterations (default: 300 on CPU, 1500 on GPU)")
     parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:I")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--run-dir", default=None, help="output folder (default: runs/TASK/ALGO_sSEED_TIME)")
