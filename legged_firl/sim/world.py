@@ -78,9 +78,11 @@ class SimWorld:
         start = time.perf_counter()
         with wp.ScopedDevice(self.wp_device):
             self.model = mjw.put_model(model)
-            # Hitting the solver's iteration caps is expected with few iterations (speed); keep
-            # the warnings that mean lost contacts or constraints (njmax, nconmax, hfield).
-            quiet = mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS
+            # Hitting the solver's iteration caps is expected with few iterations (speed). A box
+            # lying on the heightfield (a robot that has fallen: base/thigh contact ends the
+            # episode) exceeds mujoco-warp's 50 contacts per hfield pair; the dropped contacts
+            # belong to a terminated world. Warnings about njmax / nconmax overflow stay on.
+            quiet = mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS | mjw.OverflowType.HFIELD
             self.model.opt.warn_overflow = int(mjw.OverflowType.ALL & ~quiet)
             self.data = mjw.put_data(model, mj_data, nworld=num_worlds, nconmax=nconmax, njmax=njmax)
             self._expand_per_world_fields()
