@@ -187,6 +187,9 @@ def train(plan: TrainPlan) -> Path:
         runner.load(str(plan.resume))
     if write:
         plan.run_dir.mkdir(parents=True, exist_ok=True)
+        # A kill -9 during a checkpoint write leaves its temporary file; it is never loadable.
+        for stale in plan.run_dir.glob(".model_*.pt.*.tmp"):
+            stale.unlink(missing_ok=True)
         resolved = {"task": to_dict(plan.task), "algo": plan.algo, "train_cfg": plan.train_cfg, "run": runner.run_info}
         write_text_atomic(plan.run_dir / "config.json", json.dumps(resolved, indent=2, default=str))
 

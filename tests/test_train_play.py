@@ -98,3 +98,25 @@ def test_play_video_writes_a_gif(trained_run: Path, tmp_path: Path):
     assert gif.n_frames >= 5 and gif.size == (480, 360)
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["evaluation"]["video"].endswith("episodes.gif")
+
+
+def test_single_rank_torchrun_launch(tmp_path: Path):
+    """The --distributed wiring through torchrun with one rank (no multi-GPU machine in CI)."""
+    import subprocess
+    import sys
+
+    from conftest import ROOT
+
+    run_dir = tmp_path / "ddp"
+    stale = run_dir / ".model_0.pt.abc.tmp"
+    run_dir.mkdir()
+    stale.write_bytes(b"half a checkpoint")
+    proc = subprocess.run(
+        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=1", str(ROOT / "scripts" / "train.py"),
+         "--distributed", "--task", "flat", "--num-envs", "8", "--max-iterations", "1", "--device", "cpu",
+         "--run-dir", str(run_dir)],
+        capture_output=True, text=True, timeout=600, cwd=str(ROOT),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (run_dir / "model_0.pt").is_file()
+    assert not stale.exists()
