@@ -6,6 +6,7 @@ half-written run behind.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -40,8 +41,10 @@ _RUN_NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
 class TrainRequest:
     """What train.py was asked to do (already parsed from the command line)."""
 
-    task: str = DEFAULT_TASK
-    algo: str = "ppo"
+    task: str | None = None
+    """None: the ``--resume`` checkpoint's task, else ``flat``."""
+    algo: str | None = None
+    """None: the ``--resume`` checkpoint's algorithm, else ``ppo``."""
     num_envs: int | None = None
     max_iterations: int | None = None
     device: str = "cpu"
@@ -73,6 +76,12 @@ class TrainPlan:
 def plan_training(req: TrainRequest) -> TrainPlan:
     """Validate a request; raises ConfigError / InputError (exit 2) and creates nothing."""
     pairs = split_overrides(req.overrides)
+    if req.resume is not None and (req.task is None or req.algo is None):
+        infos = safe_torch_load(Path(req.resume), map_location="cpu").get("infos") or {}
+        req = dataclasses.replace(
+            req, task=req.task or infos.get("task", DEFAULT_TASK), algo=req.algo or infos.get("algo", "ppo")
+        )
+    req = dataclasses.replace(req, task=req.task or DEFAULT_TASK, algo=req.algo or "ppo")
     task = load_task(req.task, pairs)
     if req.algo not in presets.ALGORITHMS:
         from legged_firl.errors import ConfigError

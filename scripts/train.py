@@ -15,8 +15,11 @@ from legged_firl.eval.cli import OneLineArgumentParser, run_cli  # noqa: E402
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse arguments, validate them all, then train."""
     parser = OneLineArgumentParser(prog="train.py", description=__doc__)
-    parser.add_argument("--task", default=None, help="task name (see --list-tasks); default: flat")
-    parser.add_argument("--algo", default="ppo", help="firl | ppo | cvar_ppo | qr_ac | ppo_finsler | anf | riemannian_ppo | qrl")
+    parser.add_argument("--task", default=None, help="task name (see --list-tasks); default: flat, or the --resume checkpoint's")
+    parser.add_argument(
+        "--algo", default=None, help="firl | ppo | cvar_ppo | qr_ac | ppo_finsler | anf | riemannian_ppo | qrl (default: ppo,"
+        " or the --resume checkpoint's)"
+    )
     parser.add_argument("--num-envs", type=int, default=None, help="parallel worlds (default: 32 on CPU, the task's on GPU)")
     parser.add_argument("--max-iterations", type=int, default=None, help="learning iterations (default: 300 on CPU, 1500 on GPU)")
     parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:I")
@@ -34,11 +37,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.list_tasks:
         print("\n".join(list_tasks()))
         return 0
-    from legged_firl.training import DEFAULT_TASK, TrainRequest, plan_training, train
+    from legged_firl.training import TrainRequest, plan_training, train
 
     plan = plan_training(
         TrainRequest(
-            task=args.task or DEFAULT_TASK,
+            task=args.task,
             algo=args.algo,
             num_envs=args.num_envs,
             max_iterations=args.max_iterations,

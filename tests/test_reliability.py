@@ -149,7 +149,7 @@ BAD_INPUTS = [
     ("resume_empty", "train.py", ["--resume", "{empty}"], ["empty.pt", "truncated or corrupt"]),
     ("resume_bad_opcode", "train.py", ["--resume", "{bad_opcode}"], ["bad_opcode.pt", "truncated or corrupt", "not a pickle"]),
     ("resume_not_a_dict", "train.py", ["--resume", "{not_a_dict}"], ["not_a_dict.pt", "not an rsl-rl/legged_firl checkpoint"]),
-    ("resume_foreign_task", "train.py", ["--resume", "{foreign_task}"], ["task='ramp_climb'", "'flat'"]),
+    ("resume_foreign_task", "train.py", ["--task", "flat", "--resume", "{foreign_task}"], ["task='ramp_climb'", "'flat'"]),
     ("resume_foreign_obs", "train.py", ["--resume", "{foreign_obs}"], ["foreign_obs.pt", "obs_dims", "'actor': 51", "48"]),
     ("resume_other_algo", "train.py", ["--algo", "firl", "--resume", "{good}"], ["algo='ppo'", "'firl'"]),
     ("resume_malicious", "train.py", ["--resume", "{malicious}"], ["malicious.pt", "refused", "would call io.open", "tensors"]),

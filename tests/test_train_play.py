@@ -35,8 +35,9 @@ def test_train_writes_checkpoint_events_config_and_exports(trained_run: Path):
 
 
 def test_resume_continues_the_iteration_count(trained_run: Path):
+    # No --task / --algo: both come from the checkpoint.
     proc = run_script(
-        "train.py", "--task", "flat", "--num-envs", "16", "--max-iterations", "1", "--device", "cpu",
+        "train.py", "--num-envs", "16", "--max-iterations", "1", "--device", "cpu",
         "--resume", str(trained_run / "model_1.pt"), "--run-dir", str(trained_run),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
