@@ -48,15 +48,15 @@ def add_alpha_obs(obs: TensorDict, alpha: float | torch.Tensor) -> TensorDict:
     return out
 
 
-def add_risk_alpha_group(obs: TensorDict, cfg: dict, placeholder_alpha: float) -> TensorDict:
+def add_risk_alpha_group(obs: TensorDict, cfg: dict, initial_alpha: float) -> TensorDict:
     """Prepare rsl-rl's model construction for α-conditioning.
 
-    Adds the group to ``obs`` (with a placeholder value, only its shape matters here) and appends it
+    Adds the group to ``obs`` (filled with ``initial_alpha``; only its shape matters here) and appends it
     to the resolved ``cfg["obs_groups"]`` of the actor and the critic (idempotent, so a train cfg
     reused for play does not get it twice). Returns the augmented observations.
     """
     if RISK_ALPHA_GROUP not in obs.keys():
-        obs = add_alpha_obs(obs, placeholder_alpha)
+        obs = add_alpha_obs(obs, initial_alpha)
     groups = resolve_obs_groups(obs, cfg["obs_groups"], ["actor", "critic"])
     for obs_set in ("actor", "critic"):
         if RISK_ALPHA_GROUP not in groups[obs_set]:
