@@ -113,7 +113,7 @@ def play(req: PlayRequest) -> dict[str, Any]:
         raise ConfigError(f"--set eval.row={row} is not allowed; the terrain has rows 0..{env.grid.num_rows - 1}")
     env.set_rows(torch.full((num_envs,), row, dtype=torch.long))
     recorder, video_note = _video_recorder(env) if req.video else (None, None)
-    records = _rollout(env, policy, req.episodes, float(eval_opts.get("action_noise", 0.0)), recorder)
+    records, control = _rollout(env, policy, req.episodes, float(eval_opts.get("action_noise", 0.0)), recorder)
 
     out.mkdir(parents=True, exist_ok=True)
     extra = {
@@ -134,6 +134,10 @@ def play(req: PlayRequest) -> dict[str, Any]:
             "device": device,
         },
     }
+    summary = control_energy_summary(control)
+    if summary is not None:
+        # Planar torque-controlled models: App. K's ∫‖u‖² dt beside the mechanical energy.
+        extra["control_energy"] = summary
     if recorder is not None and recorder.frames:
         extra["evaluation"]["video"] = str(recorder.save(out / "episodes.gif"))
         recorder.close()
@@ -165,6 +169,7 @@ def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, rec
     n = env.num_envs
     quota = math.ceil(episodes / n)
     per_world: list[list[metrics_mod.EpisodeRecord]] = [[] for _ in range(n)]
+    per_world_control: list[list[float]] = [[] for _ in range(n)]  # ∫‖u‖² dt per episode, where defined
     buffers: list[dict[str, list]] = [_empty_buffer() for _ in range(n)]
     start_dist = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1).cpu().numpy()
     obs = env.get_observations()
@@ -195,6 +200,8 @@ def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, rec
             "cost": rec.yardstick_cost.cpu().numpy(),
             "est": rec.estimator_error_deg.cpu().numpy(),
         }
+        if rec.control_sq is not None:
+            arrays["control_sq"] = rec.control_sq.cpu().numpy()
         dist = rec.goal_distance.cpu().numpy()
         success, fall, reason = rec.success.cpu().numpy(), rec.fall.cpu().numpy(), rec.fall_reason.cpu().numpy()
         done_np = done.cpu().numpy()
@@ -231,6 +238,8 @@ def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, rec
                         progress=np.asarray(buf["progress"]),
                     )
                 )
+                if buf["control_sq"]:
+                    per_world_control[w].append(float(np.sum(buf["control_sq"])))
                 buffers[w] = _empty_buffer()
         if done_np.any():
             new_dist = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1).cpu().numpy()
@@ -238,11 +247,20 @@ def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, rec
     records = [r for world in per_world for r in world]
     if not records:
         raise InputError("no episode finished within the step limit")
-    return records[:episodes]
+    control = [c for world in per_world_control for c in world][:episodes]
+    return records[:episodes], control
+
+
+def control_energy_summary(values: list[float]) -> dict[str, float] | None:
+    """App. K's energy ∫‖u‖² dt per episode: mean and CVaR₀.₁ (worst episodes); None if not recorded."""
+    if not values:
+        return None
+    return {"mean": float(np.mean(values)), "cvar": float(metrics_mod.upper_tail_cvar(values))}
 
 
 def _empty_buffer() -> dict[str, list]:
-    return {k: [] for k in ("torque", "joint_vel", "base_pos", "rpy", "foot_force", "cost", "est", "progress", "lateral")}
+    keys = ("torque", "joint_vel", "base_pos", "rpy", "foot_force", "cost", "est", "progress", "lateral", "control_sq")
+    return {k: [] for k in keys}
 
 
 def _plots(out: Path, env: LocomotionEnv, records: list, row: int) -> None:

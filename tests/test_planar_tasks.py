@@ -116,6 +116,9 @@ def test_task_trains_one_iteration(name: str, tmp_path: Path):
         metrics = json.loads((out / "metrics.json").read_text())
         assert metrics["episodes"] == 2 and metrics["evaluation"]["difficulty"] == 12.0
         assert math.isfinite(metrics["energy_per_m"]) and metrics["cvar_impact_force"] >= 0.0
+        # App. K's energy ∫‖u‖² dt is reported beside the mechanical energy.
+        control = metrics["control_energy"]
+        assert control["mean"] > 0.0 and control["cvar"] >= control["mean"]
 
 
 # ------------------------------------------------------------------------------------ physics

@@ -50,6 +50,8 @@ class StepRecord:
     fall: torch.Tensor  # [N] bool
     time_out: torch.Tensor  # [N] bool
     fall_reason: torch.Tensor  # [N] long, index into FALL_REASONS (-1: none)
+    control_sq: torch.Tensor | None = None
+    """[N] ‖u‖²·dt of the step (the App. K energy of torque-controlled models); None where not defined."""
 
 
 class LocomotionEnv(VecEnv):

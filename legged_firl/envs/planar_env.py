@@ -325,6 +325,7 @@ class PlanarEnv(VecEnv):
             fall=fall,
             time_out=time_out,
             fall_reason=torch.where(fall, fall_reason, torch.full_like(fall_reason, -1)),
+            control_sq=torch.nan_to_num(control_sq) * self.dt,
         )
         log = self._log(done, success, fall, ~finite, reward_cost, yardstick, cost_terms, reward_terms)
         self.prev_goal_dist = torch.where(finite, goal_dist, self.prev_goal_dist)
