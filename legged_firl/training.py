@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import random
 import re
@@ -54,6 +55,8 @@ class TrainRequest:
     overrides: list[str] = field(default_factory=list)
     distributed: bool = False
     save_interval: int | None = None
+    time_limit_min: float | None = None
+    """Stop after the first iteration that ends this many minutes into learning (None: no limit)."""
 
 
 @dataclass
@@ -71,6 +74,7 @@ class TrainPlan:
     resume: Path | None
     rank: int
     world_size: int
+    time_limit_s: float | None = None
 
 
 def plan_training(req: TrainRequest) -> TrainPlan:
@@ -115,6 +119,12 @@ def plan_training(req: TrainRequest) -> TrainPlan:
     if max_iterations < 0:
         raise InputError(f"--max-iterations {max_iterations} is not allowed; must be >= 0")
 
+    time_limit_s = None
+    if req.time_limit_min is not None:
+        if not (math.isfinite(req.time_limit_min) and req.time_limit_min > 0):
+            raise InputError(f"--time-limit-min {req.time_limit_min} is not allowed; must be a number of minutes > 0")
+        time_limit_s = 60.0 * req.time_limit_min
+
     resume = None
     if req.resume is not None:
         resume = Path(req.resume)
@@ -149,6 +159,7 @@ def plan_training(req: TrainRequest) -> TrainPlan:
         resume=resume,
         rank=rank,
         world_size=world_size,
+        time_limit_s=time_limit_s,
     )
 
 
@@ -192,6 +203,7 @@ def train(plan: TrainPlan) -> Path:
     write = plan.rank == 0
     runner = FirlRunner(env, plan.train_cfg, log_dir=str(plan.run_dir) if write else None, device=plan.device)
     runner.run_info = run_info(plan, env)
+    runner.time_limit_s = plan.time_limit_s
     if plan.resume is not None:
         runner.load(str(plan.resume))
     if write:
@@ -215,7 +227,9 @@ def train(plan: TrainPlan) -> Path:
             path = plan.run_dir / f"model_{stop.iteration}.pt"
             runner.save(str(path))
             stop.checkpoint = str(path)
-        raise
+        if stop.reason != "time_limit":
+            raise
+        # The time budget ran out: a normal end (final checkpoint saved above, policy exported below).
     finally:
         signal.signal(signal.SIGINT, previous)
     if write:

@@ -28,6 +28,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--resume", default=None, help="checkpoint to continue from")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a task or algo field")
     parser.add_argument("--save-interval", type=int, default=None, help="iterations between checkpoints")
+    parser.add_argument(
+        "--time-limit-min", type=float, default=None, metavar="MIN",
+        help="wall-clock budget of learning in minutes (env build and kernel compile not counted): the first"
+        " iteration that ends past it is the last, then the run ends normally (checkpoint, export)",
+    )
     parser.add_argument("--distributed", action="store_true", help="multi-GPU through torchrun (one cuda:LOCAL_RANK per rank)")
     parser.add_argument("--list-tasks", action="store_true", help="print the known tasks and exit")
     args = parser.parse_args(argv)
@@ -52,6 +57,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             overrides=args.set,
             distributed=args.distributed,
             save_interval=args.save_interval,
+            time_limit_min=args.time_limit_min,
         )
     )
     from legged_firl.rl.runner import TrainingStopped

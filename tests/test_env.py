@@ -78,3 +78,46 @@ def test_nan_world_is_reset_and_counted(fresh_flat_env: LocomotionEnv):
     assert torch.isfinite(env.sim.qpos).all() and torch.isfinite(env.sim.qvel).all()
     assert all(torch.isfinite(v).all() for v in obs.values())
     assert torch.isfinite(reward).all()
+
+
+def test_over_torque_demand_is_a_fall_with_its_own_reason(fresh_flat_env: LocomotionEnv):
+    from legged_firl.envs.locomotion_env import FALL_REASONS
+
+    env = fresh_flat_env
+    term = env.task.termination
+    saved = term.max_torque_ratio
+    actions = torch.zeros(env.num_envs, env.num_actions)
+    actions[2, 1] = 10.0  # world 2's LF hip: a target 5 rad away, a demand far past the 80 N·m limit
+    try:
+        term.max_torque_ratio = 0.0  # off: the same step is no fall
+        env.step(actions)
+        assert not env.last_record.fall.any()
+        env.reset()
+        term.max_torque_ratio = 1.5  # standing demands about a third of the limit
+        _, _, done, _ = env.step(actions)
+    finally:
+        term.max_torque_ratio = saved
+    rec = env.last_record
+    assert done[2] and rec.fall[2] and FALL_REASONS[int(rec.fall_reason[2])] == "over_torque"
+    assert not rec.fall[[0, 1, 3, 4, 5, 6, 7]].any()
+
+
+def test_constraint_and_contact_overflows_are_counted_and_logged(fresh_flat_env: LocomotionEnv):
+    env = fresh_flat_env
+    sim = env.sim
+    for _ in range(10):  # let the robots settle onto their feet: four foot contacts each
+        _, _, _, extras = env.step(torch.zeros(env.num_envs, env.num_actions))
+    assert (sim.nefc > 0).all() and (sim.nefc <= sim.njmax).all()
+    before_c, before_k = int(sim.constraint_overflows), int(sim.contact_overflows)
+    assert float(extras["log"]["Health/constraint_overflows"]) == before_c
+    njmax, naconmax = sim.njmax, sim.naconmax
+    try:
+        # Pretend the budgets were tiny: the standing worlds' rows and contacts now overflow them.
+        sim.njmax, sim.naconmax = 1, 1
+        _, _, _, extras = env.step(torch.zeros(env.num_envs, env.num_actions))
+    finally:
+        sim.njmax, sim.naconmax = njmax, naconmax
+    assert int(sim.constraint_overflows) == before_c + env.num_envs
+    assert int(sim.contact_overflows) == before_k + 1
+    assert float(extras["log"]["Health/constraint_overflows"]) == before_c + env.num_envs
+    assert float(extras["log"]["Health/contact_overflows"]) == before_k + 1

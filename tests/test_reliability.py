@@ -143,6 +143,8 @@ BAD_INPUTS = [
     ("num_envs_not_int", "train.py", ["--num-envs", "many"], ["--num-envs", "'many'", "int"]),
     ("max_iterations_negative", "train.py", ["--max-iterations", "-1"], ["--max-iterations -1", ">= 0"]),
     ("save_interval_zero", "train.py", ["--save-interval", "0"], ["--save-interval 0", ">= 1"]),
+    ("time_limit_zero", "train.py", ["--time-limit-min", "0"], ["--time-limit-min 0", "minutes > 0"]),
+    ("time_limit_nan", "train.py", ["--time-limit-min", "nan"], ["--time-limit-min nan", "minutes > 0"]),
     ("resume_missing", "train.py", ["--resume", "{missing}"], ["no_such_model.pt", "does not exist"]),
     ("resume_truncated", "train.py", ["--resume", "{truncated}"], ["truncated.pt", "truncated or corrupt"]),
     ("resume_garbage", "train.py", ["--resume", "{garbage}"], ["garbage.pt", "truncated or corrupt"]),
@@ -372,6 +374,33 @@ def test_env_can_be_reset_after_training():
     env = _own_flat_env()
     FirlRunner(env, make_train_cfg("ppo", num_steps_per_env=2), log_dir=None).learn(1)
     env.reset()
+
+
+def test_resume_continues_the_random_streams_instead_of_replaying_them(tmp_path: Path):
+    """A resumed run draws what the uninterrupted run would have drawn next (policy sampling and
+    mini-batches use torch's generator, randomisation and resets the env's), not iteration 0's draws."""
+    from legged_firl.rl.presets import make_train_cfg
+    from legged_firl.rl.runner import FirlRunner
+
+    env = _own_flat_env()
+    runner = FirlRunner(env, make_train_cfg("ppo", num_steps_per_env=2), log_dir=None)
+    runner.learn(1)
+    path = tmp_path / "model_0.pt"
+    runner.save(str(path))
+    next_env, next_torch = torch.rand(6, generator=env.generator), torch.rand(6)
+
+    # What a new process does before loading: seed everything from the run's seed.
+    env.generator.manual_seed(0)
+    torch.manual_seed(0)
+    replayed_env, replayed_torch = torch.rand(6, generator=env.generator), torch.rand(6)
+    env.generator.manual_seed(0)
+    torch.manual_seed(0)
+    resumed = FirlRunner(env, make_train_cfg("ppo", num_steps_per_env=2), log_dir=None)
+    resumed.load(str(path))
+    assert resumed.current_learning_iteration == 1
+    got_env, got_torch = torch.rand(6, generator=env.generator), torch.rand(6)
+    assert torch.equal(got_env, next_env) and torch.equal(got_torch, next_torch)
+    assert not torch.equal(got_env, replayed_env) and not torch.equal(got_torch, replayed_torch)
 
 
 # --------------------------------------------------------------------------------------------

@@ -121,3 +121,17 @@ def test_single_rank_torchrun_launch(tmp_path: Path):
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (run_dir / "model_0.pt").is_file()
     assert not stale.exists()
+
+
+def test_time_limit_ends_the_run_normally_after_the_iteration_that_crosses_it(tmp_path: Path):
+    from legged_firl.training import TrainRequest, plan_training, train
+
+    run_dir = tmp_path / "timed"
+    plan = plan_training(
+        TrainRequest(task="flat", num_envs=8, max_iterations=50, device="cpu", run_dir=str(run_dir), time_limit_min=1e-4)
+    )
+    assert plan.time_limit_s == pytest.approx(0.006)
+    assert train(plan) == run_dir  # returns normally: no TrainingStopped escapes
+    assert sorted(p.name for p in run_dir.glob("model_*.pt")) == ["model_0.pt"]
+    assert torch.load(run_dir / "model_0.pt", weights_only=True)["iter"] == 0
+    assert (run_dir / "exported" / "policy.onnx").is_file() and (run_dir / "exported" / "policy.pt").is_file()

@@ -155,6 +155,7 @@ class LocomotionEnv(VecEnv):
         z = lambda *shape: torch.zeros(*shape, device=dev)  # noqa: E731
         self.episode_length_buf = torch.zeros(n, dtype=torch.long, device=dev)
         self.actions = z(n, j)
+        self._targets = self.default_joint_pos.expand(n, j).clone()
         self.last_actions = z(n, j)
         self.last_joint_vel = z(n, j)
         self.rows = torch.zeros(n, dtype=torch.long, device=dev)
@@ -200,6 +201,7 @@ class LocomotionEnv(VecEnv):
         self.actions = torch.clamp(actions, -10.0, 10.0)
         targets = self.default_joint_pos + self.recipe.actuator.action_scale * self.actions
         self.sim.ctrl[:, self._act_idx] = targets
+        self._targets = targets
         self._apply_pushes()
         self.sim.step()
         self.episode_length_buf = self.episode_length_buf + 1
@@ -284,6 +286,8 @@ class LocomotionEnv(VecEnv):
         log["Episode/fall_rate"] = self._episodes_fall / done_total
         log["Curriculum/mean_row"] = self.rows.float().mean()
         log["Health/nan_resets"] = self._nan_resets.clone()
+        log["Health/constraint_overflows"] = self.sim.constraint_overflows.clone()
+        log["Health/contact_overflows"] = self.sim.contact_overflows.clone()
         extras = {
             "time_outs": time_out,
             "log": log,
@@ -398,12 +402,24 @@ class LocomotionEnv(VecEnv):
             contact = contact | s["base_contact"]
         if term.thigh_contact:
             contact = contact | s["thigh_contact"]
-        # Reason priority: contact, then orientation, then height.
+        over_torque = torch.zeros_like(height)
+        if term.max_torque_ratio > 0.0:
+            over_torque = self.torque_demand_ratio(s) > term.max_torque_ratio
+        # Reason priority: contact, then orientation, then height, then over-torque.
         reason = torch.full_like(s["rpy"][:, 0], -1, dtype=torch.long)
+        reason = torch.where(over_torque, torch.full_like(reason, 3), reason)
         reason = torch.where(height, torch.full_like(reason, 2), reason)
         reason = torch.where(orientation, torch.full_like(reason, 1), reason)
         reason = torch.where(contact, torch.full_like(reason, 0), reason)
-        return contact | orientation | height, reason
+        return contact | orientation | height | over_torque, reason
+
+    def torque_demand_ratio(self, s: dict[str, torch.Tensor]) -> torch.Tensor:
+        """[N] max over joints of |PD torque demand| / effort limit at the end of the last interval.
+
+        The demand ``strength·(kp·(target − q) − kd·q̇)`` is what the position actuators ask for
+        before MuJoCo clips it at the effort limit; above 1 the joint is saturated."""
+        demand = self.motor_strength[:, None] * (self._kp * (self._targets - s["joint_pos"]) - self._kd * s["joint_vel"])
+        return torch.nan_to_num(demand.abs(), nan=0.0).amax(-1) / self._effort_limit
 
     def _reward(
         self,

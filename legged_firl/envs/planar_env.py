@@ -495,6 +495,8 @@ class PlanarEnv(VecEnv):
         log["Energy/mech_power"] = avg["mech_power"]
         log["Wind/active_fraction"] = self.wind_active.float().mean()
         log["Health/nan_resets"] = self._nan_resets.clone()
+        log["Health/constraint_overflows"] = self.sim.constraint_overflows.clone()
+        log["Health/contact_overflows"] = self.sim.contact_overflows.clone()
         return log
 
     # --------------------------------------------------------------------------------- resets

@@ -51,10 +51,15 @@ class TerminationConfig:
     """Fall when |roll| or |pitch| exceeds this."""
     base_contact: bool = True
     thigh_contact: bool = True
+    max_torque_ratio: float = 0.0
+    """Over-torque fall when a joint's PD torque demand at the end of a control interval,
+    ``strength·(kp·(target − q) − kd·q̇)``, exceeds this multiple of the actuator's effort limit
+    (the applied torque is clipped at the limit; the demand says how hard the policy pushes
+    past it). 0 turns the check off."""
 
     def validate(self) -> None:
         """Limits must be positive."""
-        _check_nonneg("termination", self, ("min_base_height_m", "max_tilt_deg"))
+        _check_nonneg("termination", self, ("min_base_height_m", "max_tilt_deg", "max_torque_ratio"))
 
 
 @dataclass(kw_only=True)

@@ -19,6 +19,8 @@ from legged_firl.envs.locomotion_env import LocomotionEnv
 from legged_firl.estimation import angular_error_deg
 
 TROT_HZ = 1.6
+UNIFORM_TOLERANCE_DEG = 1.0
+"""Largest angle between the true normals under the feet and under the base for a "one plane" sample."""
 """Gait frequency of the scripted trot (steps per second per leg pair)."""
 
 
@@ -32,6 +34,12 @@ class EstimatorWalkResult:
     mean_deg: float
     p95_deg: float
     samples: int
+    uniform_mean_deg: float
+    """The same over the samples where the terrain under all feet and the base is one plane
+    (true normals within 1° of each other): the error of the fit itself, without the ambiguity of
+    footholds that straddle a kink (ramp foot, stair nosing, beam edge)."""
+    uniform_p95_deg: float
+    uniform_samples: int
 
 
 def trot_targets(env: LocomotionEnv, t: float) -> torch.Tensor:
@@ -69,6 +77,8 @@ def measure_estimator(
 
     errors: list[torch.Tensor] = []
     upright: list[torch.Tensor] = []
+    uniform: list[torch.Tensor] = []
+    feet = len(env.recipe.legs)
     steps = int(seconds / env.dt)
     for k in range(steps):
         env.sim.ctrl[:, env._act_idx] = trot_targets(env, k * env.dt)
@@ -79,14 +89,19 @@ def measure_estimator(
             truth = env.ground.query(state["base_pos"][:, :2])["normal"]
             errors.append(angular_error_deg(est.normal, truth))
             upright.append((state["gravity_b"][:, 2] < -0.8) & state["finite"])
+            under_feet = env.ground.query(state["foot_pos"][:, :, :2].reshape(-1, 2))["normal"].reshape(n, feet, 3)
+            spread = angular_error_deg(under_feet, truth[:, None, :].expand_as(under_feet)).amax(dim=1)  # [N]
+            uniform.append(spread <= UNIFORM_TOLERANCE_DEG)
     err = torch.stack(errors).cpu().numpy()  # [T, N]
     ok = torch.stack(upright).cpu().numpy()
+    flat_support = torch.stack(uniform).cpu().numpy()
     results = []
     for r in range(grid.num_rows):
         cols = (rows == r).cpu().numpy()
         values = err[:, cols][ok[:, cols]]
         if values.size == 0:
             continue
+        on_plane = err[:, cols][ok[:, cols] & flat_support[:, cols]]
         results.append(
             EstimatorWalkResult(
                 task=env.task.name,
@@ -95,24 +110,31 @@ def measure_estimator(
                 mean_deg=float(values.mean()),
                 p95_deg=float(np.percentile(values, 95)),
                 samples=int(values.size),
+                uniform_mean_deg=float(on_plane.mean()) if on_plane.size else float("nan"),
+                uniform_p95_deg=float(np.percentile(on_plane, 95)) if on_plane.size else float("nan"),
+                uniform_samples=int(on_plane.size),
             )
         )
     return results
 
 
 def main() -> None:
-    """``python -m legged_firl.eval.estimator_walk TASK [WORLDS]``: print the error per terrain row."""
+    """``python -m legged_firl.eval.estimator_walk TASK [WORLDS] [KEY=VALUE ...]``: print the error
+    per terrain row (KEY=VALUE overrides the task, e.g. ``estimator.mode=contact_normal``)."""
     import sys
 
     from legged_firl.envs.task import load_task, split_overrides
 
     task = sys.argv[1] if len(sys.argv) > 1 else "ramp_climb"
     worlds = int(sys.argv[2]) if len(sys.argv) > 2 else 20
-    env = LocomotionEnv(load_task(task, split_overrides(["terrain.num_cols=1"])), num_envs=worlds, device="cpu")
+    overrides = split_overrides(["terrain.num_cols=1", *sys.argv[3:]])
+    env = LocomotionEnv(load_task(task, overrides), num_envs=worlds, device="cpu")
     spots = SPOTS[task]
-    print(f"{'task':>14} {'row':>4} {'difficulty':>10} {'mean_deg':>9} {'p95_deg':>8} {'samples':>8}")
+    print(f"{'task':>14} {'row':>4} {'difficulty':>10} {'mean_deg':>9} {'p95_deg':>8} {'samples':>8}"
+          f" {'1plane_mean':>11} {'1plane_p95':>10} {'1plane_n':>8}")
     for r in measure_estimator(env, spots):
-        print(f"{r.task:>14} {r.row:>4} {r.difficulty:>10.3f} {r.mean_deg:>9.2f} {r.p95_deg:>8.2f} {r.samples:>8}")
+        print(f"{r.task:>14} {r.row:>4} {r.difficulty:>10.3f} {r.mean_deg:>9.2f} {r.p95_deg:>8.2f} {r.samples:>8}"
+              f" {r.uniform_mean_deg:>11.2f} {r.uniform_p95_deg:>10.2f} {r.uniform_samples:>8}")
 
 
 SPOTS: dict[str, list[tuple[float, float]]] = {

@@ -18,6 +18,7 @@ import os
 import pickle
 import re
 import tempfile
+import time
 import warnings
 from collections import deque
 from pathlib import Path
@@ -93,6 +94,9 @@ class FirlRunner(OnPolicyRunner):
         self.run_info = dict(run_info or {})
         self.stop_requested = False
         """Set (e.g. by a SIGINT handler) to stop at the end of the current iteration."""
+        self.time_limit_s: float | None = None
+        """Wall-clock budget of :meth:`learn` (s): the first iteration that ends past it is the last."""
+        self._learn_started = time.monotonic()
         self.last_finished_iteration: int | None = None
         """Index of the last iteration whose update and logging finished in this process."""
         self._restart_step: int | None = None
@@ -122,6 +126,7 @@ class FirlRunner(OnPolicyRunner):
             return
         start = self.current_learning_iteration
         self._restart_step = start if start > 0 else None
+        self._learn_started = time.monotonic()
         try:
             super().learn(num_learning_iterations, init_at_random_ep_len)
         finally:
@@ -171,6 +176,18 @@ class FirlRunner(OnPolicyRunner):
         self.last_finished_iteration = int(kwargs["it"] if "it" in kwargs else args[0])
         if self.stop_requested:
             raise TrainingStopped(self.last_finished_iteration)
+        if self.time_limit_s is not None and self._time_is_up():
+            raise TrainingStopped(self.last_finished_iteration, reason="time_limit")
+
+    def _time_is_up(self) -> bool:
+        """Past :attr:`time_limit_s`? Under ``--distributed`` every rank stops if any rank's clock says
+        so (one all-reduce per iteration), so no rank waits in a collective the others left."""
+        up = time.monotonic() - self._learn_started >= self.time_limit_s
+        if self.is_distributed:
+            flag = torch.tensor(float(up), device=self.device)
+            torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)
+            up = bool(flag.item())
+        return up
 
     def flush_writer(self) -> None:
         """Write buffered tensorboard events to disk."""
@@ -192,6 +209,7 @@ class FirlRunner(OnPolicyRunner):
         saved["infos"] = {**self.run_info, **(infos or {}), "format": CHECKPOINT_FORMAT}
         if hasattr(self.env, "curriculum_state"):
             saved["curriculum"] = self.env.curriculum_state()
+        saved["rng"] = self._rng_state()
         atomic_torch_save(saved, path)
         self.logger.save_model(path, self.current_learning_iteration)
 
@@ -210,16 +228,45 @@ class FirlRunner(OnPolicyRunner):
             self.current_learning_iteration = int(loaded["iter"]) + 1
         if "curriculum" in loaded and hasattr(self.env, "load_curriculum_state"):
             self.env.load_curriculum_state(loaded["curriculum"])
+        if load_iteration and "rng" in loaded:
+            self._load_rng_state(loaded["rng"])
         return loaded.get("infos") or {}
+
+    def _rng_state(self) -> dict[str, torch.Tensor]:
+        """Random-number state a resumed run continues from: torch's (policy sampling, mini-batch
+        order) on the CPU and the training device, and the env's own generator (randomisation,
+        resets, noise). Without it a resumed run would replay the draws of iteration 0."""
+        state = {"torch_cpu": torch.get_rng_state()}
+        if str(self.device).startswith("cuda"):
+            state["torch_cuda"] = torch.cuda.get_rng_state(self.device)
+        generator = getattr(self.env, "generator", None)
+        if isinstance(generator, torch.Generator):
+            state["env"] = generator.get_state()
+        return state
+
+    def _load_rng_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Continue the saved random streams. Under ``--distributed`` only rank 0's state is saved, so
+        every rank keeps its own seed + rank stream instead (restoring rank 0's on all would make the
+        ranks draw the same numbers)."""
+        if self.is_distributed:
+            return
+        torch.set_rng_state(state["torch_cpu"].cpu())
+        if "torch_cuda" in state and str(self.device).startswith("cuda"):
+            torch.cuda.set_rng_state(state["torch_cuda"].cpu(), self.device)
+        generator = getattr(self.env, "generator", None)
+        if "env" in state and isinstance(generator, torch.Generator):
+            generator.set_state(state["env"].cpu())
 
 
 class TrainingStopped(KeyboardInterrupt):
-    """Training stopped at an iteration boundary because :attr:`FirlRunner.stop_requested` was set."""
+    """Training stopped at an iteration boundary: :attr:`FirlRunner.stop_requested` was set
+    (``reason="interrupt"``) or :attr:`FirlRunner.time_limit_s` ran out (``reason="time_limit"``)."""
 
-    def __init__(self, iteration: int) -> None:
-        super().__init__(f"stopped after iteration {iteration}")
+    def __init__(self, iteration: int, reason: str = "interrupt") -> None:
+        super().__init__(f"stopped after iteration {iteration} ({reason})")
         self.iteration = iteration
         """The last finished iteration (the one a checkpoint should be saved for)."""
+        self.reason = reason
         self.checkpoint: str | None = None
         """Where the caller saved it, if it did."""
 

@@ -85,6 +85,10 @@ class SimWorld:
             quiet = mjw.OverflowType.ITERATIONS | mjw.OverflowType.LS_ITERATIONS | mjw.OverflowType.HFIELD
             self.model.opt.warn_overflow = int(mjw.OverflowType.ALL & ~quiet)
             self.data = mjw.put_data(model, mj_data, nworld=num_worlds, nconmax=nconmax, njmax=njmax)
+            self.njmax = njmax
+            """Constraint rows per world; a world needing more loses the rest for that step."""
+            self.naconmax = int(self.data.naconmax)
+            """Contacts across all worlds (nconmax · worlds); past it, contacts of any world are dropped."""
             self._expand_per_world_fields()
         put_s = time.perf_counter() - start
 
@@ -133,6 +137,13 @@ class SimWorld:
         self.geom_xpos = t(d.geom_xpos)  # [N, ngeom, 3]
         self.xpos = t(d.xpos)  # [N, nbody, 3]
         self.time = t(d.time)  # [N]
+        self.nefc = t(d.nefc)  # [N] constraint rows the last physics step asked for
+        self.nacon = t(d.nacon)  # [1] contacts detected in the last physics step, all worlds
+        dev = self.qpos.device
+        self.constraint_overflows = torch.zeros((), dtype=torch.long, device=dev)
+        """World-intervals that ended with more constraint rows than ``njmax`` (counted on the device)."""
+        self.contact_overflows = torch.zeros((), dtype=torch.long, device=dev)
+        """Control intervals that ended with more contacts than ``naconmax`` across all worlds."""
         self.geom_friction = t(m.geom_friction)  # [N, ngeom, 3]
         self.body_mass = t(m.body_mass)  # [N, nbody]
         self.actuator_gainprm = t(m.actuator_gainprm)  # [N, nu, 10]
@@ -145,6 +156,10 @@ class SimWorld:
                 wp.capture_launch(self._graph)
             else:
                 self._substeps()
+        # mujoco-warp only prints overflows; these counters make them a logged number. They see the
+        # last substep of the interval (an earlier substep's overflow that cleared is not counted).
+        self.constraint_overflows += (self.nefc > self.njmax).sum()
+        self.contact_overflows += (self.nacon > self.naconmax).sum()
 
     def reset_worlds(self, mask: torch.Tensor, qpos: torch.Tensor, qvel: torch.Tensor) -> None:
         """Overwrite the state of the worlds where ``mask`` ([N] bool) is set; others are untouched.
