@@ -16,3 +16,6 @@ def test_estimator_tracks_a_gentle_ramp_from_real_footholds():
     # Measured 0.30° mean / 0.57° p95 with 20 worlds over 6 s (README); a broken fit or a wrong
     # sign of the uphill direction is off by degrees.
     assert gentle.p95_deg < 2.0, gentle
+    # On the 5° face most samples have all four feet and the base on the ramp plane; the subset
+    # excludes samples whose footholds straddle the ramp's foot, so it is never larger.
+    assert 0 < gentle.uniform_samples <= gentle.samples and gentle.uniform_p95_deg < 2.0, gentle
