@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from legged_firl.errors import InputError
 from legged_firl.eval.torque_demand import THRESHOLDS, measure_demand
 
 
@@ -24,5 +25,5 @@ def test_standing_demands_less_than_random_actions_and_restores_the_threshold(fr
 
 
 def test_unknown_source_names_the_allowed_ones(fresh_flat_env):
-    with pytest.raises(ValueError, match="source='jump'.*zero, gaussian_0.5, gaussian_1.0, trot"):
+    with pytest.raises(InputError, match="source='jump'.*zero, gaussian_0.5, gaussian_1.0, trot"):
         measure_demand(fresh_flat_env, "jump", steps=1)

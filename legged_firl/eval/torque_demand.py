@@ -17,6 +17,7 @@ import numpy as np
 import torch
 
 from legged_firl.envs.locomotion_env import LocomotionEnv
+from legged_firl.errors import InputError
 from legged_firl.eval.estimator_walk import trot_targets
 
 SOURCES = ("zero", "gaussian_0.5", "gaussian_1.0", "trot")
@@ -52,7 +53,7 @@ def _actions(env: LocomotionEnv, source: str, t: int, generator: torch.Generator
 def measure_demand(env: LocomotionEnv, source: str, steps: int = 500, seed: int = 1) -> DemandStats:
     """Run ``steps`` control steps of ``source`` from a reset and collect the demand ratio."""
     if source not in SOURCES:
-        raise ValueError(f"source={source!r} is not allowed; choose one of {', '.join(SOURCES)}")
+        raise InputError(f"source={source!r} is not allowed; choose one of {', '.join(SOURCES)}")
     generator = torch.Generator(device=env.device).manual_seed(seed)
     saved = env.task.termination.max_torque_ratio
     env.task.termination.max_torque_ratio = 0.0
