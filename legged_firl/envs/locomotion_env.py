@@ -17,6 +17,7 @@ from tensordict import TensorDict
 from legged_firl.config import to_dict
 from legged_firl.cost import CostConfig, CostInputs, step_cost
 from legged_firl.envs import curriculum
+from legged_firl.envs.episode_stats import EpisodeAverages
 from legged_firl.envs.math_utils import quat_rotate, quat_rotate_inverse, roll_pitch_yaw, yaw_quat
 from legged_firl.envs.randomization import random_sign, uniform
 from legged_firl.envs.task import TaskConfig
@@ -169,9 +170,7 @@ class LocomotionEnv(VecEnv):
         self.feet_air_time = z(n, f)
         self.last_contact = torch.zeros(n, f, dtype=torch.bool, device=dev)
         self._nan_resets = torch.zeros((), device=dev)
-        self._episodes_done = torch.zeros((), device=dev)
-        self._episodes_success = torch.zeros((), device=dev)
-        self._episodes_fall = torch.zeros((), device=dev)
+        self._episode_avg = EpisodeAverages(("success", "fall"), dev)
         self.last_record: StepRecord | None = None
         # Constants used every step live on the device once (no per-step host-to-device copies).
         self._up = torch.tensor([0.0, 0.0, 1.0], device=dev).expand(n, 3)
@@ -260,9 +259,7 @@ class LocomotionEnv(VecEnv):
             fall_reason=torch.where(fall, fall_reason, torch.full_like(fall_reason, -1)),
         )
         self._nan_resets += nan_reset.sum()
-        self._episodes_done += done.sum()
-        self._episodes_success += success.sum()
-        self._episodes_fall += fall.sum()
+        self._episode_avg.update(done, {"success": success.float(), "fall": fall.float()})
 
         self.prev_goal_dist = torch.where(healthy, goal_dist, self.prev_goal_dist)
         self.last_actions = self.actions.clone()
@@ -281,9 +278,9 @@ class LocomotionEnv(VecEnv):
         log["Cost/yardstick"] = yardstick.mean()
         log.update({f"Reward/{k}": v.mean() for k, v in reward_terms.items()})
         log["Estimator/error_deg"] = torch.nan_to_num(est_error).mean()
-        done_total = self._episodes_done.clamp(min=1.0)
-        log["Episode/success_rate"] = self._episodes_success / done_total
-        log["Episode/fall_rate"] = self._episodes_fall / done_total
+        episodes = self._episode_avg.averages()  # over about the last 100 finished episodes
+        log["Episode/success_rate"] = episodes["success"]
+        log["Episode/fall_rate"] = episodes["fall"]
         log["Curriculum/mean_row"] = self.rows.float().mean()
         log["Health/nan_resets"] = self._nan_resets.clone()
         log["Health/constraint_overflows"] = self.sim.constraint_overflows.clone()

@@ -28,6 +28,7 @@ from tensordict import TensorDict
 
 from legged_firl.config import to_dict
 from legged_firl.cost import CostConfig, CostInputs, step_cost
+from legged_firl.envs.episode_stats import EpisodeAverages
 from legged_firl.envs.locomotion_env import COST_KINDS, FALL_REASONS, StepRecord
 from legged_firl.envs.planar_task import PLANAR_MODELS, PlanarModel, PlanarTaskConfig
 from legged_firl.errors import ConfigError
@@ -35,8 +36,6 @@ from legged_firl.sim import SimWorld
 
 _ORIENTATION = FALL_REASONS.index("orientation")
 _HEIGHT = FALL_REASONS.index("height")
-_EPISODE_EMA = 0.01
-"""Weight of one finished episode in the logged episode averages (about the last 100 episodes)."""
 _SUPPORT_WIDTH_M = 1e3
 """A planar robot has no beam under it: a support wider than any threshold keeps the lateral gain at 1."""
 _COURSE_MARGIN_M = 2.0
@@ -259,8 +258,7 @@ class PlanarEnv(VecEnv):
         self.gust_left_s = z(n)
         self.episode_control_sq = z(n)
         self.episode_mech_energy_j = z(n)
-        self._ema = {k: torch.zeros((), device=dev) for k in ("success", "fall", "control_sq", "mech_power")}
-        self._ema_weight = torch.zeros((), device=dev)  # how much of the averages is data, not the 0 start
+        self._episode_avg = EpisodeAverages(("success", "fall", "control_sq", "mech_power"), dev)
         self._nan_resets = torch.zeros((), device=dev)
         self.last_record: StepRecord | None = None
 
@@ -467,21 +465,14 @@ class PlanarEnv(VecEnv):
         reward_terms: dict[str, torch.Tensor],
     ) -> dict[str, torch.Tensor]:
         """Scalar tensors for tensorboard; episode figures are averages over recently finished episodes."""
-        n_done = done.sum()
-        # An episode-weighted moving average without a host sync: n finished episodes move it by 1 − (1 − k)^n.
-        gain = 1.0 - (1.0 - _EPISODE_EMA) ** n_done.float()
         per_episode = {
             "success": success.float(),
             "fall": fall.float(),
             "control_sq": self.episode_control_sq,
             "mech_power": self.episode_mech_energy_j,
         }
-        for key, value in per_episode.items():
-            batch_mean = (value * done).sum() / n_done.clamp(min=1)
-            self._ema[key] = self._ema[key] + gain * (batch_mean - self._ema[key])
-        self._ema_weight = self._ema_weight + gain * (1.0 - self._ema_weight)
-        # Dividing by the weight removes the pull toward the 0 the averages start from (as Adam does).
-        avg = {k: v / self._ema_weight.clamp(min=1e-6) for k, v in self._ema.items()}
+        self._episode_avg.update(done, per_episode)
+        avg = self._episode_avg.averages()
         self._nan_resets += nan_reset.sum()
         log = {f"Cost/{k}": v.mean() for k, v in cost_terms.items()}
         log["Cost/total"] = reward_cost.mean()
