@@ -33,7 +33,7 @@ from legged_firl.rl.runner import FirlRunner, TrainingStopped, safe_torch_load
 from legged_firl.sim import resolve_device
 
 DEFAULT_TASK = "flat"
-DEFAULT_CPU_NUM_ENVS = 32
+DEFAULT_CPU_NUM_ENVS = 128
 DEFAULT_CPU_ITERATIONS = 300
 _RUN_NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
 

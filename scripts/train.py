@@ -20,7 +20,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--algo", default=None, help="firl | ppo | cvar_ppo | qr_ac | ppo_finsler | anf | riemannian_ppo | qrl (default: ppo,"
         " or the --resume checkpoint's)"
     )
-    parser.add_argument("--num-envs", type=int, default=None, help="parallel worlds (default: 32 on CPU, the task's on GPU)")
+    parser.add_argument("--num-envs", type=int, default=None, help="parallel worlds (default: 128 on CPU, the task's on GPU)")
     parser.add_argument("--max-iterations", type=int, default=None, help="learning iterations (default: 300 on CPU, 1500 on GPU)")
     parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:I")
     parser.add_argument("--seed", type=int, default=0)
