@@ -14,9 +14,9 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from legged_firl.config import to_dict
-from legged_firl.cost import CostConfig, CostInputs, step_cost
+from legged_firl.cost import CostInputs, step_cost
 from legged_firl.envs import curriculum
+from legged_firl.envs.common import setup_common
 from legged_firl.envs.episode_stats import EpisodeAverages
 from legged_firl.envs.math_utils import quat_rotate, quat_rotate_inverse, roll_pitch_yaw, yaw_quat
 from legged_firl.envs.randomization import random_sign, uniform
@@ -26,7 +26,6 @@ from legged_firl.robots import FOOT_GEOM_FMT, build_robot_spec, load_robot_recip
 from legged_firl.sim import BASE_SENSOR, FOOT_NORMAL_SENSOR_FMT, FOOT_SENSOR_FMT, THIGH_SENSOR_FMT, SimWorld, compose_model
 from legged_firl.terrain import GroundTruth, build_terrain
 
-COST_KINDS = ("isotropic", "finsler", "anf")
 FALL_REASONS = ("base_contact", "orientation", "height", "over_torque")
 
 # Height-scan pattern for the critic: points in the base's yaw frame (m).
@@ -68,18 +67,7 @@ class LocomotionEnv(VecEnv):
         capture: bool = True,
     ) -> None:
         """Build robot, terrain and worlds; ``cost_kind`` picks the cost in the reward."""
-        if cost_kind not in COST_KINDS:
-            from legged_firl.errors import ConfigError
-
-            raise ConfigError(f"cost kind {cost_kind!r} is not allowed; allowed: {', '.join(COST_KINDS)}")
-        self.task = task
-        self.cfg = to_dict(task)
-        self.num_envs = int(num_envs or task.num_envs)
-        self.device = device
-        self.cost_kind = cost_kind
-        self.generator = torch.Generator(device=device)
-        self.generator.manual_seed(seed)
-
+        setup_common(self, task, num_envs, device, seed, cost_kind)
         self.recipe = load_robot_recipe(task.robot)
         self.grid = build_terrain(task.terrain)
         model = compose_model(
@@ -101,9 +89,6 @@ class LocomotionEnv(VecEnv):
             history=task.estimator.history,
             smoothing=task.estimator.smoothing,
         )
-        self._yardstick_cost_cfg = CostConfig(**{**to_dict(task.cost), "kind": "finsler"})
-        self._reward_cost_cfg = CostConfig(**{**to_dict(task.cost), "kind": cost_kind})
-
         self._setup_indices(model)
         self._setup_buffers()
         self.max_episode_length = int(math.ceil(task.episode_length_s / self.dt))
@@ -113,8 +98,6 @@ class LocomotionEnv(VecEnv):
 
     # ----------------------------------------------------------------------------------- setup
     def _setup_indices(self, model) -> None:
-        import mujoco
-
         dev = self.device
         self.joint_names = self.recipe.joint_names
         self._qpos_idx = torch.tensor([int(model.joint(j).qposadr[0]) for j in self.joint_names], device=dev)

@@ -26,10 +26,10 @@ import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
-from legged_firl.config import to_dict
-from legged_firl.cost import CostConfig, CostInputs, step_cost
+from legged_firl.cost import CostInputs, step_cost
 from legged_firl.envs.episode_stats import EpisodeAverages
-from legged_firl.envs.locomotion_env import COST_KINDS, FALL_REASONS, StepRecord
+from legged_firl.envs.common import setup_common
+from legged_firl.envs.locomotion_env import FALL_REASONS, StepRecord
 from legged_firl.envs.planar_task import PLANAR_MODELS, PlanarModel, PlanarTaskConfig
 from legged_firl.errors import ConfigError
 from legged_firl.sim import SimWorld
@@ -149,15 +149,7 @@ class PlanarEnv(VecEnv):
         capture: bool = True,
     ) -> None:
         """Build the model and worlds; ``cost_kind`` picks the cost charged in the reward."""
-        if cost_kind not in COST_KINDS:
-            raise ConfigError(f"cost kind {cost_kind!r} is not allowed; allowed: {', '.join(COST_KINDS)}")
-        self.task = task
-        self.cfg = to_dict(task)
-        self.num_envs = int(num_envs or task.num_envs)
-        self.device = device
-        self.cost_kind = cost_kind
-        self.generator = torch.Generator(device=device)
-        self.generator.manual_seed(seed)
+        setup_common(self, task, num_envs, device, seed, cost_kind)
         self.info: PlanarModel = PLANAR_MODELS[task.model]
 
         model = build_planar_model(task)
@@ -168,8 +160,6 @@ class PlanarEnv(VecEnv):
         self.max_episode_length = task.episode_steps
         self.num_actions = int(model.nu)
         self.grid = make_course_grid(task)
-        self._yardstick_cost_cfg = CostConfig(**{**to_dict(task.cost), "kind": "finsler"})
-        self._reward_cost_cfg = CostConfig(**{**to_dict(task.cost), "kind": cost_kind})
         self._setup_model(model)
         self._setup_frames()
         self._setup_buffers()
