@@ -385,12 +385,10 @@ class LocomotionEnv(VecEnv):
         over_torque = torch.zeros_like(height)
         if term.max_torque_ratio > 0.0:
             over_torque = self.torque_demand_ratio(s) > term.max_torque_ratio
-        # Reason priority: contact, then orientation, then height, then over-torque.
+        # Reason priority: contact, then orientation, then height, then over-torque (later wins).
         reason = torch.full_like(s["rpy"][:, 0], -1, dtype=torch.long)
-        reason = torch.where(over_torque, torch.full_like(reason, 3), reason)
-        reason = torch.where(height, torch.full_like(reason, 2), reason)
-        reason = torch.where(orientation, torch.full_like(reason, 1), reason)
-        reason = torch.where(contact, torch.full_like(reason, 0), reason)
+        for name, hit in (("over_torque", over_torque), ("height", height), ("orientation", orientation), ("base_contact", contact)):
+            reason = torch.where(hit, torch.full_like(reason, FALL_REASONS.index(name)), reason)
         return contact | orientation | height | over_torque, reason
 
     def torque_demand_ratio(self, s: dict[str, torch.Tensor]) -> torch.Tensor:

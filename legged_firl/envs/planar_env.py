@@ -27,8 +27,8 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from legged_firl.cost import CostInputs, step_cost
-from legged_firl.envs.episode_stats import EpisodeAverages
 from legged_firl.envs.common import setup_common
+from legged_firl.envs.episode_stats import EpisodeAverages
 from legged_firl.envs.locomotion_env import FALL_REASONS, StepRecord
 from legged_firl.envs.planar_task import PLANAR_MODELS, PlanarModel, PlanarTaskConfig
 from legged_firl.errors import ConfigError

@@ -19,12 +19,12 @@ from legged_firl.envs.locomotion_env import LocomotionEnv
 from legged_firl.estimation import angular_error_deg
 
 TROT_HZ = 1.6
+"""Gait frequency of the scripted trot (steps per second per leg pair)."""
 UNIFORM_TOLERANCE_DEG = 1.0
 """Largest angle between the true normals under the feet and under the base for a "one plane" sample."""
 UNIFORM_TOLERANCE_M = 0.02
 """Largest height gap between the terrain under a foot and the base's tangent plane (so two stair
 treads, level but 5 cm apart, are not one plane)."""
-"""Gait frequency of the scripted trot (steps per second per leg pair)."""
 
 
 @dataclass
