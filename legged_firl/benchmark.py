@@ -71,14 +71,10 @@ def bare_physics(env, steps: int) -> float:
         ctrl = wp.to_torch(d.ctrl)
         ctrl.copy_(env.default_joint_pos.expand_as(ctrl) + 0.1 * torch.randn_like(ctrl))
         mjw.step(m, d)
-        with sim._stream():
-            with wp.ScopedCapture(device=device) as cap:
-                mjw.step(m, d)
-        graph = cap.graph
+        graph = sim.capture(lambda: mjw.step(m, d))
 
         def one() -> None:
-            with sim._stream():
-                wp.capture_launch(graph)
+            sim.launch(graph)
 
         for _ in range(3):
             one()

@@ -95,23 +95,53 @@ class SimWorld:
         self.qpos0 = torch.as_tensor(mj_data.qpos, dtype=torch.float32, device=device).clone()  # [nq]
         self._graph = None
         start = time.perf_counter()
-        self._substeps()  # compiles every kernel of this model (cached in ~/.cache/warp)
+        self._run_eager()  # compiles every kernel of this model (cached in ~/.cache/warp)
         wp.synchronize_device(self.wp_device)
         first_step_s = time.perf_counter() - start
         start = time.perf_counter()
         if capture:
-            with wp.ScopedDevice(self.wp_device), self._stream():
-                with wp.ScopedCapture(device=self.wp_device) as cap:
-                    self._substeps()
-            self._graph = cap.graph
+            self._graph = self.capture(self._substeps)
         self.compile_report = CompileReport(put_s, first_step_s, time.perf_counter() - start)
         self._make_views()
 
-    def _stream(self):
-        """Run warp on torch's current CUDA stream so torch and warp work stay ordered."""
-        if self.wp_device.is_cuda:
-            return wp.ScopedStream(wp.stream_from_torch(torch.cuda.current_stream(self.device)))
-        return _NullContext()
+    def capture(self, fn) -> wp.Graph:
+        """Capture the warp launches of ``fn()`` as one graph on warp's own stream of this device.
+
+        A CUDA graph cannot be captured on CUDA's legacy default stream, which is torch's current
+        stream in a plain script, so capture (and :meth:`launch`) use warp's device stream instead.
+        """
+        with wp.ScopedDevice(self.wp_device):
+            with wp.ScopedCapture(device=self.wp_device) as cap:
+                fn()
+        return cap.graph
+
+    def launch(self, graph: wp.Graph) -> None:
+        """Replay ``graph`` on warp's stream, ordered after and before torch's current stream.
+
+        Torch writes the actions and resets on its own stream and reads the observations there;
+        without the two waits the graph could read stale inputs or torch stale outputs, silently.
+        """
+        if not self.wp_device.is_cuda:
+            wp.capture_launch(graph)
+            return
+        torch_stream = wp.stream_from_torch(torch.cuda.current_stream(self.device))
+        warp_stream = self.wp_device.stream
+        warp_stream.wait_stream(torch_stream)
+        wp.capture_launch(graph, stream=warp_stream)
+        torch_stream.wait_stream(warp_stream)
+
+    def _run_eager(self) -> None:
+        """Uncaptured substeps, ordered with torch's stream like :meth:`launch`."""
+        if not self.wp_device.is_cuda:
+            with wp.ScopedDevice(self.wp_device):
+                self._substeps()
+            return
+        torch_stream = wp.stream_from_torch(torch.cuda.current_stream(self.device))
+        warp_stream = self.wp_device.stream
+        warp_stream.wait_stream(torch_stream)
+        with wp.ScopedDevice(self.wp_device), wp.ScopedStream(warp_stream):
+            self._substeps()
+        torch_stream.wait_stream(warp_stream)
 
     def _expand_per_world_fields(self) -> None:
         for name in PER_WORLD_FIELDS:
@@ -151,11 +181,10 @@ class SimWorld:
 
     def step(self) -> None:
         """Advance every world by one control interval (``decimation`` physics steps)."""
-        with wp.ScopedDevice(self.wp_device), self._stream():
-            if self._graph is not None:
-                wp.capture_launch(self._graph)
-            else:
-                self._substeps()
+        if self._graph is not None:
+            self.launch(self._graph)
+        else:
+            self._run_eager()
         # mujoco-warp only prints overflows; these counters make them a logged number. They see the
         # last substep of the interval (an earlier substep's overflow that cleared is not counted).
         self.constraint_overflows += (self.nefc > self.njmax).sum()
@@ -178,11 +207,3 @@ class SimWorld:
         sensor = self.mj_model.sensor(name)
         adr = int(sensor.adr[0])
         return slice(adr, adr + int(sensor.dim[0]))
-
-
-class _NullContext:
-    def __enter__(self) -> None:
-        return None
-
-    def __exit__(self, *exc: object) -> None:
-        return None

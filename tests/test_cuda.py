@@ -1,0 +1,69 @@
+"""CUDA smoke test (``pytest -m cuda``): the whole stack on a GPU. Skipped where torch sees no GPU.
+
+Stale-stream bugs (torch and warp on unordered streams) give wrong observations and no error, so
+the first test compares a captured-graph env against an eager (uncaptured) env stepped with the
+same actions from the same seed.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+from conftest import run_script
+
+pytestmark = [
+    pytest.mark.cuda,
+    pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA GPU on this machine"),
+]
+
+NUM_ENVS = 256
+
+
+def test_graph_launch_observations_equal_eager_steps():
+    from legged_firl.envs.locomotion_env import LocomotionEnv
+    from legged_firl.envs.task import load_task
+
+    task = load_task("ramp_climb", [("randomization.observation_noise", 0.0)])
+    captured = LocomotionEnv(task, num_envs=NUM_ENVS, device="cuda", seed=3, capture=True)
+    eager = LocomotionEnv(task, num_envs=NUM_ENVS, device="cuda", seed=3, capture=False)
+    assert captured.sim._graph is not None and eager.sim._graph is None
+    gen = torch.Generator(device="cuda").manual_seed(0)
+    for step in range(20):
+        actions = 0.5 * torch.randn(NUM_ENVS, captured.num_actions, device="cuda", generator=gen)
+        obs_c, rew_c, done_c, _ = captured.step(actions)
+        obs_e, rew_e, done_e, _ = eager.step(actions)
+        # Read right after the step on torch's stream: a missing wait would show stale values here.
+        for group in ("actor", "critic"):
+            torch.testing.assert_close(obs_c[group], obs_e[group], atol=2e-3, rtol=1e-3, msg=f"{group} obs, step {step}")
+        assert torch.equal(done_c, done_e), f"episode ends differ at step {step}"
+    assert torch.isfinite(captured.sim.qpos).all()
+
+
+def test_train_resume_play_export_on_cuda(tmp_path: Path):
+    for algo in ("ppo", "firl"):
+        run_dir = tmp_path / algo
+        proc = run_script(
+            "train.py", "--task", "ramp_climb", "--algo", algo, "--device", "cuda", "--num-envs", str(NUM_ENVS),
+            "--max-iterations", "2", "--run-dir", str(run_dir),
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert (run_dir / "model_1.pt").is_file()
+        assert (run_dir / "exported" / "policy.onnx").stat().st_size > 1000
+        proc = run_script(
+            "train.py", "--device", "cuda", "--num-envs", str(NUM_ENVS), "--max-iterations", "1",
+            "--resume", str(run_dir / "model_1.pt"), "--run-dir", str(run_dir),
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        assert torch.load(run_dir / "model_2.pt", weights_only=True)["iter"] == 2
+        out = tmp_path / f"{algo}_eval"
+        proc = run_script(
+            "play.py", "--checkpoint", str(run_dir / "model_2.pt"), "--device", "cuda", "--episodes", "4", "--out", str(out)
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["episodes"] == 4
+        assert metrics["success_rate"] + metrics["fall_rate"] + metrics["timeout_rate"] == pytest.approx(1.0)
