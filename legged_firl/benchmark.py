@@ -44,6 +44,8 @@ class BenchRequest:
     overrides: list[str]
     eager: bool = False
     """Also time env.step with eager (uncaptured) physics, for the capture speed-up."""
+    profile_steps: int = 0
+    """If > 0, add a torch.profiler table of that many env steps per world count (key ``profile``)."""
 
 
 def _sync(device: str) -> None:
@@ -82,6 +84,28 @@ def bare_physics(env, steps: int) -> float:
     return sim.num_worlds * steps * sim.decimation / seconds
 
 
+def profile_env_step(env, actions: torch.Tensor, steps: int, row_limit: int = 30) -> str:
+    """torch.profiler table of ``steps`` env steps: the ops (and warp graph) that take the time.
+
+    Sorted by device time on CUDA (self CPU time on the CPU). The captured physics graph shows as
+    one ``cudaGraphLaunch``; everything else in the table is the env's own glue around it.
+    """
+    from torch.profiler import ProfilerActivity, profile
+
+    activities = [ProfilerActivity.CPU]
+    if env.device.startswith("cuda"):
+        activities.append(ProfilerActivity.CUDA)
+    for _ in range(3):
+        env.step(actions)
+    _sync(env.device)
+    with profile(activities=activities) as prof:
+        for _ in range(steps):
+            env.step(actions)
+        _sync(env.device)
+    sort = "self_cuda_time_total" if env.device.startswith("cuda") else "self_cpu_time_total"
+    return prof.key_averages().table(sort_by=sort, row_limit=row_limit)
+
+
 def _fresh_data(model):
     import mujoco
 
@@ -109,6 +133,8 @@ def measure(req: BenchRequest) -> dict[str, Any]:
         env_s = _timed(lambda: env.step(actions), req.steps, device)
         physics_s = _timed(env.sim.step, req.steps, device)
         bare = bare_physics(env, req.steps)
+
+        profile_table = profile_env_step(env, actions, req.profile_steps) if req.profile_steps > 0 else None
 
         eager_sps = None
         if req.eager:
@@ -144,6 +170,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
                 "env_over_bare_env_bound": env_sps * env.sim.decimation / bare,
                 "decimation": env.sim.decimation,
                 "env_steps_per_s_eager": eager_sps,
+                "profile": profile_table,
             }
         )
         del runner, env

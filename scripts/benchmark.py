@@ -24,6 +24,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--train-iterations", type=int, default=3)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--eager", action="store_true", help="also time uncaptured (eager) physics")
+    parser.add_argument(
+        "--profile-steps", type=int, default=0, metavar="K", help="also profile K env steps (torch.profiler table in the JSON)"
+    )
     parser.add_argument("--out", default=None, help="JSON file to write (default: print only)")
     args = parser.parse_args(argv)
     from legged_firl.errors import InputError
@@ -32,6 +35,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise InputError(f"--num-envs {args.num_envs} is not allowed; every count must be > 0")
     if args.steps <= 0 or args.train_iterations <= 0:
         raise InputError("--steps and --train-iterations must be > 0")
+    if args.profile_steps < 0:
+        raise InputError(f"--profile-steps {args.profile_steps} is not allowed; allowed: >= 0")
     from legged_firl.benchmark import BenchRequest, measure, table
 
     report = measure(
@@ -44,6 +49,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             train_iterations=args.train_iterations,
             overrides=args.set,
             eager=args.eager,
+            profile_steps=args.profile_steps,
         )
     )
     print(table(report))

@@ -23,7 +23,15 @@ pytestmark = [
 NUM_ENVS = 256
 
 
+SIM_STATE = ("qpos", "qvel", "qacc_warmstart", "xfrc_applied", "time")
+
+
 def test_graph_launch_observations_equal_eager_steps():
+    """Each step starts both envs from the same physics state, so only the step itself is compared.
+
+    GPU contact physics is not bit-reproducible (atomic sums), and contacts amplify last-bit
+    differences within a few steps; copying the state each step keeps the comparison to one step.
+    """
     from legged_firl.envs.locomotion_env import LocomotionEnv
     from legged_firl.envs.task import load_task
 
@@ -32,14 +40,21 @@ def test_graph_launch_observations_equal_eager_steps():
     eager = LocomotionEnv(task, num_envs=NUM_ENVS, device="cuda", seed=3, capture=False)
     assert captured.sim._graph is not None and eager.sim._graph is None
     gen = torch.Generator(device="cuda").manual_seed(0)
+    moved = torch.zeros((), device="cuda")
     for step in range(20):
+        for name in SIM_STATE:
+            getattr(eager.sim, name).copy_(getattr(captured.sim, name))
+        before = captured.sim.qpos.clone()
         actions = 0.5 * torch.randn(NUM_ENVS, captured.num_actions, device="cuda", generator=gen)
-        obs_c, rew_c, done_c, _ = captured.step(actions)
-        obs_e, rew_e, done_e, _ = eager.step(actions)
+        obs_c, _, done_c, _ = captured.step(actions)
+        obs_e, _, done_e, _ = eager.step(actions)
         # Read right after the step on torch's stream: a missing wait would show stale values here.
         for group in ("actor", "critic"):
-            torch.testing.assert_close(obs_c[group], obs_e[group], atol=2e-3, rtol=1e-3, msg=f"{group} obs, step {step}")
+            torch.testing.assert_close(obs_c[group], obs_e[group], atol=2e-3, rtol=1e-3, msg=lambda m: f"{group}, step {step}: {m}")
         assert torch.equal(done_c, done_e), f"episode ends differ at step {step}"
+        moved = torch.maximum(moved, (captured.sim.qpos[~done_c] - before[~done_c]).abs().max())
+    # A graph that never ran (or ran on stale inputs) would leave the state where it was.
+    assert moved > 1e-3
     assert torch.isfinite(captured.sim.qpos).all()
 
 

@@ -4,11 +4,16 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 
 from legged_firl.errors import ConfigError, InputError
 from legged_firl.estimation import TerrainNormalEstimator, angular_error_deg, uphill_and_slope
+from legged_firl.estimation.geometry import smallest_eigenpair_sym3
 
 SLOPE_DEG = 15.0
 OFFSETS = torch.tensor([[0.35, 0.2], [0.35, -0.2], [-0.35, 0.2], [-0.35, -0.2]])  # [F, 2] base-frame feet (LF RF LH RH)
@@ -152,3 +157,26 @@ def test_angular_error_small_angles_exact() -> None:
     a = torch.tensor([[0.0, 0.0, 1.0]])
     b = torch.tensor([[math.sin(1e-4), 0.0, math.cos(1e-4)]])
     assert float(angular_error_deg(a, b)[0]) == pytest.approx(math.degrees(1e-4), rel=1e-3)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    points=arrays(np.float64, (7, 3), elements=st.integers(-10_000, 10_000).map(lambda mm10: mm10 * 1e-4)),  # metres, 0.1 mm grid
+    flatten=st.floats(0.0, 1.0),
+)
+def test_closed_form_eigenpair_matches_eigh(points, flatten):
+    """The sync-free solver the estimator uses on CUDA agrees with LAPACK's eigh (CPU) on plane fits."""
+    pts = torch.as_tensor(points)
+    pts[:, 2] *= flatten  # from a full cloud down to exactly coplanar footholds
+    offsets = pts - pts.mean(dim=0)
+    cov = (offsets.T @ offsets / len(pts))[None]  # [1, 3, 3]
+    evals, vec = smallest_eigenpair_sym3(cov)
+    ref_vals, ref_vecs = torch.linalg.eigh(cov)
+    scale = float(ref_vals.abs().max()) + 1e-12
+    assert torch.allclose(evals, ref_vals, atol=1e-7 * scale + 1e-12)  # trigonometric roots: ~sqrt(eps) at a double root
+    gap = float(ref_vals[0, 1] - ref_vals[0, 0])
+    if gap > 1e-3 * scale:  # eigenvector defined only up to the plane when the two smallest coincide
+        alignment = (vec[0] @ ref_vecs[0, :, 0]).abs()
+        assert alignment > 1.0 - 1e-6
+    assert torch.allclose(torch.linalg.vector_norm(vec, dim=-1), torch.ones(1, dtype=vec.dtype))
+    assert torch.allclose(cov[0] @ vec[0], evals[0, 0] * vec[0], atol=1e-7 * scale + 1e-12)

@@ -13,7 +13,7 @@ from torch import Tensor
 
 from legged_firl.cost.terms import beta
 from legged_firl.errors import ConfigError, InputError
-from legged_firl.estimation.geometry import uphill_and_slope
+from legged_firl.estimation.geometry import smallest_eigenpair_sym3, uphill_and_slope
 
 ESTIMATOR_MODES = ("footholds", "contact_normal")
 """Allowed values of ``TerrainNormalEstimator(mode=...)``."""
@@ -168,8 +168,11 @@ class TerrainNormalEstimator:
         cov = torch.einsum("nk,nki,nkj->nij", weight, offsets, offsets) / total[:, None, None]  # [N, 3, 3]
         # eigh instead of solving z = ax + by + c: no preferred axis, and the middle eigenvalue says
         # directly how far the footholds are from collinear
-        evals, evecs = torch.linalg.eigh(cov)  # [N, 3] ascending, [N, 3, 3] columns
-        normal = evecs[..., 0]  # [N, 3] direction of least spread
+        if self.device.type == "cuda":
+            evals, normal = smallest_eigenpair_sym3(cov)  # eigh would synchronise with the host every step
+        else:
+            evals, evecs = torch.linalg.eigh(cov)  # [N, 3] ascending, [N, 3, 3] columns
+            normal = evecs[..., 0]  # [N, 3] direction of least spread
         normal = torch.where(normal[:, 2:3] < 0.0, -normal, normal)
         enough = self._valid.sum(dim=1) >= self.min_footholds  # [N]
         spread_ok = evals[:, 1] >= self.min_spread_m**2  # [N]
