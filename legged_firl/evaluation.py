@@ -173,6 +173,7 @@ def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, rec
     buffers: list[dict[str, list]] = [_empty_buffer() for _ in range(n)]
     start_dist = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1).cpu().numpy()
     obs = env.get_observations()
+    effort_limit = getattr(env.recipe.actuator, "effort_limit", None)  # the planar models' actuators have none
 
     limit = env.max_episode_length * (quota + 1) + 10
     for step in range(limit):
@@ -234,6 +235,7 @@ def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, rec
                         outcome=outcome,
                         fall_reason=FALL_REASONS[int(reason[w])] if outcome == "fall" else None,
                         mass_kg=float(masses[w]),
+                        effort_limit_nm=effort_limit,
                         lateral=np.asarray(buf["lateral"]),
                         progress=np.asarray(buf["progress"]),
                     )

@@ -477,3 +477,22 @@ def test_sweep_executes_with_stand_in_scripts(tmp_path: Path) -> None:
     (group,) = result.groups
     assert group.label == "firl [algo.alpha=0.1]" and group.stats["energy_per_m"].mean == pytest.approx(10.5)
     assert [o.status for o in sweep.execute_sweep(runs[:2])] == ["skipped", "skipped"]
+
+
+def test_speed_and_torque_saturation_from_known_records() -> None:
+    """0.1 m per 0.02 s step is 5 m/s; saturation counts steps with any joint at the effort limit."""
+    plain = make_record(steps=10)
+    assert "torque_saturation" not in metrics.aggregate([plain])  # no effort limit recorded
+    rec = make_record(steps=10)
+    rec.torque[3, 0] = 80.0  # at the limit
+    rec.torque[6, 1] = -79.99  # within the tolerance
+    rec.torque[8, 0] = 79.0  # 1.25 % below: not saturated
+    rec.effort_limit_nm = 80.0
+    result = metrics.aggregate([rec])
+    assert result["speed_mps"] == pytest.approx({"mean": 5.0, "p95": 5.0})
+    assert result["torque_saturation"] == pytest.approx(2 / 10)
+    slow = make_record(steps=10)
+    slow.base_pos[:, 0] = 0.01 * np.arange(10) ** 2  # accelerating: speeds 0.5, 1.5, …, 8.5 m/s
+    speeds = metrics.horizontal_speeds_mps(slow)
+    assert speeds == pytest.approx(0.5 + np.arange(9))
+    assert metrics.aggregate([slow])["speed_mps"]["p95"] == pytest.approx(np.percentile(0.5 + np.arange(9), 95))

@@ -127,6 +127,7 @@ class LocomotionEnv(VecEnv):
         self._kp = self.recipe.actuator.kp
         self._kd = self.recipe.actuator.kd
         self._effort_limit = self.recipe.actuator.effort_limit
+        self._gravity_mps2 = math.hypot(*(float(g) for g in model.opt.gravity))
         self._terrain_geom = int(model.geom("terrain").id)
         scan = torch.stack(torch.meshgrid(_SCAN_X, _SCAN_Y, indexing="ij"), dim=-1).reshape(-1, 2)
         self._scan_points = scan.to(dev)  # [S, 2]
@@ -411,7 +412,8 @@ class LocomotionEnv(VecEnv):
         goal_dir = self.goal[:, :2] - s["base_pos"][:, :2]
         goal_dir = goal_dir / goal_dir.norm(dim=-1, keepdim=True).clamp(min=1e-6)
         shaping_scale = max(0.0, 1.0 - self.common_step_counter * self.num_envs / max(rc.shaping_anneal_steps, 1))
-        toward = (s["lin_vel_w"][:, :2] * goal_dir).sum(-1).clamp(max=1.0)
+        speed_cap = rc.target_speed_mps if rc.target_speed_mps > 0 else 1.0
+        toward = (s["lin_vel_w"][:, :2] * goal_dir).sum(-1).clamp(max=speed_cap)
         contact = s["foot_contact"]
         first_contact = contact & ~self.last_contact & (self.feet_air_time > 0.0)
         air_time_reward = ((self.feet_air_time - rc.air_time_target_s) * first_contact).sum(-1)
@@ -419,15 +421,24 @@ class LocomotionEnv(VecEnv):
         self.feet_air_time = torch.where(contact, torch.zeros_like(self.feet_air_time), self.feet_air_time + self.dt)
         self.last_contact = contact
         torque = self.sim.actuator_force[:, self._act_idx]
+        progress_m = self.prev_goal_dist - goal_dist  # [N]
+        if rc.target_speed_mps > 0:  # no credit for approaching faster than the target speed
+            progress_m = progress_m.clamp(max=rc.target_speed_mps * self.dt)
+        torque_excess = (torque.abs() / self._effort_limit - rc.torque_limit_ratio).clamp(min=0.0)  # [N, J]
+        weight_n = self.robot_mass_kg() * self._gravity_mps2  # [N]
+        force_excess = (s["foot_force"] / weight_n[:, None] - rc.foot_force_limit_bw).clamp(min=0.0)  # [N, F]
         tilt = (s["gravity_b"][:, :2] - quat_rotate_inverse(s["base_quat"], -self.estimator.normal)[:, :2]).square().sum(-1)
         terms = {
-            "progress": rc.progress * (self.prev_goal_dist - goal_dist),
+            "progress": rc.progress * progress_m,
             "success": rc.success_bonus * success.float(),
             "fall": -rc.fall_penalty * fall.float(),
             "cost": -rc.cost_weight * cost * self.dt,
             "goal_heading": rc.goal_heading_shaping * shaping_scale * toward * self.dt,
             "action_rate": -rc.action_rate * (self.actions - self.last_actions).square().sum(-1) * self.dt,
             "torque": -rc.torque * torque.square().sum(-1) * self.dt,
+            "power": -rc.power * (torque * s["joint_vel"]).abs().sum(-1) * self.dt,
+            "torque_limit": -rc.torque_limit * torque_excess.sum(-1) * self.dt,
+            "foot_force": -rc.foot_force * force_excess.sum(-1) * self.dt,
             "orientation": -rc.orientation * tilt * self.dt,
             "joint_acc": -rc.joint_acc * ((s["joint_vel"] - self.last_joint_vel) / self.dt).square().sum(-1) * self.dt,
             "feet_air_time": rc.feet_air_time * air_time_reward * self.dt,

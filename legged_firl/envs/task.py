@@ -71,7 +71,11 @@ class RewardConfig:
     """
 
     progress: float = 2.0
-    """Per metre of reduction of the xy distance to the goal (potential-based)."""
+    """Per metre of reduction of the xy distance to the goal, credited up to ``target_speed_mps``."""
+    target_speed_mps: float = 0.8
+    """Progress per control interval is capped at this speed × dt (0: no cap, potential-based
+    progress). Without a cap, discounting makes the fastest approach the best one: every trained
+    policy sprinted at the torque limit. ANYmal-C's real walking speeds are up to about 1 m/s."""
     success_bonus: float = 10.0
     fall_penalty: float = 10.0
     """The paper's failure penalty M."""
@@ -83,6 +87,14 @@ class RewardConfig:
     """Env steps (summed over worlds) over which the shaping term decays linearly to 0."""
     action_rate: float = 0.01
     torque: float = 1e-5
+    power: float = 1e-3
+    """Per W of mechanical power Σ|τ·q̇| (a per-second rate, like the other regularisers)."""
+    torque_limit: float = 10.0
+    """Per unit of Σ_j max(0, |τ_j|/effort_limit − ``torque_limit_ratio``): keeps joints off saturation."""
+    torque_limit_ratio: float = 0.8
+    foot_force: float = 5.0
+    """Per body weight of Σ_feet max(0, F_foot/(m·g) − ``foot_force_limit_bw``): hard impacts."""
+    foot_force_limit_bw: float = 1.0
     orientation: float = 0.5
     """Penalty on the squared tilt of the base relative to the terrain normal."""
     joint_acc: float = 2.5e-7

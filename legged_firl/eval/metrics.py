@@ -34,6 +34,10 @@ Over a set of ``n`` episodes (:func:`aggregate`):
   episodes (N·m).
 - ``estimator_error_deg``: ``{"mean", "p95"}`` of the terrain-normal estimator's angular error
   over all steps of all episodes.
+- ``speed_mps``: ``{"mean", "p95"}`` of the base's horizontal speed ``‖xy_{t+1} − xy_t‖ / dt`` over
+  all steps of all episodes (an episode ends on reaching the goal, so no step is spent standing at it).
+- ``torque_saturation``: share of control steps, over all episodes, in which any joint's ``|τ|``
+  is at the effort limit (within :data:`SATURATION_TOL`); present when the records carry the limit.
 - ``failures``: number of falls per reason, every reason in :data:`FALL_REASONS` present.
 
 Every value is a finite float or int, so the report is strict JSON.
@@ -54,6 +58,9 @@ import numpy as np
 
 from legged_firl.errors import InputError
 from legged_firl.eval._atomic import write_text_atomic
+
+SATURATION_TOL = 1e-3
+"""A joint counts as saturated when ``|τ| ≥ (1 − SATURATION_TOL)·effort_limit`` (MuJoCo clips at the limit)."""
 
 OUTCOMES: tuple[str, ...] = ("success", "fall", "timeout")
 """Allowed values of :attr:`EpisodeRecord.outcome`."""
@@ -131,6 +138,8 @@ class EpisodeRecord:
     """Robot mass in this episode, added base mass included (kg)."""
     gravity: float = 9.81
     """Magnitude of gravity (m/s²)."""
+    effort_limit_nm: float | None = None
+    """Joint effort limit (N·m), for ``torque_saturation``; ``None`` where the robot has none."""
     lateral: np.ndarray | None = None
     """``[T]`` lateral coordinate in the tile frame (m), for the visitation heatmap."""
     progress: np.ndarray | None = None
@@ -277,6 +286,14 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA) -> dic
     weight = np.array([rec.mass_kg * rec.gravity for rec in records])  # [n] m·g (N)
     outcomes = [rec.outcome for rec in records]
     all_error = np.concatenate([rec.estimator_error_deg for rec in records])
+    speeds = np.concatenate([horizontal_speeds_mps(rec) for rec in records])
+    report_speed = {"mean": float(np.mean(speeds)), "p95": float(np.percentile(speeds, 95.0))} if speeds.size else {"mean": 0.0, "p95": 0.0}
+    extra: dict[str, Any] = {"speed_mps": report_speed}
+    if all(rec.effort_limit_nm is not None for rec in records):
+        saturated = sum(
+            int(np.sum(np.any(np.abs(rec.torque) >= (1.0 - SATURATION_TOL) * rec.effort_limit_nm, axis=1))) for rec in records
+        )
+        extra["torque_saturation"] = saturated / sum(rec.steps for rec in records)
     return {
         "episodes": n,
         "alpha": float(alpha),
@@ -297,7 +314,13 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA) -> dic
         "distance_m_mean": float(distance.mean()),
         "progress_m_mean": float(progress.mean()),
         "duration_s_mean": float(np.mean(column("duration_s"))),
+        **extra,
     }
+
+
+def horizontal_speeds_mps(rec: EpisodeRecord) -> np.ndarray:
+    """``[T−1]`` base speeds in the horizontal plane between consecutive control steps (m/s)."""
+    return np.linalg.norm(np.diff(rec.base_pos[:, :2], axis=0), axis=1) / rec.dt
 
 
 def episodes_csv(records: list[EpisodeRecord]) -> str:
