@@ -63,8 +63,13 @@ def _timed(fn, repeats: int, device: str) -> float:
     return time.perf_counter() - start
 
 
-def bare_physics(env, steps: int) -> float:
-    """Physics steps/s of plain captured ``mjw.step`` on a fresh copy of the env's model and data."""
+def bare_physics(env, steps: int, from_env_state: bool = False) -> float:
+    """Physics steps/s of plain captured ``mjw.step`` on a fresh copy of the env's model and data.
+
+    The fresh worlds start from the keyframe (robots standing, few contacts), or, with
+    ``from_env_state``, from the env's current joint state and targets (robots mid-gait or
+    fallen, as the env's own physics sees them): the gap between the two is the contact load.
+    """
     sim = env.sim
     device = sim.wp_device
     m = env.sim.model
@@ -72,6 +77,11 @@ def bare_physics(env, steps: int) -> float:
         d = mjw.put_data(sim.mj_model, _fresh_data(sim.mj_model), nworld=sim.num_worlds, nconmax=24, njmax=128)
         ctrl = wp.to_torch(d.ctrl)
         ctrl.copy_(env.default_joint_pos.expand_as(ctrl) + 0.1 * torch.randn_like(ctrl))
+        if from_env_state:
+            ctrl.copy_(sim.ctrl)
+            wp.to_torch(d.qpos).copy_(sim.qpos)
+            wp.to_torch(d.qvel).copy_(sim.qvel)
+        _sync(env.device)  # torch's writes land before warp's stream reads them
         mjw.step(m, d)
         graph = sim.capture(lambda: mjw.step(m, d))
 
@@ -133,6 +143,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
         env_s = _timed(lambda: env.step(actions), req.steps, device)
         physics_s = _timed(env.sim.step, req.steps, device)
         bare = bare_physics(env, req.steps)
+        bare_env_state = bare_physics(env, req.steps, from_env_state=True)
 
         profile_table = profile_env_step(env, actions, req.profile_steps) if req.profile_steps > 0 else None
 
@@ -166,7 +177,9 @@ def measure(req: BenchRequest) -> dict[str, Any]:
                 "env_steps_per_s": env_sps,
                 "train_steps_per_s": steps_per_iter * req.train_iterations / train_s,
                 "train_iteration_s": train_s / req.train_iterations,
+                "bare_physics_from_env_state_steps_per_s": bare_env_state,
                 "physics_ratio": env_physics / bare,
+                "physics_ratio_same_state": env_physics / bare_env_state,
                 "env_over_bare_env_bound": env_sps * env.sim.decimation / bare,
                 "decimation": env.sim.decimation,
                 "env_steps_per_s_eager": eager_sps,
@@ -189,7 +202,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
 
 def table(report: dict[str, Any]) -> str:
     """Plain-text table of a report."""
-    head = ["envs", "bare phys/s", "env phys/s", "ratio", "env steps/s", "train steps/s", "iter s"]
+    head = ["envs", "bare phys/s", "bare same st", "env phys/s", "ratio", "ratio same st", "env steps/s", "train steps/s", "iter s"]
     lines = [
         f"{report['task']} / {report['algo']} on {report['device']} ({report['device_name']})",
         "  ".join(f"{h:>13}" for h in head),
@@ -198,8 +211,10 @@ def table(report: dict[str, Any]) -> str:
         vals = [
             r["num_envs"],
             f"{r['bare_physics_steps_per_s']:.0f}",
+            f"{r['bare_physics_from_env_state_steps_per_s']:.0f}",
             f"{r['env_physics_steps_per_s']:.0f}",
             f"{r['physics_ratio']:.2f}",
+            f"{r['physics_ratio_same_state']:.2f}",
             f"{r['env_steps_per_s']:.0f}",
             f"{r['train_steps_per_s']:.0f}",
             f"{r['train_iteration_s']:.3f}",
