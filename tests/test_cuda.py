@@ -49,9 +49,14 @@ def test_graph_launch_observations_equal_eager_steps():
         obs_c, _, done_c, _ = captured.step(actions)
         obs_e, _, done_e, _ = eager.step(actions)
         # Read right after the step on torch's stream: a missing wait would show stale values here.
+        # GPU contact physics is not bit-reproducible (atomic sums): a few worlds differ after a step
+        # (seen: 1-3 of 256, in joint velocities and, through touchdowns, the estimator). A stale
+        # stream would put every world off, so: at most 5 % of the worlds differ.
         for group in ("actor", "critic"):
-            torch.testing.assert_close(obs_c[group], obs_e[group], atol=2e-3, rtol=1e-3, msg=lambda m: f"{group}, step {step}: {m}")
-        assert torch.equal(done_c, done_e), f"episode ends differ at step {step}"
+            close = torch.isclose(obs_c[group], obs_e[group], atol=2e-3, rtol=1e-3)
+            worlds_off = int((~close).any(dim=-1).sum())
+            assert worlds_off <= NUM_ENVS // 20, f"{group}, step {step}: {worlds_off} of {NUM_ENVS} worlds differ"
+        assert int((done_c != done_e).sum()) <= NUM_ENVS // 20, f"episode ends differ at step {step}"
         moved = torch.maximum(moved, (captured.sim.qpos[~done_c] - before[~done_c]).abs().max())
     # A graph that never ran (or ran on stale inputs) would leave the state where it was.
     assert moved > 1e-3

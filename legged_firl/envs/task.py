@@ -87,12 +87,12 @@ class RewardConfig:
     """Env steps (summed over worlds) over which the shaping term decays linearly to 0."""
     action_rate: float = 0.01
     torque: float = 1e-5
-    power: float = 1e-3
+    power: float = 5e-4
     """Per W of mechanical power Σ|τ·q̇| (a per-second rate, like the other regularisers)."""
-    torque_limit: float = 10.0
+    torque_limit: float = 5.0
     """Per unit of Σ_j max(0, |τ_j|/effort_limit − ``torque_limit_ratio``): keeps joints off saturation."""
     torque_limit_ratio: float = 0.8
-    foot_force: float = 5.0
+    foot_force: float = 2.0
     """Per body weight of Σ_feet max(0, F_foot/(m·g) − ``foot_force_limit_bw``): hard impacts."""
     foot_force_limit_bw: float = 1.0
     orientation: float = 0.5
