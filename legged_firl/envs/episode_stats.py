@@ -36,3 +36,12 @@ class EpisodeAverages:
     def averages(self) -> dict[str, torch.Tensor]:
         """Current bias-corrected averages (0-dim tensors on the device; 0 before any episode ends)."""
         return {k: v / self._weight.clamp(min=1e-6) for k, v in self._sum.items()}
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Copies of the sums and the weight (a resumed run continues the averages)."""
+        return {"weight": self._weight.clone(), **{f"sum.{k}": v.clone() for k, v in self._sum.items()}}
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore a :meth:`state_dict` (the averaged names must match)."""
+        self._weight = state["weight"].to(self._weight.device).clone()
+        self._sum = {k: state[f"sum.{k}"].to(v.device).clone() for k, v in self._sum.items()}

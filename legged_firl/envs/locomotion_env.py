@@ -16,7 +16,7 @@ from tensordict import TensorDict
 
 from legged_firl.cost import CostInputs, step_cost
 from legged_firl.envs import curriculum
-from legged_firl.envs.common import setup_common
+from legged_firl.envs.common import episode_state, load_episode_state, setup_common
 from legged_firl.envs.episode_stats import EpisodeAverages
 from legged_firl.envs.math_utils import quat_rotate, quat_rotate_inverse, roll_pitch_yaw, yaw_quat
 from legged_firl.envs.randomization import random_sign, uniform
@@ -56,6 +56,15 @@ class StepRecord:
 
 class LocomotionEnv(VecEnv):
     """A task from ``tasks/*.toml`` simulated in ``num_envs`` mujoco-warp worlds."""
+
+    EPISODE_STATE = (
+        "common_step_counter", "episode_length_buf", "actions", "_targets", "last_actions", "last_joint_vel", "rows",
+        "cols", "goal", "start_xy", "prev_goal_dist", "friction", "motor_strength", "wind_force", "feet_air_time",
+        "last_contact", "_nan_resets",
+    )
+    """Attributes :meth:`state_dict` saves besides the simulator, estimator, averages, observations and
+    generator: timers, goals, randomisation draws, action/contact history, curriculum rows, and the
+    env-step counter the goal-heading shaping anneals with."""
 
     def __init__(
         self,
@@ -518,6 +527,15 @@ class LocomotionEnv(VecEnv):
     def robot_mass_kg(self) -> torch.Tensor:
         """Total robot mass per world [N], added base mass included."""
         return self.total_mass_kg - self._base_mass0 + self.sim.body_mass[:, self._base_body]
+
+    def state_dict(self) -> dict:
+        """Everything a resumed run needs to continue these worlds bit for bit (a few MB)."""
+        return {**episode_state(self, self.EPISODE_STATE), "estimator": self.estimator.state_dict()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue from a :meth:`state_dict` of an env of the same task and world count (``InputError`` otherwise)."""
+        load_episode_state(self, state, self.EPISODE_STATE)
+        self.estimator.load_state_dict(state["estimator"])
 
     def curriculum_state(self) -> dict[str, torch.Tensor]:
         """Difficulty rows, for checkpoints (resume continues the curriculum)."""

@@ -27,7 +27,7 @@ from rsl_rl.env import VecEnv
 from tensordict import TensorDict
 
 from legged_firl.cost import CostInputs, step_cost
-from legged_firl.envs.common import setup_common
+from legged_firl.envs.common import episode_state, load_episode_state, setup_common
 from legged_firl.envs.episode_stats import EpisodeAverages
 from legged_firl.envs.locomotion_env import FALL_REASONS, StepRecord
 from legged_firl.envs.planar_task import PLANAR_MODELS, PlanarModel, PlanarTaskConfig
@@ -138,6 +138,12 @@ def make_course_grid(task: PlanarTaskConfig) -> CourseGrid:
 
 class PlanarEnv(VecEnv):
     """A planar task from ``tasks/*.toml`` (``env = "planar"``) in ``num_envs`` mujoco-warp worlds."""
+
+    EPISODE_STATE = (
+        "episode_length_buf", "actions", "goal", "start_xy", "prev_goal_dist", "rows", "friction_scale", "added_mass_kg",
+        "wind_active", "gust_left_s", "episode_control_sq", "episode_mech_energy_j", "_nan_resets",
+    )
+    """Attributes :meth:`state_dict` saves besides the simulator, averages, observations and generator."""
 
     def __init__(
         self,
@@ -539,6 +545,14 @@ class PlanarEnv(VecEnv):
     def robot_mass_kg(self) -> torch.Tensor:
         """Total robot mass per world [N], added torso mass included."""
         return self.total_mass_kg + self.added_mass_kg
+
+    def state_dict(self) -> dict:
+        """Everything a resumed run needs to continue these worlds bit for bit."""
+        return episode_state(self, self.EPISODE_STATE)
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue from a :meth:`state_dict` of an env of the same task and world count (``InputError`` otherwise)."""
+        load_episode_state(self, state, self.EPISODE_STATE)
 
     def curriculum_state(self) -> dict[str, torch.Tensor]:
         """Nothing to carry over: the planar course has no curriculum (kept for the checkpoint protocol)."""

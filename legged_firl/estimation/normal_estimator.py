@@ -97,6 +97,20 @@ class TerrainNormalEstimator:
         """[N, 3] current estimate (a view; do not write)."""
         return self._normal
 
+    _STATE = ("_footholds", "_valid", "_next", "_prev_contact", "_has_estimate", "_normal")
+
+    def state_dict(self) -> dict[str, Tensor]:
+        """Copies of the per-world buffers (footholds, contact history, current estimate)."""
+        return {name.lstrip("_"): getattr(self, name).clone() for name in self._STATE}
+
+    def load_state_dict(self, state: dict[str, Tensor]) -> None:
+        """Restore a :meth:`state_dict`; ``InputError`` if a buffer's shape differs from this estimator's."""
+        for name in self._STATE:
+            mine, saved = getattr(self, name), state[name.lstrip("_")]
+            if tuple(saved.shape) != tuple(mine.shape):
+                raise InputError(f"saved estimator buffer {name.lstrip('_')} has shape {tuple(saved.shape)}, expected {tuple(mine.shape)}")
+            setattr(self, name, saved.to(device=mine.device, dtype=mine.dtype).clone())
+
     def reset(self, env_mask: Tensor) -> None:
         """Forget the footholds of the worlds in ``env_mask`` [N] bool and set their estimate flat."""
         mask = env_mask.to(self.device, torch.bool)  # [N]

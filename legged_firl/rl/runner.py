@@ -83,7 +83,12 @@ class FirlRunner(OnPolicyRunner):
 
     ``run_info`` (a plain dict: task, algo, observation sizes, resolved configs) is stored in
     every checkpoint under ``infos`` so play.py can rebuild the env and refuse a mismatched one.
-    The env's curriculum rows are saved too, so a resumed run continues its curriculum.
+    A checkpoint also holds the env's full episode state (``env_state``: worlds, timers, goals,
+    randomisation draws, histories, estimator buffers, curriculum rows, the env-step counter of the
+    shaping anneal, its generator), the algorithm's per-env rollout state and the random streams,
+    so on the CPU a run resumed from ``model_K.pt`` gives bit for bit the weights of a run that
+    never stopped. With another world count or device type the env state cannot be continued: the
+    resumed worlds start fresh (curriculum rows tiled or cut) and :attr:`resume_notes` says so.
     """
 
     run_info: dict[str, Any]
@@ -100,6 +105,8 @@ class FirlRunner(OnPolicyRunner):
         self.last_finished_iteration: int | None = None
         """Index of the last iteration whose update and logging finished in this process."""
         self._restart_step: int | None = None
+        self.resume_notes: list[str] = []
+        """What :meth:`load` could not continue exactly (empty: the run continues bit for bit)."""
         # rsl-rl's loop has no per-iteration hook; Logger.log runs exactly once per finished
         # iteration (after the update, before the periodic save), so it is the boundary we use.
         self._log_iteration = self.logger.log
@@ -209,6 +216,9 @@ class FirlRunner(OnPolicyRunner):
         saved["infos"] = {**self.run_info, **(infos or {}), "format": CHECKPOINT_FORMAT}
         if hasattr(self.env, "curriculum_state"):
             saved["curriculum"] = self.env.curriculum_state()
+        if hasattr(self.env, "state_dict"):
+            saved["env_state"] = self.env.state_dict()
+        saved["rollout_state"] = self._rollout_state()
         saved["rng"] = self._rng_state()
         atomic_torch_save(saved, path)
         self.logger.save_model(path, self.current_learning_iteration)
@@ -226,11 +236,59 @@ class FirlRunner(OnPolicyRunner):
             # rsl-rl saves the index of the last finished iteration; continuing from it again
             # would log and save that index twice.
             self.current_learning_iteration = int(loaded["iter"]) + 1
-        if "curriculum" in loaded and hasattr(self.env, "load_curriculum_state"):
+        if load_iteration:
+            self._load_env_and_rollout_state(loaded)
+        elif "curriculum" in loaded and hasattr(self.env, "load_curriculum_state"):
             self.env.load_curriculum_state(loaded["curriculum"])
         if load_iteration and "rng" in loaded:
             self._load_rng_state(loaded["rng"])
         return loaded.get("infos") or {}
+
+    def _load_env_and_rollout_state(self, loaded: dict[str, Any]) -> None:
+        """Continue the saved worlds and per-env rollout state where they fit; else fresh worlds with
+        the saved curriculum rows, noted in :attr:`resume_notes`. Under ``--distributed`` only rank 0's
+        state is saved, so every rank starts fresh worlds (as with the random streams)."""
+        env_state = loaded.get("env_state")
+        saved_envs = None if env_state is None else int(env_state["episode_length_buf"].shape[0])
+        same_device = env_state is not None and env_state.get("device_type") == torch.device(self.env.device).type
+        if env_state is not None and saved_envs == self.env.num_envs and same_device and not self.is_distributed:
+            self.env.load_state_dict(env_state)
+            self._load_rollout_state(loaded.get("rollout_state") or {})
+            return
+        if env_state is None:
+            self.resume_notes.append("the checkpoint has no env state: worlds start fresh")
+        elif self.is_distributed:
+            self.resume_notes.append("--distributed: worlds start fresh on every rank")
+        elif saved_envs != self.env.num_envs:
+            self.resume_notes.append(f"num_envs {saved_envs} -> {self.env.num_envs}: worlds start fresh")
+        else:
+            self.resume_notes.append("another device type: worlds start fresh")
+        if "curriculum" in loaded and hasattr(self.env, "load_curriculum_state"):
+            self.env.load_curriculum_state(loaded["curriculum"])
+
+    def _rollout_state(self) -> dict[str, torch.Tensor]:
+        """Per-env tensors of the algorithm and logger that carry over between iterations: the
+        α-conditioned policy's current α per env, the running episode cost, reward and length."""
+        alg, lg = self.alg, self.logger
+        state = {"cur_reward_sum": lg.cur_reward_sum.clone(), "cur_episode_length": lg.cur_episode_length.clone()}
+        if getattr(alg, "risk_alpha", None) is not None:
+            state["risk_alpha"] = alg.risk_alpha.clone()
+        if isinstance(getattr(alg, "_episode_cost", None), torch.Tensor):
+            state["episode_cost"] = alg._episode_cost.clone()
+        return state
+
+    def _load_rollout_state(self, state: dict[str, torch.Tensor]) -> None:
+        """Restore :meth:`_rollout_state` in place (the tensors keep their identity)."""
+        targets = {
+            "cur_reward_sum": self.logger.cur_reward_sum,
+            "cur_episode_length": self.logger.cur_episode_length,
+            "risk_alpha": getattr(self.alg, "risk_alpha", None),
+            "episode_cost": getattr(self.alg, "_episode_cost", None),
+        }
+        for name, value in state.items():
+            target = targets.get(name)
+            if isinstance(target, torch.Tensor) and target.shape == value.shape:
+                target.copy_(value)
 
     def _rng_state(self) -> dict[str, torch.Tensor]:
         """Random-number state a resumed run continues from: torch's (policy sampling, mini-batch

@@ -16,6 +16,13 @@ from legged_firl.errors import InputError
 PER_WORLD_FIELDS = ("geom_friction", "body_mass", "actuator_gainprm", "actuator_biasprm")
 """Model fields copied to one row per world so domain randomisation can differ between worlds."""
 
+STATE_FIELDS = (
+    "time", "qpos", "qvel", "act", "history", "plastic", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied",
+    "eq_active", "mocap_pos", "mocap_quat", "userdata", "tree_asleep",
+)
+"""``mjw.Data`` fields that carry over from one physics step to the next (MuJoCo's full integration
+state, mjSTATE_INTEGRATION, plus the sleep counters); everything else a step recomputes from them."""
+
 
 def resolve_device(device: str) -> str:
     """Check a user's device string (``cpu``, ``cuda``, ``cuda:I``) against this machine."""
@@ -201,6 +208,36 @@ class SimWorld:
         self.qvel.copy_(torch.where(m, qvel, self.qvel))
         self.qacc_warmstart.masked_fill_(m, 0.0)
         self.xfrc_applied.masked_fill_(m.unsqueeze(-1), 0.0)
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        """Copies of everything the next step depends on: :data:`STATE_FIELDS` of the data, the
+        per-world randomised model fields and the overflow counters (empty fields are skipped)."""
+        state = {}
+        for source, names in ((self.data, STATE_FIELDS), (self.model, PER_WORLD_FIELDS)):
+            for name in names:
+                arr = getattr(source, name, None)
+                if arr is not None and arr.size > 0:
+                    state[name] = wp.to_torch(arr).clone()
+        state["constraint_overflows"] = self.constraint_overflows.clone()
+        state["contact_overflows"] = self.contact_overflows.clone()
+        return state
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        """Write a :meth:`state_dict` back in place (the captured graph keeps its arrays).
+
+        Raises ``InputError`` if the saved fields or their shapes differ from these worlds'."""
+        mine = self.state_dict()
+        if set(state) != set(mine):
+            raise InputError(f"saved simulator state has fields {sorted(state)}, these worlds {sorted(mine)}")
+        for name, value in state.items():
+            if tuple(value.shape) != tuple(mine[name].shape):
+                raise InputError(f"saved simulator field {name} has shape {tuple(value.shape)}, these worlds {tuple(mine[name].shape)}")
+        for source, names in ((self.data, STATE_FIELDS), (self.model, PER_WORLD_FIELDS)):
+            for name in names:
+                if name in state:
+                    wp.to_torch(getattr(source, name)).copy_(state[name])
+        self.constraint_overflows.copy_(state["constraint_overflows"])
+        self.contact_overflows.copy_(state["contact_overflows"])
 
     def sensor_slice(self, name: str) -> slice:
         """Columns of :attr:`sensordata` belonging to sensor ``name``."""
