@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from legged_firl import ranges
 from legged_firl.config import from_dict, set_path
 from legged_firl.envs.kinds import config_class, make_env
 from legged_firl.envs.locomotion_env import FALL_REASONS, LocomotionEnv
@@ -60,25 +61,31 @@ def _perturbed_task(base: dict[str, Any], pairs: list[tuple[str, Any]]) -> tuple
         else:
             set_path(data, key, value)
     task = from_dict(config_class(data.get("env", "locomotion")), data, "")
+    ranges.check_task_ranges(task)
     if "friction_scale" in eval_opts:
-        scale = float(eval_opts["friction_scale"])
-        if not scale > 0:
-            raise ConfigError(f"--set eval.friction_scale={scale} is not allowed; must be > 0")
+        scale = ranges.check_float("eval.friction_scale", eval_opts["friction_scale"], 0.0, 1e3, low_open=True)
         task.randomization.friction_range = [v * scale for v in task.randomization.friction_range]
     if "added_mass_kg" in eval_opts:
-        mass = float(eval_opts["added_mass_kg"])
+        mass = ranges.check_float("eval.added_mass_kg", eval_opts["added_mass_kg"], -1e3, 1e3)
         task.randomization.added_base_mass_kg = [mass, mass]
-    if "action_noise" in eval_opts and not float(eval_opts["action_noise"]) >= 0:
-        raise ConfigError(f"--set eval.action_noise={eval_opts['action_noise']} is not allowed; must be >= 0")
+    if "action_noise" in eval_opts:
+        eval_opts["action_noise"] = ranges.check_float("eval.action_noise", eval_opts["action_noise"], 0.0, 1e3)
+    # The row is checked here, against the task's terrain, so a bad one fails before the env is built.
+    num_rows = getattr(getattr(task, "terrain", None), "num_rows", 1)
+    row = eval_opts.get("row", task.curriculum.eval_row)
+    ranges.check_int("eval.row", row, -1, num_rows - 1)
+    eval_opts["row"] = num_rows - 1 if row < 0 else row
     return task, eval_opts
 
 
 def play(req: PlayRequest) -> dict[str, Any]:
     """Run the evaluation; returns the metrics written to ``OUT/metrics.json``."""
-    if req.episodes <= 0:
-        raise InputError(f"--episodes {req.episodes} is not allowed; must be > 0")
-    if req.alpha is not None and not 0.0 < req.alpha <= 1.0:
-        raise InputError(f"--alpha {req.alpha} is not allowed; must be in (0, 1]")
+    ranges.check_int("--episodes", req.episodes, 1, ranges.MAX_EPISODES)
+    if req.num_envs is not None:
+        ranges.check_int("--num-envs", req.num_envs, 1, ranges.MAX_WORLDS)
+    if req.alpha is not None:
+        ranges.check_float("--alpha", req.alpha, 0.0, 1.0, low_open=True)
+    ranges.check_seed("--seed", req.seed)
     device = resolve_device(req.device)
     ckpt = Path(req.checkpoint)
     loaded = safe_torch_load(ckpt, map_location="cpu")
@@ -89,8 +96,6 @@ def play(req: PlayRequest) -> dict[str, Any]:
     task, eval_opts = _perturbed_task(infos["task_config"], split_overrides(req.overrides))
     algo = infos["algo"]
     num_envs = req.num_envs or min(req.episodes, 32)
-    if num_envs <= 0:
-        raise InputError(f"--num-envs {num_envs} is not allowed; must be > 0")
     out = Path(req.out) if req.out else ckpt.parent / "eval"
 
     torch.manual_seed(req.seed)
@@ -107,10 +112,7 @@ def play(req: PlayRequest) -> dict[str, Any]:
     policy = runner.get_inference_policy(device)
     if req.alpha is not None:
         set_deploy_alpha(policy, req.alpha)
-    row = int(eval_opts.get("row", task.curriculum.eval_row))
-    row = env.grid.num_rows - 1 if row < 0 else row
-    if not 0 <= row < env.grid.num_rows:
-        raise ConfigError(f"--set eval.row={row} is not allowed; the terrain has rows 0..{env.grid.num_rows - 1}")
+    row = eval_opts["row"]
     env.set_rows(torch.full((num_envs,), row, dtype=torch.long))
     recorder, video_note = _video_recorder(env) if req.video else (None, None)
     records, control = _rollout(env, policy, req.episodes, float(eval_opts.get("action_noise", 0.0)), recorder)

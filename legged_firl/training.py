@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import random
 import re
@@ -24,7 +23,8 @@ import torch
 from legged_firl.config import to_dict
 from legged_firl.envs.kinds import make_env
 from legged_firl.envs.locomotion_env import LocomotionEnv
-from legged_firl.envs.task import TaskConfig, load_task, split_overrides
+from legged_firl.envs.task import TaskConfig, load_task, split_overrides, task_from_data
+from legged_firl import ranges
 from legged_firl.errors import InputError
 from legged_firl.rl import presets
 from legged_firl.eval._atomic import write_text_atomic
@@ -48,7 +48,8 @@ class TrainRequest:
     num_envs: int | None = None
     max_iterations: int | None = None
     device: str = "cpu"
-    seed: int = 0
+    seed: int | None = None
+    """None: the ``--resume`` checkpoint's seed, else 0."""
     run_dir: str | None = None
     resume: str | None = None
     overrides: list[str] = field(default_factory=list)
@@ -74,27 +75,114 @@ class TrainPlan:
     rank: int
     world_size: int
     time_limit_s: float | None = None
+    changed_on_resume: dict[str, tuple[Any, Any]] = field(default_factory=dict)
+    """``key: (old, new)`` for every setting this resumed run changes (see :func:`resume_notice`)."""
+
+
+FROZEN_ON_RESUME = (
+    "name", "env", "robot", "model", "terrain", "physics", "control_decimation", "frame_skip", "slope_deg",
+    "goal_distance_m", "estimator.history", "algo.hidden_dims", "algo.activation", "algo.obs_normalization",
+    "algo.init_std", "algo.num_quantiles", "algo.cvar_estimator", "algo.alpha_range",
+)
+"""``--set`` keys (and the tables under them) a resumed run refuses: they rebuild another world (robot,
+terrain, physics, control interval, planar model, slope and course), change a saved buffer's shape
+(estimator history) or the networks (layers, activation, normalisation, initial std — which a loaded
+policy no longer has —, quantile atoms, CVaR estimator, the α input of an α-conditioned policy).
+Everything else (rewards, costs, randomisation, schedules, learning rate, ...) may change on resume
+and is reported in :attr:`TrainPlan.changed_on_resume`."""
+
+
+def _frozen(key: str) -> bool:
+    return any(key == frozen or key.startswith(frozen + ".") for frozen in FROZEN_ON_RESUME)
+
+
+def _lookup(data: dict[str, Any], dotted_key: str) -> Any:
+    node: Any = data
+    for part in dotted_key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
+def _check_numbers(req: TrainRequest) -> None:
+    """Range-check every number of the request (before any file is read or anything built)."""
+    if req.seed is not None:
+        ranges.check_seed("--seed", req.seed)
+    if req.num_envs is not None:
+        ranges.check_int("--num-envs", req.num_envs, 1, ranges.MAX_WORLDS)
+    if req.max_iterations is not None:
+        ranges.check_int("--max-iterations", req.max_iterations, 0, ranges.MAX_ITERATIONS)
+    if req.save_interval is not None:
+        ranges.check_int("--save-interval", req.save_interval, 1, ranges.MAX_ITERATIONS)
+    if req.time_limit_min is not None:
+        ranges.check_float("--time-limit-min", req.time_limit_min, 0.0, ranges.MAX_MINUTES, low_open=True)
+
+
+def _resume_task(
+    req: TrainRequest, infos: dict[str, Any], pairs: list[tuple[str, Any]]
+) -> tuple[Any, dict[str, tuple[Any, Any]]]:
+    """The checkpoint's resolved task with the new ``--set`` pairs on top, and what they change.
+
+    Refuses (``InputError``) a key of :data:`FROZEN_ON_RESUME` that would change its value."""
+    old = infos["task_config"]
+    old_settings = dataclasses.asdict(presets.resolve_settings(req.algo, old.get("algo") or {}))
+    changed = {}
+    for key, value in pairs:
+        before = old_settings.get(key[len("algo."):]) if key.startswith("algo.") else _lookup(old, key)
+        if before == value:
+            continue
+        if _frozen(key):
+            raise InputError(
+                f"--set {key}={value!r} cannot change on resume (the run has {before!r}); fixed on resume: "
+                + ", ".join(FROZEN_ON_RESUME)
+            )
+        changed[key] = (before, value)
+    return task_from_data(req.task, old, pairs), changed
 
 
 def plan_training(req: TrainRequest) -> TrainPlan:
-    """Validate a request; raises ConfigError / InputError (exit 2) and creates nothing."""
+    """Validate a request; raises ConfigError / InputError (exit 2) and creates nothing.
+
+    With ``--resume`` the task and algorithm settings are the checkpoint's resolved ones (its
+    ``--set`` overrides included), the new ``--set`` pairs apply on top, and the seed and world
+    count default to the checkpoint's; see :data:`FROZEN_ON_RESUME` for what cannot change."""
+    _check_numbers(req)
     pairs = split_overrides(req.overrides)
-    if req.resume is not None and (req.task is None or req.algo is None):
+    infos: dict[str, Any] = {}
+    if req.resume is not None:
         infos = safe_torch_load(Path(req.resume), map_location="cpu").get("infos") or {}
         req = dataclasses.replace(
             req, task=req.task or infos.get("task", DEFAULT_TASK), algo=req.algo or infos.get("algo", "ppo")
         )
     req = dataclasses.replace(req, task=req.task or DEFAULT_TASK, algo=req.algo or "ppo")
-    task = load_task(req.task, pairs)
     if req.algo not in presets.ALGORITHMS:
         from legged_firl.errors import ConfigError
 
         raise ConfigError(f"unknown --algo {req.algo!r}; allowed: {', '.join(presets.ALGORITHMS)}")
+    for key, mine in (("task", req.task), ("algo", req.algo)):
+        if key in infos and infos[key] != mine:
+            raise InputError(f"--resume {str(req.resume)!r} was made for {key}={infos[key]!r}, not {mine!r}")
+    changed: dict[str, tuple[Any, Any]] = {}
+    if "task_config" in infos:
+        task, changed = _resume_task(req, infos, pairs)
+        if req.seed is not None and "seed" in infos and req.seed != infos["seed"]:
+            raise InputError(f"--seed {req.seed} cannot change on resume; the run's seed is {infos['seed']}")
+        saved_envs = infos.get("num_envs")
+        if req.num_envs is not None and saved_envs is not None and req.num_envs != saved_envs:
+            changed["num_envs"] = (saved_envs, req.num_envs)
+        req = dataclasses.replace(
+            req,
+            seed=infos.get("seed", 0) if req.seed is None else req.seed,
+            num_envs=saved_envs if req.num_envs is None else req.num_envs,
+        )
+    else:
+        task = load_task(req.task, pairs)
+    req = dataclasses.replace(req, seed=0 if req.seed is None else req.seed)
     algo_overrides = dict(task.algo)
     train_cfg = presets.make_train_cfg(req.algo, algo_overrides)
+    ranges.check_algo_ranges(presets.resolve_settings(req.algo, algo_overrides))
     if req.save_interval is not None:
-        if req.save_interval < 1:
-            raise InputError(f"--save-interval {req.save_interval} is not allowed; must be >= 1")
         train_cfg["save_interval"] = req.save_interval
 
     rank, world_size, local_rank = 0, 1, 0
@@ -112,26 +200,15 @@ def plan_training(req: TrainRequest) -> TrainPlan:
 
     on_cpu = device == "cpu"
     num_envs = req.num_envs if req.num_envs is not None else (DEFAULT_CPU_NUM_ENVS if on_cpu else task.num_envs)
-    if num_envs <= 0:
-        raise InputError(f"--num-envs {num_envs} is not allowed; must be > 0")
     max_iterations = req.max_iterations if req.max_iterations is not None else (DEFAULT_CPU_ITERATIONS if on_cpu else 1500)
-    if max_iterations < 0:
-        raise InputError(f"--max-iterations {max_iterations} is not allowed; must be >= 0")
-
-    time_limit_s = None
-    if req.time_limit_min is not None:
-        if not (math.isfinite(req.time_limit_min) and req.time_limit_min > 0):
-            raise InputError(f"--time-limit-min {req.time_limit_min} is not allowed; must be a number of minutes > 0")
-        time_limit_s = 60.0 * req.time_limit_min
-
-    resume = None
-    if req.resume is not None:
-        resume = Path(req.resume)
-        loaded = safe_torch_load(resume, map_location="cpu")
-        infos = loaded.get("infos") or {}
-        for key, mine in (("task", task.name), ("algo", req.algo)):
-            if key in infos and infos[key] != mine:
-                raise InputError(f"--resume {str(resume)!r} was made for {key}={infos[key]!r}, not {mine!r}")
+    time_limit_s = None if req.time_limit_min is None else 60.0 * req.time_limit_min
+    batch = num_envs * train_cfg["num_steps_per_env"]
+    if train_cfg["algorithm"]["num_mini_batches"] > batch:
+        raise InputError(
+            f"algo.num_mini_batches={train_cfg['algorithm']['num_mini_batches']} is not allowed with {num_envs} worlds;"
+            f" allowed: at most the {batch} transitions of a rollout"
+        )
+    resume = None if req.resume is None else Path(req.resume)
 
     if req.run_dir is not None:
         run_dir = Path(req.run_dir)
@@ -159,7 +236,18 @@ def plan_training(req: TrainRequest) -> TrainPlan:
         rank=rank,
         world_size=world_size,
         time_limit_s=time_limit_s,
+        changed_on_resume=changed,
     )
+
+
+def resume_notice(plan: TrainPlan) -> str | None:
+    """The one line train.py prints for a resumed run that changes settings (None: nothing changed)."""
+    if not plan.changed_on_resume:
+        return None
+    parts = [f"{key} {old!r} -> {new!r}" for key, (old, new) in plan.changed_on_resume.items()]
+    if "num_envs" in plan.changed_on_resume:
+        parts.append("with another world count the worlds start fresh, so results differ from an uninterrupted run")
+    return "changed on resume: " + ", ".join(parts)
 
 
 def seed_everything(seed: int) -> None:
@@ -185,6 +273,7 @@ def run_info(plan: TrainPlan, env: LocomotionEnv) -> dict[str, Any]:
         "train_cfg": plan.train_cfg,
         "obs_dims": {k: int(v.shape[-1]) for k, v in obs.items()},
         "num_actions": int(env.num_actions),
+        "num_envs": int(env.num_envs),
     }
 
 
@@ -205,6 +294,13 @@ def train(plan: TrainPlan) -> Path:
     runner.time_limit_s = plan.time_limit_s
     if plan.resume is not None:
         runner.load(str(plan.resume))
+        if "algo.learning_rate" in plan.changed_on_resume:
+            # The loaded optimizer brings the saved rate; a new --set algo.learning_rate replaces it.
+            runner.alg.learning_rate = float(plan.train_cfg["algorithm"]["learning_rate"])
+            for group in runner.alg.optimizer.param_groups:
+                group["lr"] = runner.alg.learning_rate
+        for note in runner.resume_notes if write else ():
+            print(f"resume: {note}")
     if write:
         plan.run_dir.mkdir(parents=True, exist_ok=True)
         # A kill -9 during a checkpoint write leaves its temporary file; it is never loadable.

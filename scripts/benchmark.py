@@ -29,14 +29,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     parser.add_argument("--out", default=None, help="JSON file to write (default: print only)")
     args = parser.parse_args(argv)
-    from legged_firl.errors import InputError
+    from legged_firl import ranges
 
-    if any(n <= 0 for n in args.num_envs):
-        raise InputError(f"--num-envs {args.num_envs} is not allowed; every count must be > 0")
-    if args.steps <= 0 or args.train_iterations <= 0:
-        raise InputError("--steps and --train-iterations must be > 0")
-    if args.profile_steps < 0:
-        raise InputError(f"--profile-steps {args.profile_steps} is not allowed; allowed: >= 0")
+    for count in args.num_envs:
+        ranges.check_int("--num-envs", count, 1, ranges.MAX_WORLDS)
+    ranges.check_int("--steps", args.steps, 1, ranges.MAX_STEPS)
+    ranges.check_int("--train-iterations", args.train_iterations, 1, ranges.MAX_ITERATIONS)
+    ranges.check_int("--profile-steps", args.profile_steps, 0, ranges.MAX_STEPS)
     from legged_firl.benchmark import BenchRequest, measure, table
 
     report = measure(

@@ -45,8 +45,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Plan, run and compare the sweep; returns the exit status."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    if args.parallel < 1:
-        parser.error(f"--parallel {args.parallel}: allowed: an integer >= 1")
+    if not 1 <= args.parallel <= 1024:
+        parser.error(f"--parallel {args.parallel} is not allowed; allowed: an integer in [1, 1024]")
     out = Path(args.out) if args.out is not None else Path("runs") / "sweeps" / f"{args.task}_{args.algo}"
     runs = plan_sweep(
         task=args.task,

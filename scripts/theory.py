@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the random value-function pairs")
     args = parser.parse_args(argv)
     try:
-        validate_run_args(args.gamma, args.alpha)  # before the torch import, so bad input fails in a blink
+        validate_run_args(args.gamma, args.alpha, seed=args.seed)  # before the torch import, so bad input fails in a blink
         from legged_firl.theory.checks import run_theory
         from legged_firl.theory.plot import plot_value_levels
 

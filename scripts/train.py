@@ -23,7 +23,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--num-envs", type=int, default=None, help="parallel worlds (default: 128 on CPU, the task's on GPU)")
     parser.add_argument("--max-iterations", type=int, default=None, help="learning iterations (default: 300 on CPU, 1500 on GPU)")
     parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:I")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=None, help="0 to 2**32-1 (default: 0, or the --resume checkpoint's)")
     parser.add_argument("--run-dir", default=None, help="output folder (default: runs/TASK/ALGO_sSEED_TIME)")
     parser.add_argument("--resume", default=None, help="checkpoint to continue from")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a task or algo field")
@@ -42,7 +42,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.list_tasks:
         print("\n".join(list_tasks()))
         return 0
-    from legged_firl.training import TrainRequest, plan_training, train
+    from legged_firl.training import TrainRequest, plan_training, resume_notice, train
 
     plan = plan_training(
         TrainRequest(
@@ -60,6 +60,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             time_limit_min=args.time_limit_min,
         )
     )
+    notice = resume_notice(plan)
+    if notice is not None:
+        print(notice)
     from legged_firl.rl.runner import TrainingStopped
 
     try:

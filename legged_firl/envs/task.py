@@ -8,6 +8,7 @@ path of a TOML file or of a folder of them), so a lab can ship its own tasks wit
 
 from __future__ import annotations
 
+import copy
 import importlib
 import importlib.metadata
 import math
@@ -18,7 +19,8 @@ from typing import Any
 
 from legged_firl.config import from_dict, load_toml, parse_value, set_path
 from legged_firl.cost import CostConfig
-from legged_firl.errors import ConfigError
+from legged_firl.errors import ConfigError, LeggedFirlError
+from legged_firl.ranges import check_task_ranges
 from legged_firl.paths import data_dir
 from legged_firl.sim import PhysicsConfig
 from legged_firl.terrain import TerrainConfig
@@ -256,6 +258,13 @@ def load_task(name: str, overrides: list[tuple[str, Any]] | None = None) -> Any:
     # registry name, never a path a task file could smuggle in.
     if data.setdefault("name", name) != name:
         raise ConfigError(f"task {name!r}: name = {data['name']!r} in {registry[name]} is not allowed; it must be {name!r}")
+    return task_from_data(name, data, overrides)
+
+
+def task_from_data(name: str, data: dict[str, Any], overrides: list[tuple[str, Any]] | None = None) -> Any:
+    """Validate a task table (a task file's, or a checkpoint's resolved ``task_config``) with ``--set``
+    overrides applied; ``algo.*`` keys go into its ``algo`` table. ``data`` is not modified."""
+    data = copy.deepcopy(data)
     for key, value in overrides or []:
         if key.startswith("algo."):
             data.setdefault("algo", {})[key[len("algo.") :]] = value
@@ -264,6 +273,8 @@ def load_task(name: str, overrides: list[tuple[str, Any]] | None = None) -> Any:
     from legged_firl.envs.kinds import check_kind, config_class
 
     try:
-        return from_dict(config_class(check_kind(data.get("env", "locomotion"))), data, "")
-    except ConfigError as err:
+        task = from_dict(config_class(check_kind(data.get("env", "locomotion"))), data, "")
+        check_task_ranges(task)
+        return task
+    except LeggedFirlError as err:
         raise ConfigError(f"task {name!r}: {err}") from None

@@ -31,6 +31,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from legged_firl import ranges
 from legged_firl.errors import InputError
 from legged_firl.eval._atomic import write_text_atomic
 from legged_firl.eval.compare import SWEEP_POINT_FILE
@@ -114,6 +115,10 @@ def parse_grid(spec: str) -> GridAxis:
     return GridAxis(key, values)
 
 
+MAX_SWEEP_SEEDS = 10_000
+"""Largest seed count ``--seeds N`` accepts (one train + play run per seed and grid point)."""
+
+
 def parse_seeds(spec: str) -> tuple[int, ...]:
     """``"3"`` → seeds 0, 1, 2 (a count); ``"0,4,7"`` → exactly those (a list); all ≥ 0 and distinct."""
     parts = [part.strip() for part in spec.split(",")]
@@ -121,9 +126,9 @@ def parse_seeds(spec: str) -> tuple[int, ...]:
         raise InputError(f"--seeds {spec!r}: allowed: a count N ≥ 1 or a comma-separated list of seeds ≥ 0")
     numbers = tuple(int(part) for part in parts)
     if len(numbers) == 1:
-        if numbers[0] < 1:
-            raise InputError(f"--seeds {spec!r}: allowed: a count N ≥ 1 or a comma-separated list of seeds ≥ 0")
-        return tuple(range(numbers[0]))
+        return tuple(range(ranges.check_int("--seeds", numbers[0], 1, MAX_SWEEP_SEEDS)))
+    for number in numbers:
+        ranges.check_seed("--seeds", number)
     if len(set(numbers)) != len(numbers):
         raise InputError(f"--seeds {spec!r}: allowed: distinct seeds")
     return numbers
@@ -177,9 +182,14 @@ def plan_sweep(
     repeated = sorted({key for key in keys if keys.count(key) > 1})
     if repeated:
         raise InputError(f"--grid/--set: key(s) {', '.join(repeated)} given more than once; allowed: each key once")
-    for name, value in (("--num-envs", num_envs), ("--max-iterations", max_iterations), ("--episodes", episodes)):
-        if value is not None and value < 1:
-            raise InputError(f"{name} {value}: allowed: an integer ≥ 1")
+    limits = (
+        ("--num-envs", num_envs, ranges.MAX_WORLDS),
+        ("--max-iterations", max_iterations, ranges.MAX_ITERATIONS),
+        ("--episodes", episodes, ranges.MAX_EPISODES),
+    )
+    for name, value, high in limits:
+        if value is not None:
+            ranges.check_int(name, value, 1, high)
     out = Path(out_dir)
     scripts = Path(scripts_dir)
     train_options = _options(("--num-envs", num_envs), ("--max-iterations", max_iterations), ("--device", device))

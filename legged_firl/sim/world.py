@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import sys
+import tempfile
 import time
 from dataclasses import dataclass
 
@@ -22,6 +25,36 @@ STATE_FIELDS = (
 )
 """``mjw.Data`` fields that carry over from one physics step to the next (MuJoCo's full integration
 state, mjSTATE_INTEGRATION, plus the sleep counters); everything else a step recomputes from them."""
+
+
+_NO_CUDA_DRIVER = "Warp CUDA warning: Could not find or load the NVIDIA CUDA driver"
+
+
+def init_warp(device: str) -> None:
+    """Initialise warp (once; later calls do nothing) without its start-up chatter.
+
+    Warp's greeting and per-module load timings are info messages (log level raised to warnings).
+    On a ``cpu`` device warp's native CUDA probe still prints "Warp CUDA warning: Could not find or
+    load the NVIDIA CUDA driver" to the process's stderr on a machine without a driver, so an error
+    that should be one line becomes two; the probe's stderr is captured at the file-descriptor
+    level and every other line it printed is passed on.
+    """
+    wp.config.log_level = wp.LOG_WARNING
+    if device != "cpu":
+        wp.init()
+        return
+    sys.stderr.flush()
+    saved = os.dup(2)
+    with tempfile.TemporaryFile() as captured:
+        os.dup2(captured.fileno(), 2)
+        try:
+            wp.init()
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        captured.seek(0)
+        text = captured.read().decode(errors="replace")
+    sys.stderr.write("".join(line for line in text.splitlines(keepends=True) if not line.startswith(_NO_CUDA_DRIVER)))
 
 
 def resolve_device(device: str) -> str:
@@ -67,8 +100,7 @@ class SimWorld:
         capture: bool = True,
     ) -> None:
         """Put ``model`` on the device for ``num_worlds`` worlds and capture one env step."""
-        wp.config.quiet = True
-        wp.init()
+        init_warp(device)
         self.mj_model = model
         self.num_worlds = num_worlds
         self.device = device

@@ -14,6 +14,7 @@ from typing import Any, NoReturn
 
 from legged_firl.config import load_toml, parse_value
 from legged_firl.errors import InputError, LeggedFirlError
+from legged_firl.ranges import check_seed
 from legged_firl.paths import data_dir
 from legged_firl.terrain.config import RECIPES, terrain_config
 from legged_firl.terrain.export import MESH_FORMATS, export_grid
@@ -74,6 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.format not in MESH_FORMATS:
             raise InputError(f"--format: {args.format!r} is not allowed; allowed: {', '.join(MESH_FORMATS)}")
         cfg = terrain_config(data)
+        check_seed("--seed", cfg.seed)
         grid = build_terrain(cfg, progress=True)
         written = export_grid(grid, args.out, args.format)
     except LeggedFirlError as err:
