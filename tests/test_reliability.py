@@ -28,8 +28,8 @@ SCRIPTS = ROOT / "scripts"
 
 
 def _error_lines(stderr: str) -> list[str]:
-    """stderr lines, minus warp's start-up notice about a missing CUDA driver (not ours to silence)."""
-    return [line for line in stderr.strip().splitlines() if line and not line.startswith("Warp ")]
+    """stderr's lines (warp's CUDA-driver warning is silenced on cpu, so it is not filtered here)."""
+    return [line for line in stderr.strip().splitlines() if line]
 
 
 # --------------------------------------------------------------------------------------------
@@ -138,13 +138,30 @@ BAD_INPUTS = [
     ("alpha_zero", "train.py", ["--algo", "firl", "--set", "algo.alpha=0"], ["alpha=0", "(0, 1]"]),
     ("cost_weight_negative", "train.py", ["--set", "cost.w_drift=-1"], ["w_drift", "-1", ">= 0"]),
     ("cost_weight_nan", "train.py", ["--set", "cost.w_drift=nan"], ["w_drift", "NaN"]),
-    ("num_envs_zero", "train.py", ["--num-envs", "0"], ["--num-envs 0", "> 0"]),
-    ("num_envs_negative", "train.py", ["--num-envs", "-4"], ["--num-envs -4", "> 0"]),
+    ("num_envs_zero", "train.py", ["--num-envs", "0"], ["--num-envs 0", "[1, 1048576]"]),
+    ("num_envs_negative", "train.py", ["--num-envs", "-4"], ["--num-envs -4", "[1, 1048576]"]),
+    ("num_envs_oversized", "train.py", ["--num-envs", "2000000"], ["--num-envs 2000000", "[1, 1048576]"]),
+    ("seed_negative", "train.py", ["--seed", "-1"], ["--seed -1", "[0, 4294967295]"]),
+    ("seed_oversized", "train.py", ["--seed", "4294967296"], ["--seed 4294967296", "[0, 4294967295]"]),
     ("num_envs_not_int", "train.py", ["--num-envs", "many"], ["--num-envs", "'many'", "int"]),
-    ("max_iterations_negative", "train.py", ["--max-iterations", "-1"], ["--max-iterations -1", ">= 0"]),
-    ("save_interval_zero", "train.py", ["--save-interval", "0"], ["--save-interval 0", ">= 1"]),
-    ("time_limit_zero", "train.py", ["--time-limit-min", "0"], ["--time-limit-min 0", "minutes > 0"]),
-    ("time_limit_nan", "train.py", ["--time-limit-min", "nan"], ["--time-limit-min nan", "minutes > 0"]),
+    ("max_iterations_negative", "train.py", ["--max-iterations", "-1"], ["--max-iterations -1", "[0, 1000000000]"]),
+    ("max_iterations_oversized", "train.py", ["--max-iterations", "10000000000"], ["10000000000", "[0, 1000000000]"]),
+    ("save_interval_zero", "train.py", ["--save-interval", "0"], ["--save-interval 0", "[1, 1000000000]"]),
+    ("save_interval_oversized", "train.py", ["--save-interval", "10000000000"], ["--save-interval", "[1, 1000000000]"]),
+    ("time_limit_zero", "train.py", ["--time-limit-min", "0"], ["--time-limit-min 0", "(0, 1e+07]"]),
+    ("time_limit_nan", "train.py", ["--time-limit-min", "nan"], ["--time-limit-min nan", "(0, 1e+07]"]),
+    ("time_limit_inf", "train.py", ["--time-limit-min", "inf"], ["--time-limit-min inf", "(0, 1e+07]"]),
+    ("set_terrain_seed_oversized", "train.py", ["--set", "terrain.seed=4294967296"], ["terrain.seed=4294967296", "[0, 4294967295]"]),
+    ("set_episode_length_inf", "train.py", ["--set", "episode_length_s=inf"], ["episode_length_s=inf", "(0, 1e+06]"]),
+    ("set_decimation_huge", "train.py", ["--set", "control_decimation=1000000000000"], ["control_decimation=", "[1, 1000]"]),
+    ("set_history_huge", "train.py", ["--set", "estimator.history=100000"], ["estimator.history=100000", "[3, 1000]"]),
+    ("set_initial_row_negative", "train.py", ["--set", "curriculum.initial_max_row=-1"], ["initial_max_row=-1", "[0, "]),
+    ("set_shaping_steps_negative", "train.py", ["--set", "reward.shaping_anneal_steps=-1"], ["shaping_anneal_steps=-1", "[1, "]),
+    ("set_learning_rate_inf", "train.py", ["--set", "algo.learning_rate=inf"], ["algo.learning_rate=inf", "(0, 1]"]),
+    ("set_epochs_huge", "train.py", ["--set", "algo.num_learning_epochs=1000000000000"], ["num_learning_epochs", "[1, 1000]"]),
+    ("set_mini_batches_too_many", "train.py", ["--set", "algo.num_mini_batches=1000"], ["num_mini_batches=1000", "192 transitions"]),
+    ("set_quantiles_huge", "train.py", ["--algo", "firl", "--set", "algo.num_quantiles=100000000"], ["num_quantiles", "[1, 10000]"]),
+    ("set_layer_huge", "train.py", ["--set", "algo.hidden_dims=[100000000]"], ["hidden_dims", "[1, 100000]"]),
     ("resume_missing", "train.py", ["--resume", "{missing}"], ["no_such_model.pt", "does not exist"]),
     ("resume_truncated", "train.py", ["--resume", "{truncated}"], ["truncated.pt", "truncated or corrupt"]),
     ("resume_garbage", "train.py", ["--resume", "{garbage}"], ["garbage.pt", "truncated or corrupt"]),
@@ -162,8 +179,26 @@ BAD_INPUTS = [
     ("play_misfit_weights", "play.py", ["--checkpoint", "{misfit_weights}"], ["misfit_weights.pt", "does not fit", "size mismatch"]),
     ("play_plain_rsl_rl", "play.py", ["--checkpoint", "{plain_rsl_rl}"], ["plain_rsl_rl.pt", "not written by legged_firl"]),
     ("play_malicious", "play.py", ["--checkpoint", "{malicious}"], ["malicious.pt", "refused", "would call io.open", "tensors"]),
-    ("play_episodes_zero", "play.py", ["--checkpoint", "{good}", "--episodes", "0"], ["--episodes 0", "> 0"]),
+    ("play_episodes_zero", "play.py", ["--checkpoint", "{good}", "--episodes", "0"], ["--episodes 0", "[1, 10000000]"]),
+    ("play_episodes_oversized", "play.py", ["--checkpoint", "{good}", "--episodes", "100000000"], ["--episodes", "[1, 10000000]"]),
+    ("play_num_envs_zero", "play.py", ["--checkpoint", "{good}", "--num-envs", "0"], ["--num-envs 0", "[1, 1048576]"]),
+    ("play_seed_negative", "play.py", ["--checkpoint", "{good}", "--seed", "-1"], ["--seed -1", "[0, 4294967295]"]),
+    ("play_seed_oversized", "play.py", ["--checkpoint", "{good}", "--seed", "4294967296"], ["--seed 4294967296", "[0, 4294967295]"]),
     ("play_alpha", "play.py", ["--checkpoint", "{good}", "--alpha", "1.5"], ["--alpha 1.5", "(0, 1]"]),
+    ("play_alpha_nan", "play.py", ["--checkpoint", "{good}", "--alpha", "nan"], ["--alpha nan", "(0, 1]"]),
+    ("play_eval_row_out_of_range", "play.py", ["--checkpoint", "{good}", "--set", "eval.row=3"], ["eval.row=3", "[-1, 0]"]),
+    ("play_eval_row_not_int", "play.py", ["--checkpoint", "{good}", "--set", "eval.row=top"], ["eval.row=top", "integer"]),
+    ("play_friction_scale_text", "play.py", ["--checkpoint", "{good}", "--set", "eval.friction_scale=abc"], ["eval.friction_scale=abc", "(0, 1000]"]),
+    ("play_action_noise_negative", "play.py", ["--checkpoint", "{good}", "--set", "eval.action_noise=-1"], ["eval.action_noise=-1", "[0, 1000]"]),
+    ("resume_frozen_terrain", "train.py", ["--resume", "{good}", "--set", "terrain.num_rows=3"], ["terrain.num_rows=3", "cannot change on resume", "fixed on resume"]),
+    ("resume_other_seed", "train.py", ["--resume", "{good}", "--seed", "5"], ["--seed 5", "cannot change on resume", "seed is 0"]),
+    ("benchmark_num_envs_zero", "benchmark.py", ["--num-envs", "64", "0"], ["--num-envs 0", "[1, 1048576]"]),
+    ("benchmark_steps_oversized", "benchmark.py", ["--steps", "1000000000"], ["--steps 1000000000", "[1, 100000000]"]),
+    ("benchmark_train_iterations_zero", "benchmark.py", ["--train-iterations", "0"], ["--train-iterations 0", "[1, "]),
+    ("sweep_seed_oversized", "sweep.py", ["--task", "flat", "--algo", "ppo", "--seeds", "1,4294967296", "--dry-run"], ["--seeds 4294967296", "[0, 4294967295]"]),
+    ("sweep_seed_count_huge", "sweep.py", ["--task", "flat", "--algo", "ppo", "--seeds", "1000000000", "--dry-run"], ["--seeds 1000000000", "[1, 10000]"]),
+    ("sweep_num_envs_oversized", "sweep.py", ["--task", "flat", "--algo", "ppo", "--num-envs", "2000000", "--dry-run"], ["--num-envs 2000000", "[1, 1048576]"]),
+    ("sweep_parallel_huge", "sweep.py", ["--task", "flat", "--algo", "ppo", "--parallel", "100000", "--dry-run"], ["--parallel 100000", "[1, 1024]"]),
     ("play_unknown_eval_key", "play.py", ["--checkpoint", "{good}", "--set", "eval.gravity=0"], ["eval.gravity", "allowed", "eval.row"]),
     ("device_cuda", "train.py", ["--device", "cuda"], ["--device cuda", "no CUDA GPU", "allowed here: cpu"]),
     ("device_unknown", "train.py", ["--device", "tpu"], ["'tpu'", "allowed: cpu, cuda, cuda:I"]),
@@ -190,7 +225,7 @@ _DRIVER = textwrap.dedent(
     import contextlib, importlib.util, io, json, sys
     rows = json.load(open(sys.argv[1]))
     mains = {}
-    for script in ("train.py", "play.py"):
+    for script in ("train.py", "play.py", "benchmark.py", "sweep.py"):
         spec = importlib.util.spec_from_file_location(script[:-3] + "_cli", sys.argv[2] + "/" + script)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
@@ -227,8 +262,10 @@ def bad_input_results(files: dict[str, Path], task_site: Path, tmp_path_factory)
                 argv += ["--run-dir", str(work / "runs" / row_id)]
             argv += [] if "--num-envs" in argv else ["--num-envs", "8"]
             argv += [] if "--max-iterations" in argv else ["--max-iterations", "1"]
-        else:
+        elif script == "play.py":
             argv += ["--out", str(work / "out" / row_id), "--episodes", "1"] if "--episodes" not in argv else ["--out", str(work / "out" / row_id)]
+        else:
+            argv += ["--out", str(work / "out" / row_id)]
         rows.append({"id": row_id, "script": script, "argv": argv})
     (work / "rows.json").write_text(json.dumps(rows))
     (work / "driver.py").write_text(_DRIVER)

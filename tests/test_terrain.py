@@ -405,6 +405,16 @@ def test_cli_bad_recipe_one_stderr_line_exit_2(tmp_path: Path) -> None:
     assert not (tmp_path / "heightmap.png").exists()
 
 
+@pytest.mark.parametrize(("seed", "needle"), [("-1", "terrain.seed: -1"), ("4294967296", "--seed 4294967296 is not allowed")])
+def test_cli_seed_out_of_range_one_stderr_line_exit_2(
+    tmp_path: Path, capsys: pytest.CaptureFixture, seed: str, needle: str
+) -> None:
+    assert terrain_cli.main(["--recipe", "flat", "--seed", seed, "--out", str(tmp_path / "out")]) == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and needle in lines[0], lines
+    assert not (tmp_path / "out").exists()
+
+
 def test_cli_reads_a_task_files_terrain_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     tasks = tmp_path / "tasks"

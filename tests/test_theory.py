@@ -103,7 +103,9 @@ def test_png_written(theory_run: tuple[dict, Path]) -> None:
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 10_000
 
 
-@pytest.mark.parametrize("args", [["--gamma", "1.0"], ["--alpha", "0.01"], ["--alpha", "x"], []])
+@pytest.mark.parametrize(
+    "args", [["--gamma", "1.0"], ["--alpha", "0.01"], ["--alpha", "x"], [], ["--seed", "-1"], ["--seed", "4294967296"]]
+)
 def test_bad_cli_input_one_line_exit_2(args: list[str], tmp_path: Path) -> None:
     out = [] if not args else ["--out", str(tmp_path)]
     proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "theory.py"), *out, *args],
