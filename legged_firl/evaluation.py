@@ -24,7 +24,7 @@ from legged_firl.errors import ConfigError, InputError
 from legged_firl.eval import metrics as metrics_mod
 from legged_firl.eval import plots
 from legged_firl.rl import presets
-from legged_firl.rl.alpha import set_deploy_alpha
+from legged_firl.rl.alpha import check_deploy_alpha, set_deploy_alpha
 from legged_firl.rl.runner import FirlRunner, safe_torch_load
 from legged_firl.sim import resolve_device
 
@@ -95,6 +95,8 @@ def play(req: PlayRequest) -> dict[str, Any]:
             raise InputError(f"checkpoint {str(ckpt)!r} has no {key!r}: not written by legged_firl's train.py")
     task, eval_opts = _perturbed_task(infos["task_config"], split_overrides(req.overrides))
     algo = infos["algo"]
+    if req.alpha is not None:
+        check_deploy_alpha(req.alpha, (infos["train_cfg"].get("algorithm") or {}).get("alpha_range"))
     num_envs = req.num_envs or min(req.episodes, 32)
     out = Path(req.out) if req.out else ckpt.parent / "eval"
 

@@ -126,6 +126,7 @@ def _resume_task(
 
     Refuses (``InputError``) a key of :data:`FROZEN_ON_RESUME` that would change its value."""
     old = infos["task_config"]
+    task = task_from_data(req.task, old, pairs)  # unknown keys and bad values fail here, as on a new run
     old_settings = dataclasses.asdict(presets.resolve_settings(req.algo, old.get("algo") or {}))
     changed = {}
     for key, value in pairs:
@@ -138,7 +139,7 @@ def _resume_task(
                 + ", ".join(FROZEN_ON_RESUME)
             )
         changed[key] = (before, value)
-    return task_from_data(req.task, old, pairs), changed
+    return task, changed
 
 
 def plan_training(req: TrainRequest) -> TrainPlan:

@@ -185,6 +185,7 @@ BAD_INPUTS = [
     ("play_seed_negative", "play.py", ["--checkpoint", "{good}", "--seed", "-1"], ["--seed -1", "[0, 4294967295]"]),
     ("play_seed_oversized", "play.py", ["--checkpoint", "{good}", "--seed", "4294967296"], ["--seed 4294967296", "[0, 4294967295]"]),
     ("play_alpha", "play.py", ["--checkpoint", "{good}", "--alpha", "1.5"], ["--alpha 1.5", "(0, 1]"]),
+    ("play_alpha_not_conditioned", "play.py", ["--checkpoint", "{good}", "--alpha", "0.5"], ["alpha=0.5", "not trained alpha-conditioned"]),
     ("play_alpha_nan", "play.py", ["--checkpoint", "{good}", "--alpha", "nan"], ["--alpha nan", "(0, 1]"]),
     ("play_eval_row_out_of_range", "play.py", ["--checkpoint", "{good}", "--set", "eval.row=3"], ["eval.row=3", "[-1, 0]"]),
     ("play_eval_row_not_int", "play.py", ["--checkpoint", "{good}", "--set", "eval.row=top"], ["eval.row=top", "integer"]),

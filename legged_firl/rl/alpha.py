@@ -101,16 +101,25 @@ def set_deploy_alpha(policy_or_algorithm: object, alpha: float) -> None:
     """
     get_policy = getattr(policy_or_algorithm, "get_policy", None)
     policy = get_policy() if callable(get_policy) else policy_or_algorithm
-    if not isinstance(policy, RiskConditionedMLPModel) or RISK_ALPHA_GROUP not in policy.obs_groups:
+    conditioned = isinstance(policy, RiskConditionedMLPModel) and RISK_ALPHA_GROUP in policy.obs_groups
+    trained = tuple(float(v) for v in policy.trained_alpha_range) if conditioned else None
+    alpha = check_deploy_alpha(alpha, trained)
+    policy.deploy_alpha.fill_(alpha)  # type: ignore[union-attr]
+
+
+def check_deploy_alpha(alpha: float, trained_range: tuple[float, float] | list[float] | None) -> float:
+    """``alpha`` if a policy trained for α in ``trained_range`` (None: not α-conditioned) can deploy
+    at it, else ``ConfigError``; play.py checks this from the checkpoint's config before building anything."""
+    if trained_range is None:
         raise ConfigError(
             f"alpha={alpha!r} is not allowed: this policy was not trained alpha-conditioned "
             "(train with --set algo.alpha_range=[lo,hi] for firl, anf or qr_ac)"
         )
     alpha = check_alpha(alpha, "alpha")
-    lo, hi = (float(v) for v in policy.trained_alpha_range)
+    lo, hi = (float(v) for v in trained_range)
     if not lo - _RANGE_SLACK <= alpha <= hi + _RANGE_SLACK:
         raise ConfigError(f"alpha={alpha!r} is not allowed; the policy was trained for alpha in [{lo:g}, {hi:g}]")
-    policy.deploy_alpha.fill_(alpha)
+    return alpha
 
 
 class RiskAlphaMixin:
