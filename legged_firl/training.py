@@ -20,11 +20,11 @@ from typing import Any
 import numpy as np
 import torch
 
+from legged_firl import ranges
 from legged_firl.config import to_dict
 from legged_firl.envs.kinds import make_env
 from legged_firl.envs.locomotion_env import LocomotionEnv
 from legged_firl.envs.task import TaskConfig, load_task, split_overrides, task_from_data
-from legged_firl import ranges
 from legged_firl.errors import InputError
 from legged_firl.rl import presets
 from legged_firl.eval._atomic import write_text_atomic

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 
 from legged_firl.envs.locomotion_env import LocomotionEnv
@@ -121,3 +122,13 @@ def test_constraint_and_contact_overflows_are_counted_and_logged(fresh_flat_env:
     assert int(sim.contact_overflows) == before_k + 1
     assert float(extras["log"]["Health/constraint_overflows"]) == before_c + env.num_envs
     assert float(extras["log"]["Health/contact_overflows"]) == before_k + 1
+
+
+def test_env_state_of_another_world_count_is_refused(fresh_flat_env):
+    from legged_firl.errors import InputError
+
+    state = fresh_flat_env.state_dict()
+    state["episode_length_buf"] = state["episode_length_buf"][:4]
+    with pytest.raises(InputError, match=r"episode_length_buf has shape \(4,\), this env \(8,\)"):
+        fresh_flat_env.load_state_dict(state)
+    fresh_flat_env.load_state_dict(fresh_flat_env.state_dict())  # its own state fits

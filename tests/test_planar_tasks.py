@@ -318,3 +318,20 @@ def test_reset_is_seeded_and_small(hopper_level: PlanarEnv):
     assert torch.equal(states[0], states[1]) and not torch.equal(states[0], states[2])
     noise = (states[0] - env.sim.qpos0).abs()
     assert (noise <= env.task.reset_noise_scale + 1e-7).all() and (noise > 0).any()
+
+
+def test_env_state_round_trip_continues_bit_for_bit():
+    """A second env loaded with the first's state_dict continues exactly: gust timers, randomisation
+    draws, episode sums, observations and the generator included (what a resumed run relies on)."""
+    task = load_task("hopper_gust")
+    first, second = PlanarEnv(task, num_envs=N, device="cpu", seed=0), PlanarEnv(task, num_envs=N, device="cpu", seed=9)
+    actions = torch.rand(60, N, first.num_actions, generator=torch.Generator().manual_seed(1)) * 2 - 1
+    for a in actions[:30]:
+        first.step(a)
+    second.load_state_dict(first.state_dict())
+    assert torch.equal(second.get_observations()["actor"], first.get_observations()["actor"])
+    for a in actions[30:]:
+        obs_a, rew_a, done_a, _ = first.step(a)
+        obs_b, rew_b, done_b, _ = second.step(a)
+        assert torch.equal(obs_a["critic"], obs_b["critic"]) and torch.equal(rew_a, rew_b) and torch.equal(done_a, done_b)
+    assert torch.equal(first.gust_left_s, second.gust_left_s)

@@ -323,6 +323,17 @@ def test_bad_input_rows_exit_2_in_a_fresh_process(files: dict[str, Path], tmp_pa
     assert not run.exists() and not (tmp_path / "eval").exists()
 
 
+def test_an_error_after_the_env_is_built_is_one_line_on_a_cpu_machine(files: dict[str, Path], tmp_path: Path):
+    """warp's CUDA probe prints a "CUDA driver not found" warning on a machine without a driver; on the
+    cpu device it is silenced, so an error raised once the worlds exist (here: a checkpoint made for
+    other observation sizes) is still the only stderr line of a fresh process."""
+    run = tmp_path / "run"
+    proc = run_script("train.py", "--resume", str(files["foreign_obs"]), "--run-dir", str(run), "--max-iterations", "1")
+    lines = _error_lines(proc.stderr)
+    assert proc.returncode == 2 and len(lines) == 1 and "obs_dims" in lines[0], proc.stderr
+    assert not run.exists()
+
+
 def test_set_values_and_task_files_are_data_never_code(tmp_path: Path):
     from legged_firl.envs.task import load_task, split_overrides
 

@@ -267,10 +267,14 @@ class FirlRunner(OnPolicyRunner):
             self.env.load_curriculum_state(loaded["curriculum"])
 
     def _rollout_state(self) -> dict[str, torch.Tensor]:
-        """Per-env tensors of the algorithm and logger that carry over between iterations: the
-        α-conditioned policy's current α per env, the running episode cost, reward and length."""
+        """What the algorithm and logger carry over between iterations: the α-conditioned policy's
+        current α per env, the running episode cost, reward and length, and the console's step total."""
         alg, lg = self.alg, self.logger
-        state = {"cur_reward_sum": lg.cur_reward_sum.clone(), "cur_episode_length": lg.cur_episode_length.clone()}
+        state = {
+            "cur_reward_sum": lg.cur_reward_sum.clone(),
+            "cur_episode_length": lg.cur_episode_length.clone(),
+            "tot_timesteps": torch.tensor(lg.tot_timesteps),
+        }
         if getattr(alg, "risk_alpha", None) is not None:
             state["risk_alpha"] = alg.risk_alpha.clone()
         if isinstance(getattr(alg, "_episode_cost", None), torch.Tensor):
@@ -279,6 +283,8 @@ class FirlRunner(OnPolicyRunner):
 
     def _load_rollout_state(self, state: dict[str, torch.Tensor]) -> None:
         """Restore :meth:`_rollout_state` in place (the tensors keep their identity)."""
+        if "tot_timesteps" in state:
+            self.logger.tot_timesteps = int(state["tot_timesteps"])
         targets = {
             "cur_reward_sum": self.logger.cur_reward_sum,
             "cur_episode_length": self.logger.cur_episode_length,

@@ -52,9 +52,9 @@ def init_warp(device: str) -> None:
         finally:
             os.dup2(saved, 2)
             os.close(saved)
-        captured.seek(0)
-        text = captured.read().decode(errors="replace")
-    sys.stderr.write("".join(line for line in text.splitlines(keepends=True) if not line.startswith(_NO_CUDA_DRIVER)))
+            captured.seek(0)
+            lines = captured.read().decode(errors="replace").splitlines(keepends=True)
+            sys.stderr.write("".join(line for line in lines if not line.startswith(_NO_CUDA_DRIVER)))
 
 
 def resolve_device(device: str) -> str:
