@@ -195,6 +195,7 @@ BAD_INPUTS = [
     ("resume_other_seed", "train.py", ["--resume", "{good}", "--seed", "5"], ["--seed 5", "cannot change on resume", "seed is 0"]),
     ("benchmark_num_envs_zero", "benchmark.py", ["--num-envs", "64", "0"], ["--num-envs 0", "[1, 1048576]"]),
     ("benchmark_steps_oversized", "benchmark.py", ["--steps", "1000000000"], ["--steps 1000000000", "[1, 100000000]"]),
+    ("benchmark_profile_steps_negative", "benchmark.py", ["--profile-steps", "-1"], ["--profile-steps -1", "[0, 100000000]"]),
     ("benchmark_train_iterations_zero", "benchmark.py", ["--train-iterations", "0"], ["--train-iterations 0", "[1, "]),
     ("sweep_seed_oversized", "sweep.py", ["--task", "flat", "--algo", "ppo", "--seeds", "1,4294967296", "--dry-run"], ["--seeds 4294967296", "[0, 4294967295]"]),
     ("sweep_seed_count_huge", "sweep.py", ["--task", "flat", "--algo", "ppo", "--seeds", "1000000000", "--dry-run"], ["--seeds 1000000000", "[1, 10000]"]),

@@ -145,3 +145,18 @@ def test_the_seed_cannot_change_on_resume(runs):
 
     with pytest.raises(InputError, match="--seed 8 cannot change on resume; the run's seed is 7"):
         plan_training(TrainRequest(resume=str(runs["base"] / "split" / "model_1.pt"), seed=8))
+
+
+def test_resume_with_another_world_count_starts_fresh_worlds_and_says_so(runs, tmp_path, capsys):
+    from legged_firl.rl.runner import FirlRunner
+    from legged_firl.training import TrainRequest, plan_training, train
+
+    plan = plan_training(TrainRequest(resume=str(runs["base"] / "split" / "model_1.pt"), num_envs=4, max_iterations=1,
+                                      run_dir=str(tmp_path / "run")))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(FirlRunner, "export_policy_to_jit", lambda *a, **k: None)
+        mp.setattr(FirlRunner, "export_policy_to_onnx", lambda *a, **k: None)
+        train(plan)
+    assert "resume: num_envs 8 -> 4: worlds start fresh" in capsys.readouterr().out
+    saved = torch.load(tmp_path / "run" / "model_2.pt", weights_only=True)
+    assert saved["env_state"]["episode_length_buf"].shape == (4,) and saved["infos"]["num_envs"] == 4
