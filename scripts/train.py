@@ -20,12 +20,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--algo", default=None, help="firl | ppo | cvar_ppo | qr_ac | ppo_finsler | anf | riemannian_ppo | qrl (default: ppo,"
         " or the --resume checkpoint's)"
     )
-    parser.add_argument("--num-envs", type=int, default=None, help="parallel worlds (default: 128 on CPU, the task's on GPU)")
-    parser.add_argument("--max-iterations", type=int, default=None, help="learning iterations (default: 300 on CPU, 1500 on GPU)")
+    parser.add_argument("--num-envs", type=int, default=None, help="parallel worlds, 1 to 2**20 (default: 128 on CPU, the task's on GPU, or the --resume checkpoint's)")
+    parser.add_argument("--max-iterations", type=int, default=None, help="learning iterations, 0 to 10**9; with --resume, how many more (default: 300 on CPU, 1500 on GPU)")
     parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:I")
     parser.add_argument("--seed", type=int, default=None, help="0 to 2**32-1 (default: 0, or the --resume checkpoint's)")
     parser.add_argument("--run-dir", default=None, help="output folder (default: runs/TASK/ALGO_sSEED_TIME)")
-    parser.add_argument("--resume", default=None, help="checkpoint to continue from")
+    parser.add_argument(
+        "--resume", default=None,
+        help="checkpoint to continue from: its task, settings, seed and worlds; --set on top (see training.FROZEN_ON_RESUME)",
+    )
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a task or algo field")
     parser.add_argument("--save-interval", type=int, default=None, help="iterations between checkpoints")
     parser.add_argument(
