@@ -83,6 +83,99 @@ class PointGoalEnv(VecEnv):
         return self.get_observations(), rewards, dones, extras
 
 
+class RiskyChoiceEnv(VecEnv):
+    """One decision per episode between a risky and a safe action; the risk comes next or later.
+
+    Observation (``"actor"`` = ``"critic"``): ``[at_decision, on_risky_path, on_safe_path,
+    steps_left / wait_steps, context]`` with ``context ~ U(-1, 1)`` drawn per episode (it changes
+    nothing, so the "states" a choice is made in differ only by it). Action ``[N, 1]``: risky if
+    ``> 0``. The outcome is a single reward, ``risky_mean + risky_std·N(0, 1)`` for the risky action
+    and ``safe_reward`` for the safe one (defaults 7 ± 4 vs 5: the risky action is better in mean,
+    7 vs 5, and worse in CVaR_0.1, 7 − 4·1.755 = −0.02 vs 5). ``risk="next"``: the outcome is the
+    reward of the decision step itself, and the episode ends. ``risk="later"``: the decision only
+    picks a path (reward 0); ``wait_steps`` steps later, whatever the actions, the path pays its
+    outcome and the episode ends. No time-outs.
+    """
+
+    def __init__(
+        self,
+        risk: str,
+        num_envs: int = 64,
+        wait_steps: int = 3,
+        risky_mean: float = 7.0,
+        risky_std: float = 4.0,
+        safe_reward: float = 5.0,
+        seed: int = 0,
+        device: str = "cpu",
+    ) -> None:
+        """Seeded, so a test run is reproducible."""
+        if risk not in ("next", "later"):
+            raise ValueError(f"risk={risk!r}; allowed: next, later")
+        self.risk = risk
+        self.num_envs = num_envs
+        self.num_actions = 1
+        self.wait_steps = wait_steps
+        self.max_episode_length = 1 if risk == "next" else wait_steps + 1
+        self.device = device
+        self.cfg = {"name": f"risky_choice_{risk}"}
+        self.risky_mean, self.risky_std, self.safe_reward = risky_mean, risky_std, safe_reward
+        self.generator = torch.Generator(device=device).manual_seed(seed)
+        self.episode_length_buf = torch.zeros(num_envs, dtype=torch.long, device=device)
+        self.path = torch.zeros(num_envs, dtype=torch.long, device=device)  # [N] 0 deciding, 1 risky, 2 safe
+        self.steps_left = torch.zeros(num_envs, device=device)  # [N]
+        self.context = torch.zeros(num_envs, device=device)  # [N]
+        self._reset(torch.ones(num_envs, dtype=torch.bool, device=device))
+
+    def _reset(self, mask: torch.Tensor) -> None:
+        context = 2.0 * torch.rand(self.num_envs, generator=self.generator, device=self.device) - 1.0
+        self.context = torch.where(mask, context, self.context)
+        self.path = torch.where(mask, torch.zeros_like(self.path), self.path)
+        self.steps_left = torch.where(mask, torch.zeros_like(self.steps_left), self.steps_left)
+        self.episode_length_buf = torch.where(mask, torch.zeros_like(self.episode_length_buf), self.episode_length_buf)
+
+    def decision_observations(self, num_states: int) -> TensorDict:
+        """``num_states`` fresh decision states with contexts spread over ``[-1, 1]``."""
+        context = torch.linspace(-1.0, 1.0, num_states, device=self.device)
+        obs = torch.stack([torch.ones_like(context), *(torch.zeros_like(context),) * 3, context], dim=-1)
+        return TensorDict({"actor": obs, "critic": obs}, batch_size=[num_states], device=self.device)
+
+    def get_observations(self) -> TensorDict:
+        """Current observations (no step)."""
+        obs = torch.stack(
+            [
+                (self.path == 0).float(),
+                (self.path == 1).float(),
+                (self.path == 2).float(),
+                self.steps_left / self.wait_steps,
+                self.context,
+            ],
+            dim=-1,
+        )  # [N, 5]
+        return TensorDict({"actor": obs, "critic": obs}, batch_size=[self.num_envs], device=self.device)
+
+    def _outcome(self, risky: torch.Tensor) -> torch.Tensor:
+        noise = torch.randn(self.num_envs, generator=self.generator, device=self.device)
+        return torch.where(risky, self.risky_mean + self.risky_std * noise, torch.full_like(noise, self.safe_reward))
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Decide, wait, pay out; reset finished episodes."""
+        deciding = self.path == 0  # [N]
+        chose_risky = actions[:, 0] > 0.0  # [N]
+        if self.risk == "next":
+            rewards = self._outcome(chose_risky)
+            dones = torch.ones_like(deciding)
+        else:
+            paying = ~deciding & (self.steps_left <= 1.0)
+            rewards = torch.where(paying, self._outcome(self.path == 1), torch.zeros(self.num_envs, device=self.device))
+            dones = paying
+            self.steps_left = torch.where(deciding, torch.full_like(self.steps_left, self.wait_steps), self.steps_left - 1.0)
+            self.path = torch.where(deciding, torch.where(chose_risky, 1, 2), self.path)
+        self.episode_length_buf = self.episode_length_buf + 1
+        extras = {"time_outs": torch.zeros_like(dones), "log": {}}
+        self._reset(dones)
+        return self.get_observations(), rewards, dones, extras
+
+
 @pytest.fixture(autouse=True, scope="module")
 def single_torch_thread() -> Iterator[None]:
     """Run a test module on one torch thread: its tensors are tiny, and thread fan-out on a shared

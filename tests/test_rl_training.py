@@ -56,7 +56,7 @@ def _record_updates(runner: OnPolicyRunner) -> list[dict[str, float]]:
 
 CASES = [(algo, {}) for algo in ALGORITHMS] + [
     ("firl", {"cvar_estimator": "rockafellar_uryasev"}),
-    ("firl", {"cvar_estimator": "batch"}),
+    ("firl", {"cvar_estimator": "batch", "risk_mode": "distorted_gae"}),
 ]
 
 

@@ -3,18 +3,30 @@
 The Finsler part is the reward (the env subtracts the Finsler cost); this algorithm is the CVaR
 part. Per iteration:
 
-1. targets (:meth:`FiRLAC.compute_returns`): GAE(λ) on the risk value ``V_α`` and normalised
-   advantages; for the quantile critic also the distributional targets ``r + γ(1 − d)·z(x')`` per
-   atom (optionally TD(``critic_lambda``)), with rsl-rl's time-out bootstrap moved onto the atoms.
+1. targets (:meth:`FiRLAC.compute_returns`): for the quantile critic the distributional targets
+   ``r + γ(1 − d)·z(x')`` per atom (optionally TD(``critic_lambda``)), with rsl-rl's time-out
+   bootstrap moved onto the atoms; then the actor's advantages, by :attr:`FiRLAC.risk_mode`:
+
+   - ``episode_cvar`` (default): the episode-level CVaR_α policy gradient of
+     :mod:`legged_firl.rl.episode_cvar` (Rockafellar–Uryasev / Tamar et al. 2015, with the budget
+     ``c_t = (ν − P_t)/γ^t`` carried along each episode and ``ν`` the critic's VaR_α at its start):
+     advantage ``E_j[min(G_t^{(j)} − c_t, 0)] − E_j[min(z_j(x_t) − c_t, 0)]``.
+   - ``distorted_gae``: GAE(λ) on the risk value ``V_α`` (the distributional-PPO heuristic of
+     Schneider et al. 2024). Within the λ window this is the gradient of the expected λ-return,
+     so it is risk-neutral there: ``V_α`` only enters as baseline and (1 − λ)-weighted bootstrap,
+     and a risk in the transition itself is never seen (tests/test_risky_vs_safe.py).
+
+   Both are normalised over the batch.
 2. actor loss: PPO clipped surrogate (ε = 0.2) + β_KL·KL(π_old‖π), β_KL 0.1 → 0 linearly over
-   3e5 env steps, − entropy bonus (:class:`StepwisePPO`).
-3. critic loss: quantile Huber (κ = 1) on the atoms, plus the VaR head's RU loss for the
+   the KL schedule of :class:`StepwisePPO`, − entropy bonus.
+3. critic loss: quantile Huber on the atoms, plus the VaR head's RU loss for the
    ``rockafellar_uryasev`` estimator; for ``batch`` (eq. 10 literally) a squared loss on
-   ``y = r + γ(1 − d)·ρ̂_α[V(x')]`` with ρ̂ the bottom-α mean over the batch's next states.
+   ``y = r + γ(1 − d)·ρ̂_α[V(x')]`` with ρ̂ the bottom-α mean over the batch's next states
+   (``batch`` works only with ``distorted_gae``: the episode mode needs atoms).
 4. optimizer step with rsl-rl's multi-GPU gradient reduction.
 
-With ``alpha = 1`` and the quantile estimator ``V_α`` is the mean of the atoms and everything
-reduces to a risk-neutral distributional PPO.
+With ``alpha = 1`` both modes give the risk-neutral GAE advantage exactly (the quantile estimator's
+``V_α`` is then the mean of the atoms) and this is a risk-neutral distributional PPO.
 """
 
 from __future__ import annotations
@@ -33,6 +45,7 @@ from rsl_rl.utils import resolve_class
 from legged_firl.errors import ConfigError
 from legged_firl.rl.alpha import RISK_ALPHA_GROUP, RiskAlphaMixin, add_risk_alpha_group
 from legged_firl.rl.cvar import batch_cvar, check_alpha, rockafellar_uryasev
+from legged_firl.rl.episode_cvar import EpisodeBudget, episode_cvar_advantages, value_at_risk_from_quantiles
 from legged_firl.rl.losses import (
     clipped_value_loss,
     lambda_returns,
@@ -48,6 +61,15 @@ CVaREstimator = Literal["quantile", "rockafellar_uryasev", "batch"]
 """How ``ρ̂_α`` is estimated: from the critic's quantiles, by RU with a VaR head, or over the batch (eq. 10)."""
 
 CVAR_ESTIMATORS: tuple[str, ...] = ("quantile", "rockafellar_uryasev", "batch")
+
+RiskMode = Literal["episode_cvar", "distorted_gae"]
+"""How the actor's advantage carries the risk: the episode-level CVaR policy gradient
+(:mod:`legged_firl.rl.episode_cvar`) or GAE(λ) on ``V_α`` (risk-neutral inside the λ window)."""
+
+RISK_MODES: tuple[str, ...] = ("episode_cvar", "distorted_gae")
+
+DEFAULT_RISK_MODE = "episode_cvar"
+"""FiRL's default: the mode that passes the risky-vs-safe test (tests/test_risky_vs_safe.py)."""
 
 DEFAULT_ALPHA = 0.1
 DEFAULT_NUM_QUANTILES = 50
@@ -68,6 +90,9 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
     critic_lambda: float
     """λ of the critic's TD(λ) targets; 0 is the paper's one-step target."""
 
+    risk_mode: RiskMode
+    """How the actor's advantage carries the risk (see :data:`RiskMode`)."""
+
     def __init__(
         self,
         actor: MLPModel,
@@ -81,6 +106,7 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
         huber_kappa: float = 1.0,
         critic_lambda: float = 0.0,
         alpha_range: list[float] | None = None,
+        risk_mode: RiskMode = DEFAULT_RISK_MODE,
         **ppo_kwargs: object,
     ) -> None:
         """Build the algorithm; the critic must match the estimator (see :meth:`construct_algorithm`)."""
@@ -93,6 +119,15 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
                 f"algo.cvar_estimator={cvar_estimator!r} is not allowed; allowed: {', '.join(CVAR_ESTIMATORS)}"
             )
         self.cvar_estimator = cvar_estimator
+        if risk_mode not in RISK_MODES:
+            raise ConfigError(f"algo.risk_mode={risk_mode!r} is not allowed; allowed: {', '.join(RISK_MODES)}")
+        if risk_mode == "episode_cvar" and cvar_estimator == "batch":
+            raise ConfigError(
+                "algo.risk_mode='episode_cvar' is not allowed with algo.cvar_estimator='batch' (it needs the "
+                "quantile atoms); use risk_mode='distorted_gae' or cvar_estimator 'quantile' / 'rockafellar_uryasev'"
+            )
+        self.risk_mode = risk_mode
+        self._budget = EpisodeBudget(storage.num_envs, self.device)
         self._check_critic(critic, num_quantiles)
         if huber_kappa <= 0.0:
             raise ConfigError(f"algo.huber_kappa={huber_kappa} is not allowed; must be > 0")
@@ -154,7 +189,7 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
     # ---- step 1: targets ------------------------------------------------------------------------
 
     def compute_returns(self, obs: TensorDict) -> None:
-        """GAE(λ) on ``V_α`` (normalised advantages) and the critic's targets, from the rollout."""
+        """The critic's targets and the actor's (normalised) advantages of the :attr:`risk_mode`."""
         st = self.storage
         obs = self._with_alpha(obs)
         last_values = self.critic(obs).detach()  # [N, 1]
@@ -163,11 +198,17 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
             next_values = self._batch_bootstrap(next_values)
             st.returns.copy_(lambda_returns(st.rewards, next_values, st.dones, self.gamma, self.critic_lambda))
         else:
-            self._target_quantiles = self._quantile_targets(obs)
+            head, next_atoms, atom_rewards = self._rollout_atoms(obs)
+            atoms = head[..., : self.critic.num_quantiles]  # [T, N, K]
+            self._target_quantiles = lambda_returns(atom_rewards, next_atoms, st.dones, self.gamma, self.critic_lambda)
         gae_returns = lambda_returns(st.rewards, next_values, st.dones, self.gamma, self.lam)  # [T, N, 1]
         if self.cvar_estimator != "batch":
             st.returns.copy_(gae_returns)  # logged/kept for rsl-rl; the critic learns the atoms
-        advantages = gae_returns - st.values
+        if self.risk_mode == "episode_cvar":
+            atom_returns = lambda_returns(atom_rewards, next_atoms, st.dones, self.gamma, self.lam)  # [T, N, K]
+            advantages = self._episode_cvar_advantages(head, atoms, atom_returns)
+        else:
+            advantages = gae_returns - st.values
         st.advantages.copy_(advantages if self.normalize_advantage_per_mini_batch else normalize_advantages(advantages))
 
     def _batch_bootstrap(self, next_values: torch.Tensor) -> torch.Tensor:
@@ -176,17 +217,36 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
             return batch_cvar(next_values, self.storage.observations[RISK_ALPHA_GROUP])
         return batch_cvar(next_values, self.alpha).expand_as(next_values)
 
-    def _quantile_targets(self, last_obs: TensorDict) -> torch.Tensor:
-        """Per-atom TD(``critic_lambda``) targets ``[T, N, K]`` from the rollout's critic atoms."""
+    def _rollout_atoms(self, last_obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Critic heads ``[T, N, K(+1)]`` of the rollout's states, next-state atoms and per-atom rewards ``[T, N, K]``."""
         st = self.storage
         num_steps, num_envs = st.num_transitions_per_env, st.num_envs
         # The critic has not changed during the rollout (no update, no normalizer step), so one
         # batched pass gives exactly the atoms it had at act() time.
-        atoms = self.critic.quantiles(st.observations.flatten(0, 1)).reshape(num_steps, num_envs, -1)  # [T, N, K]
+        head = self.critic.head(st.observations.flatten(0, 1)).reshape(num_steps, num_envs, -1)  # [T, N, K(+1)]
+        atoms = head[..., : self.critic.num_quantiles]  # [T, N, K]
         last_atoms = self.critic.quantiles(last_obs)  # [N, K]
         next_atoms = torch.cat([atoms[1:], last_atoms[None]])  # [T, N, K]
         rewards = quantile_rewards(st.rewards, st.values, atoms, self._time_outs, self.gamma)  # [T, N, K]
-        return lambda_returns(rewards, next_atoms, st.dones, self.gamma, self.critic_lambda)
+        return head, next_atoms, rewards
+
+    def _episode_cvar_advantages(
+        self, head: torch.Tensor, atoms: torch.Tensor, atom_returns: torch.Tensor
+    ) -> torch.Tensor:
+        """:func:`~legged_firl.rl.episode_cvar.episode_cvar_advantages` with ν = the critic's VaR at episode start."""
+        st = self.storage
+        num_steps, num_envs, num_atoms = atoms.shape
+        if RISK_ALPHA_GROUP in st.observations.keys():
+            alpha: float | torch.Tensor = st.observations[RISK_ALPHA_GROUP].reshape(-1)  # [T * N]
+            risk_neutral: torch.Tensor | bool = (alpha >= 1.0).reshape(num_steps, num_envs, 1)
+        else:
+            alpha, risk_neutral = self.alpha, self.alpha >= 1.0
+        if self.cvar_estimator == "rockafellar_uryasev":
+            start_var = head[..., num_atoms]  # [T, N]: the VaR head ν(x)
+        else:
+            start_var = value_at_risk_from_quantiles(atoms.reshape(-1, num_atoms), alpha).reshape(num_steps, num_envs)
+        budgets = self._budget.roll(start_var, st.rewards, st.dones, self.gamma)  # [T, N]
+        return episode_cvar_advantages(atom_returns, atoms, budgets, risk_neutral)
 
     def _rollout_extras(self) -> dict[str, torch.Tensor]:
         """The distributional targets travel with the mini-batches."""

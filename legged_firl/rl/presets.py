@@ -163,6 +163,8 @@ class FiRLSettings(PPOSettings):
     """TD(λ) of the critic targets (0: the paper's one-step target)."""
     alpha_range: list[float] | None = None
     """``[lo, hi]``: train an α-conditioned policy with α ~ U[lo, hi] per episode (beyond the paper)."""
+    risk_mode: Literal["episode_cvar", "distorted_gae"] = "episode_cvar"
+    """Actor advantage: the episode-level CVaR policy gradient, or GAE on ``V_α`` (see FiRLAC)."""
 
     def validate(self) -> None:
         """Common checks plus the CVaR and quantile settings."""
@@ -182,6 +184,11 @@ class FiRLSettings(PPOSettings):
             hi = check_alpha(self.alpha_range[1], "algo.alpha_range[1]")
             if lo > hi:
                 raise ConfigError(f"algo.alpha_range={self.alpha_range!r} is not allowed; needs lo <= hi")
+        if self.risk_mode == "episode_cvar" and self.cvar_estimator == "batch":
+            raise ConfigError(
+                "algo.risk_mode='episode_cvar' is not allowed with algo.cvar_estimator='batch'; "
+                "allowed with 'batch': risk_mode='distorted_gae'"
+            )
 
 
 @dataclasses.dataclass(frozen=True)
