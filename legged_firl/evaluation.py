@@ -19,7 +19,7 @@ from legged_firl import ranges
 from legged_firl.config import from_dict, set_path
 from legged_firl.envs.kinds import config_class, make_env
 from legged_firl.envs.locomotion_env import FALL_REASONS, LocomotionEnv
-from legged_firl.envs.task import TaskConfig, split_overrides
+from legged_firl.envs.task import TaskConfig, check_no_cost_kind, split_overrides
 from legged_firl.errors import ConfigError, InputError
 from legged_firl.eval import metrics as metrics_mod
 from legged_firl.eval import plots
@@ -58,6 +58,8 @@ def _perturbed_task(base: dict[str, Any], pairs: list[tuple[str, Any]]) -> tuple
             eval_opts[key[len("eval.") :]] = value
         elif key.startswith("algo."):
             raise ConfigError(f"--set {key}: algorithm settings cannot change at evaluation time")
+        elif key == "cost.kind":
+            check_no_cost_kind({"kind": value}, "--set")
         else:
             set_path(data, key, value)
     task = from_dict(config_class(data.get("env", "locomotion")), data, "")
@@ -148,7 +150,7 @@ def play(req: PlayRequest) -> dict[str, Any]:
     elif video_note is not None:
         extra["evaluation"]["video"] = None
         print(f"play.py: --video skipped: {video_note}", file=sys.stderr)
-    report = metrics_mod.write_report(out, records, extra)
+    report = metrics_mod.write_report(out, records, extra, failure_cost=task.cost.failure_cost)
     _plots(out, env, records, row)
     return report
 
@@ -203,6 +205,11 @@ def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, rec
             "rpy": rec.roll_pitch_yaw.cpu().numpy(),
             "foot_force": rec.foot_force.cpu().numpy(),
             "cost": rec.yardstick_cost.cpu().numpy(),
+            **(
+                {"cost_est": rec.yardstick_cost_estimated_normal.cpu().numpy()}
+                if rec.yardstick_cost_estimated_normal is not None
+                else {}
+            ),
             "est": rec.estimator_error_deg.cpu().numpy(),
         }
         if rec.control_sq is not None:
@@ -242,6 +249,7 @@ def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, rec
                         effort_limit_nm=effort_limit,
                         lateral=np.asarray(buf["lateral"]),
                         progress=np.asarray(buf["progress"]),
+                        cost_estimated_normal=np.asarray(buf["cost_est"]) if buf["cost_est"] else None,
                     )
                 )
                 if buf["control_sq"]:
@@ -265,7 +273,7 @@ def control_energy_summary(values: list[float]) -> dict[str, float] | None:
 
 
 def _empty_buffer() -> dict[str, list]:
-    keys = ("torque", "joint_vel", "base_pos", "rpy", "foot_force", "cost", "est", "progress", "lateral", "control_sq")
+    keys = ("torque", "joint_vel", "base_pos", "rpy", "foot_force", "cost", "cost_est", "est", "progress", "lateral", "control_sq")
     return {k: [] for k in keys}
 
 

@@ -147,6 +147,17 @@ def test_anf_indicator_is_not_homogeneous() -> None:
     assert float(sum(anf_cost(cfg, ramp_state(0.0), torch.tensor([[0.0, 0.0, 1.0]], dtype=DT)))) == pytest.approx(1.0)
 
 
+def test_anf_indicator_needs_a_slope_above_the_threshold() -> None:
+    """The estimator's sub-degree tilt on flat ground is no "uphill" (issue 13: 1.009 instead of 0.5)."""
+    cfg = CostConfig(kind="anf")
+    for slope_deg, expected in ((0.3, 0.5), (1.9, 0.5), (2.5, 1.5)):
+        inp = ramp_state(slope_deg)
+        a, b = anf_cost(cfg, inp, 0.5 * inp.uphill_dir)
+        assert float(a + b) == pytest.approx(expected)
+    a, b = anf_cost(CostConfig(kind="anf", anf_min_slope_deg=0.0), ramp_state(0.3), 0.5 * ramp_state(0.3).uphill_dir)
+    assert float(a + b) == pytest.approx(1.5)
+
+
 def test_beta_values() -> None:
     got = beta(torch.deg2rad(torch.tensor([12.0, 5.0, 0.0, -3.0])), 1.0)
     assert float(got[0]) == pytest.approx(0.2079, abs=5e-4)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -166,6 +167,29 @@ def test_aggregate_values_and_failures() -> None:
     assert result["cost_of_transport"] == pytest.approx(energy / (50.0 * 9.81 * distance))
     assert all_finite(result)
     json.dumps(result, allow_nan=False)
+
+
+def test_ruler_charges_falls_and_reports_cost_per_metre_and_the_success_tail() -> None:
+    """Def. F.1's M on every fall; a policy that falls early no longer has the "lower cost tail"."""
+    walker = [make_record(cost_total=10.0 + i, seed=i) for i in range(9)]  # 4 m each
+    faller = make_record(outcome="fall", fall_reason="height", cost_total=1.0, start=5.0, final=5.0)
+    plain = metrics.aggregate([*walker, faller], alpha=0.1)
+    assert plain["cvar_cost"] == pytest.approx(18.0) and plain["failure_cost"] == 0.0
+    charged = metrics.aggregate([*walker, faller], alpha=0.1, failure_cost=50.0)
+    assert charged["cvar_cost"] == pytest.approx(51.0)
+    assert charged["mean_cost"] == pytest.approx((sum(10.0 + i for i in range(9)) + 51.0) / 10)
+    assert charged["cost_per_m"] == pytest.approx(charged["mean_cost"] * 10 / (9 * 4.0))
+    assert charged["cvar_cost_success"] == pytest.approx(18.0)  # worst ⌈0.1·9⌉ = 1 successful episode
+    assert "cvar_cost_estimated_normal" not in charged  # not recorded
+    falls_only = metrics.aggregate([faller], failure_cost=50.0)
+    assert falls_only["cvar_cost_success"] is None
+    json.dumps(falls_only, allow_nan=False)
+    with pytest.raises(InputError, match="failure_cost=-1.0 is not allowed"):
+        metrics.aggregate(walker, failure_cost=-1.0)
+    estimated = [dataclasses.replace(r, cost_estimated_normal=2.0 * r.cost) for r in walker]
+    result = metrics.aggregate(estimated, failure_cost=50.0)
+    assert result["mean_cost_estimated_normal"] == pytest.approx(2.0 * result["mean_cost"])
+    assert result["cvar_cost_estimated_normal"] == pytest.approx(36.0)
 
 
 def test_zero_and_negative_progress_stay_finite() -> None:

@@ -131,3 +131,15 @@ def test_alpha_one_firl_targets_are_risk_neutral() -> None:
     raw = st.rewards - alg.gamma * alg._time_outs * st.values
     expected = raw + alg.gamma * not_done * next_atoms + alg.gamma * alg._time_outs * atoms
     assert torch.allclose(targets, expected, atol=1e-5)
+
+
+def test_small_kappa_removes_the_tail_bias_of_the_quantile_huber_loss() -> None:
+    """κ = 1 pulls the lowest atom of N(0, 3²) toward the mean; the default κ does not (kappa_bias's table,
+    here with 10 atoms and a short fit so it runs in seconds)."""
+    from legged_firl.rl.kappa_bias import DEFAULT_HUBER_KAPPA, SIGMA, fit_atoms
+
+    wide = fit_atoms(1.0, num_quantiles=10, steps=600, batch=512)[0].item()  # τ_1 = 0.05
+    narrow = fit_atoms(DEFAULT_HUBER_KAPPA, num_quantiles=10, steps=600, batch=512)[0].item()
+    truth_05 = SIGMA * torch.distributions.Normal(0.0, 1.0).icdf(torch.tensor(0.05)).item()  # -4.935
+    assert wide - truth_05 > 0.2
+    assert abs(narrow - truth_05) < 0.1

@@ -228,3 +228,19 @@ def test_config_errors() -> None:
     with pytest.raises(ConfigError, match="learning_rate"):
         make_train_cfg("ppo", {"learning_rate": "fast"})
     assert "triangle_coef" in allowed_keys("qrl") and "alpha" not in allowed_keys("ppo")
+
+
+def test_kl_anneal_is_a_fraction_of_the_planned_run() -> None:
+    """β_KL 0.1 → 0 over kl_anneal_fraction of the iterations FirlRunner.learn was asked for."""
+    from legged_firl.rl.runner import FirlRunner
+
+    torch.manual_seed(0)
+    env = PointGoalEnv(num_envs=16, max_episode_length=6, seed=0)
+    cfg = make_train_cfg("firl", {**SMALL, "num_quantiles": 10, "kl_anneal_fraction": 0.25}, num_steps_per_env=STEPS)
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner = FirlRunner(env, cfg, log_dir=None)
+        records = _record_updates(runner)
+        runner.learn(8)
+    assert [r["kl_coef"] for r in records] == pytest.approx([0.1, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    with pytest.raises(ConfigError, match=r"algo.kl_anneal_fraction=0.0 is not allowed; must be in \(0, 1\]"):
+        make_train_cfg("firl", {"kl_anneal_fraction": 0})

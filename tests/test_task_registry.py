@@ -71,3 +71,17 @@ def test_tasks_from_an_installed_package_are_found(tmp_path: Path):
 
 def test_builtin_tasks_listed():
     assert "flat" in list_tasks()
+
+
+def test_cost_kind_is_the_algorithms_choice():
+    """A task (or --set) naming cost.kind is refused: the algorithm picks the reward cost."""
+    from legged_firl.envs.task import COST_KIND_BY_ALGO_HINT
+    from legged_firl.rl.presets import ALGORITHMS, cost_kind
+
+    with pytest.raises(ConfigError, match=r"cost.kind='anf' is not allowed in a task.*choose --algo"):
+        load_task("ramp_climb", split_overrides(["cost.kind=anf"]))
+    for name in list_tasks():
+        load_task(name)  # no shipped task names cost.kind
+    hint = dict(part.split(": ") for part in COST_KIND_BY_ALGO_HINT.split("; "))
+    named = {algo.strip(): kind for algos, kind in hint.items() for algo in algos.split(",")}
+    assert named == {algo: cost_kind(algo) for algo in ALGORITHMS}

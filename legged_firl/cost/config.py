@@ -64,6 +64,14 @@ class CostConfig:
     """w2 of eq. 9 (uphill indicator, cost per second while moving uphill); equal to w1 as FiRL's weights are."""
     isotropic_w: float = 1.0
     """Weight of the isotropic baseline w * ||v||."""
+    anf_min_slope_deg: float = 2.0
+    """ANF's uphill indicator fires only where the slope fed to the cost exceeds this: without it
+    the estimator's ~0.3 deg noise on flat ground makes "uphill" true half the time (doubling ANF's
+    cost at 0.5 m/s). Slopes below 2 deg are within what the estimator cannot resolve on a gait."""
+    failure_cost: float = 50.0
+    """M of Def. F.1: yardstick cost added to an episode that ends in a fall (play.py's ruler).
+    50 is about twice the Finsler cost of a whole 20 s episode at 1 m/s up a 15 deg ramp
+    (~1.41/s x 20 s = 28), so a fall always costs more than any episode that does not fall."""
 
     def validate(self) -> None:
         """Raise ``ConfigError`` naming the first bad value and what is allowed."""
@@ -75,7 +83,7 @@ class CostConfig:
             )
         non_negative = (
             "w_energy", "w_drift", "w_lateral", "w_impact", "w_curvature", "eta", "lam",
-            "support_threshold_m", "anf_w1", "anf_w2", "isotropic_w",
+            "support_threshold_m", "anf_w1", "anf_w2", "isotropic_w", "anf_min_slope_deg", "failure_cost",
         )
         for name in non_negative:
             _check_number(name, getattr(self, name), lower=0.0, strict=False)

@@ -8,7 +8,7 @@ synchronises with the host: no ``.item()``, ``.cpu()`` or Python loop over world
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 from rsl_rl.env import VecEnv
@@ -42,7 +42,7 @@ class StepRecord:
     base_pos: torch.Tensor  # [N, 3]
     roll_pitch_yaw: torch.Tensor  # [N, 3]
     foot_force: torch.Tensor  # [N, F]
-    yardstick_cost: torch.Tensor  # [N]
+    yardstick_cost: torch.Tensor  # [N] Finsler cost of the step with the TRUE terrain normal
     estimator_error_deg: torch.Tensor  # [N]
     goal_distance: torch.Tensor  # [N]
     done: torch.Tensor  # [N] bool
@@ -52,6 +52,9 @@ class StepRecord:
     fall_reason: torch.Tensor  # [N] long, index into FALL_REASONS (-1: none)
     control_sq: torch.Tensor | None = None
     """[N] ‖u‖²·dt of the step (the App. K energy of torque-controlled models); None where not defined."""
+    yardstick_cost_estimated_normal: torch.Tensor | None = None
+    """[N] the yardstick with the estimator's normal instead of the true one (``yardstick_cost``);
+    None where the cost sees the true slope anyway (planar tasks)."""
 
 
 class LocomotionEnv(VecEnv):
@@ -165,6 +168,8 @@ class LocomotionEnv(VecEnv):
         self._nan_resets = torch.zeros((), device=dev)
         self._episode_avg = EpisodeAverages(("success", "fall"), dev)
         self.last_record: StepRecord | None = None
+        self.last_reward_terms: dict[str, torch.Tensor] = {}
+        """Each reward term of the last step per world [N] (after the weights; see ``_reward``)."""
         # Constants used every step live on the device once (no per-step host-to-device copies).
         self._up = torch.tensor([0.0, 0.0, 1.0], device=dev).expand(n, 3)
         self._forward = torch.tensor([1.0, 0.0, 0.0], device=dev).expand(n, 3)
@@ -218,7 +223,13 @@ class LocomotionEnv(VecEnv):
             yaw_rate=state["ang_vel_w"][:, 2],
         )
         reward_cost, cost_terms = step_cost(self._reward_cost_cfg, cost_inputs)
-        yardstick, _ = step_cost(self._yardstick_cost_cfg, cost_inputs)
+        # The yardstick is one ruler for every policy: the true terrain normal, not the policy's
+        # own estimate; the estimated-normal figure is kept beside it.
+        yardstick_est, _ = step_cost(self._yardstick_cost_cfg, cost_inputs)
+        true_inputs = replace(
+            cost_inputs, normal=gt["normal"], slope_rad=gt["slope_rad"], uphill_dir=gt["uphill_dir"]
+        )
+        yardstick, _ = step_cost(self._yardstick_cost_cfg, true_inputs)
         est_error = angular_error_deg(est.normal, gt["normal"])
 
         goal_dist = torch.linalg.norm(self.goal[:, :2] - state["base_pos"][:, :2], dim=-1)
@@ -232,9 +243,11 @@ class LocomotionEnv(VecEnv):
         done = success | fall | time_out | nan_reset
 
         reward, reward_terms = self._reward(state, goal_dist, success, fall, reward_cost)
+        self.last_reward_terms = reward_terms  # per world [N]: the calibration measures them
         # A world that blew up gets no reward and no bootstrap: its numbers mean nothing.
         reward = torch.where(healthy, reward, torch.zeros_like(reward))
         yardstick = torch.where(healthy, yardstick * self.dt, torch.zeros_like(yardstick))
+        yardstick_est = torch.where(healthy, yardstick_est * self.dt, torch.zeros_like(yardstick_est))
 
         self.last_record = StepRecord(
             torque=torch.nan_to_num(self.sim.actuator_force[:, self._act_idx]),
@@ -243,6 +256,7 @@ class LocomotionEnv(VecEnv):
             roll_pitch_yaw=torch.nan_to_num(state["rpy"]),
             foot_force=torch.nan_to_num(state["foot_force"]),
             yardstick_cost=yardstick,
+            yardstick_cost_estimated_normal=yardstick_est,
             estimator_error_deg=torch.nan_to_num(est_error),
             goal_distance=torch.nan_to_num(goal_dist),
             done=done,
@@ -269,7 +283,10 @@ class LocomotionEnv(VecEnv):
         log = {f"Cost/{k}": v.mean() for k, v in cost_terms.items()}
         log["Cost/total"] = reward_cost.mean()
         log["Cost/yardstick"] = yardstick.mean()
+        log["Cost/yardstick_estimated_normal"] = yardstick_est.mean()
         log.update({f"Reward/{k}": v.mean() for k, v in reward_terms.items()})
+        # Realised share of the cost term in the progress term (the calibration's target: reward.cost_share).
+        log["Reward/cost_share"] = reward_terms["cost"].abs().mean() / reward_terms["progress"].abs().mean().clamp(min=1e-9)
         log["Estimator/error_deg"] = torch.nan_to_num(est_error).mean()
         episodes = self._episode_avg.averages()  # over about the last 100 finished episodes
         log["Episode/success_rate"] = episodes["success"]

@@ -82,7 +82,11 @@ class RewardConfig:
     fall_penalty: float = 10.0
     """The paper's failure penalty M."""
     cost_weight: float = 0.05
-    """w in −w·c_t·dt, c_t the cost the algorithm asks for (isotropic, finsler or anf)."""
+    """w in −w·c_t·dt, c_t the cost the algorithm asks for (isotropic, finsler or anf); the same w for
+    every algorithm. Set by ``scripts/calibrate.py --task T`` so the Finsler cost term is
+    ``cost_share`` of the progress term (:mod:`legged_firl.calibration`)."""
+    cost_share: float = 0.25
+    """Declared share of the cost term in the progress term that the calibration aims for (0.25 = 25 %)."""
     goal_heading_shaping: float = 1.0
     """Per m/s of base velocity toward the goal; annealed to 0 over ``shaping_anneal_steps``."""
     shaping_anneal_steps: int = 20_000_000
@@ -246,6 +250,23 @@ def split_overrides(pairs: list[str]) -> list[tuple[str, Any]]:
     return out
 
 
+COST_KIND_BY_ALGO_HINT = "firl, ppo_finsler: finsler; anf: anf; ppo, cvar_ppo, qr_ac, riemannian_ppo, qrl: isotropic"
+"""Which reward cost each ``--algo`` charges (the algorithm, not the task, picks it)."""
+
+
+def check_no_cost_kind(cost_section: dict[str, Any], where: str) -> None:
+    """``cost.kind`` is the algorithm's choice: a task file or ``--set`` naming it is an error.
+
+    Before issue 13 a task's ``cost.kind`` was silently replaced by the algorithm's cost, so
+    ``--set cost.kind=anf`` trained with the isotropic cost under ``--algo ppo``.
+    """
+    if "kind" in cost_section:
+        raise ConfigError(
+            f"{where}: cost.kind={cost_section['kind']!r} is not allowed in a task; the algorithm picks the "
+            f"reward cost ({COST_KIND_BY_ALGO_HINT}): choose --algo instead"
+        )
+
+
 def load_task(name: str, overrides: list[tuple[str, Any]] | None = None) -> Any:
     """Load task ``name`` with ``--set`` overrides applied, validated like the file itself."""
     if not isinstance(name, str) or not _NAME_RE.match(name):
@@ -258,6 +279,7 @@ def load_task(name: str, overrides: list[tuple[str, Any]] | None = None) -> Any:
     # registry name, never a path a task file could smuggle in.
     if data.setdefault("name", name) != name:
         raise ConfigError(f"task {name!r}: name = {data['name']!r} in {registry[name]} is not allowed; it must be {name!r}")
+    check_no_cost_kind(data.get("cost", {}), f"task {name!r}")
     return task_from_data(name, data, overrides)
 
 
@@ -266,6 +288,7 @@ def task_from_data(name: str, data: dict[str, Any], overrides: list[tuple[str, A
     overrides applied; ``algo.*`` keys go into its ``algo`` table. ``data`` is not modified."""
     data = copy.deepcopy(data)
     for key, value in overrides or []:
+        check_no_cost_kind({key[len("cost.") :]: value} if key.startswith("cost.") else {}, "--set")
         if key.startswith("algo."):
             data.setdefault("algo", {})[key[len("algo.") :]] = value
         else:

@@ -10,9 +10,12 @@ One :class:`EpisodeRecord` holds what a deterministic rollout logged at every co
 - **distance** ``d = Σ_t ‖xy_{t+1} − xy_t‖`` (m): path length of the base in the horizontal plane.
 - **energy_per_m** ``E / max(p, ε_p)`` with ``ε_p`` = :data:`PROGRESS_EPS_M`.
 - **cost_of_transport** ``E / (m·g·max(d, ε_d))`` with ``ε_d`` = :data:`DISTANCE_EPS_M`.
-- **episode cost** ``J = Σ_t c_t``. ``cost[t]`` is the Finsler yardstick cost *charged for step t*,
-  already integrated over the step (``c_t = F(x_t, v_t)·dt`` plus the impact term), so no ``dt``
-  is applied here.
+- **episode cost** ``J = Σ_t c_t + M·1[fall]`` (the paper's Def. F.1). ``cost[t]`` is the Finsler
+  yardstick cost *charged for step t*, already integrated over the step (``c_t = F(x_t, v_t)·dt``
+  plus the impact term, computed with the TRUE terrain normal for every policy), so no ``dt`` is
+  applied here; ``M`` is the task's ``cost.failure_cost`` (:func:`aggregate`'s ``failure_cost``).
+  ``J_est = Σ_t c_t^est`` is the same sum with the estimator's normal and no failure term
+  (the pre-issue-13 figure), where recorded.
 - **peak impact force**: the largest foot normal contact force of the episode (N).
 - **max pitch / max roll**: the largest ``|pitch|`` / ``|roll|`` of the episode (deg).
 
@@ -28,6 +31,12 @@ Over a set of ``n`` episodes (:func:`aggregate`):
 - ``mean_cost``: mean of ``J_i``.
 - ``cvar_cost``: CVaR of the cost at level ``alpha``: the mean of the worst (highest) ``⌈α·n⌉``
   episode costs ``J_i`` (:func:`upper_tail_cvar`). ``alpha = 0.1`` by default.
+- ``failure_cost``: the ``M`` used.
+- ``cost_per_m = Σ_i J_i / max(Σ_i max(p_i, 0), ε_p)``: cost per metre gained toward the goal (a
+  ratio of sums, as ``energy_per_m``), so standing still is no longer cheap.
+- ``cvar_cost_success``: ``cvar_cost`` over the successful episodes only (``null`` if none).
+- ``mean_cost_estimated_normal``, ``cvar_cost_estimated_normal``: mean and CVaR of ``J_est``
+  (present only when every episode recorded it).
 - ``cvar_impact_force``, ``cvar_max_pitch``, ``cvar_max_roll``: the same tail mean over each
   episode's peak impact force (N), max ``|pitch|`` and max ``|roll|`` (deg).
 - ``torque_p95``: 95th percentile (linear interpolation) of ``|τ|`` over all steps, joints and
@@ -40,7 +49,7 @@ Over a set of ``n`` episodes (:func:`aggregate`):
   is at the effort limit (within :data:`SATURATION_TOL`); present when the records carry the limit.
 - ``failures``: number of falls per reason, every reason in :data:`FALL_REASONS` present.
 
-Every value is a finite float or int, so the report is strict JSON.
+Every value is a finite float or int (or null where stated), so the report is strict JSON.
 """
 
 from __future__ import annotations
@@ -144,6 +153,8 @@ class EpisodeRecord:
     """``[T]`` lateral coordinate in the tile frame (m), for the visitation heatmap."""
     progress: np.ndarray | None = None
     """``[T]`` coordinate along the tile's start→goal axis (m), for the visitation heatmap."""
+    cost_estimated_normal: np.ndarray | None = None
+    """``[T]`` like ``cost`` but with the estimator's terrain normal; None where not recorded."""
 
     def __post_init__(self) -> None:
         for name in ("dt", "start_goal_distance_m", "final_goal_distance_m", "mass_kg", "gravity"):
@@ -167,6 +178,8 @@ class EpisodeRecord:
             raise InputError(f"EpisodeRecord.foot_force: shape {self.foot_force.shape}, expected [{steps}, F≥1]")
         self.cost = _array(self.cost, "cost", 1, (steps,))
         self.estimator_error_deg = _array(self.estimator_error_deg, "estimator_error_deg", 1, (steps,))
+        if self.cost_estimated_normal is not None:
+            self.cost_estimated_normal = _array(self.cost_estimated_normal, "cost_estimated_normal", 1, (steps,))
         if (self.lateral is None) != (self.progress is None):
             raise InputError("EpisodeRecord.lateral and .progress: give both (tile-frame coordinates) or neither")
         if self.lateral is not None:
@@ -262,11 +275,13 @@ def summarize_episode(rec: EpisodeRecord) -> dict[str, float | int | str]:
     }
 
 
-def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA) -> dict[str, Any]:
+def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failure_cost: float = 0.0) -> dict[str, Any]:
     """The evaluation's metrics over ``records`` (definitions in the module docstring).
 
-    Keys: ``episodes``, ``alpha``, ``success_rate``, ``fall_rate``, ``timeout_rate``,
-    ``energy_per_m``, ``cost_of_transport``, ``mean_cost``, ``cvar_cost``, ``cvar_impact_force``,
+    ``failure_cost`` is ``M``, added to the episode cost of every fall. Keys: ``episodes``, ``alpha``,
+    ``success_rate``, ``fall_rate``, ``timeout_rate``, ``energy_per_m``, ``cost_of_transport``,
+    ``mean_cost``, ``cvar_cost``, ``failure_cost``, ``cost_per_m``, ``cvar_cost_success``,
+    (``mean_cost_estimated_normal``, ``cvar_cost_estimated_normal``), ``cvar_impact_force``,
     ``torque_p95``, ``cvar_max_pitch``, ``cvar_max_roll``, ``estimator_error_deg``
     (``{"mean", "p95"}``), ``failures`` (``{reason: count}``), and the means ``energy_j_mean``,
     ``distance_m_mean``, ``progress_m_mean``, ``duration_s_mean``.
@@ -274,6 +289,10 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA) -> dic
     if not records:
         raise InputError("records: no episodes to aggregate; at least one is needed")
     tail_count(len(records), alpha)  # validates alpha before any work
+    if isinstance(failure_cost, bool) or not isinstance(failure_cost, (int, float)) or not (
+        math.isfinite(failure_cost) and failure_cost >= 0.0
+    ):
+        raise InputError(f"failure_cost={failure_cost!r} is not allowed; must be a finite number >= 0")
     rows = [summarize_episode(rec) for rec in records]
     n = len(rows)
 
@@ -294,7 +313,10 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA) -> dic
             int(np.sum(np.any(np.abs(rec.torque) >= (1.0 - SATURATION_TOL) * rec.effort_limit_nm, axis=1))) for rec in records
         )
         extra["torque_saturation"] = saturated / sum(rec.steps for rec in records)
-    return {
+    fell = np.array([outcome == "fall" for outcome in outcomes])  # [n]
+    cost = column("cost") + failure_cost * fell  # [n] J_i = Σ_t c_t + M·1[fall]
+    succeeded = np.array([outcome == "success" for outcome in outcomes])  # [n]
+    metrics = {
         "episodes": n,
         "alpha": float(alpha),
         "success_rate": outcomes.count("success") / n,
@@ -302,8 +324,11 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA) -> dic
         "timeout_rate": outcomes.count("timeout") / n,
         "energy_per_m": float(energy.sum() / max(np.maximum(progress, 0.0).sum(), PROGRESS_EPS_M)),
         "cost_of_transport": float(energy.sum() / max(float(np.sum(weight * distance)), weight.mean() * DISTANCE_EPS_M)),
-        "mean_cost": float(np.mean(column("cost"))),
-        "cvar_cost": upper_tail_cvar(column("cost"), alpha),
+        "mean_cost": float(np.mean(cost)),
+        "cvar_cost": upper_tail_cvar(cost, alpha),
+        "failure_cost": float(failure_cost),
+        "cost_per_m": float(cost.sum() / max(np.maximum(progress, 0.0).sum(), PROGRESS_EPS_M)),
+        "cvar_cost_success": upper_tail_cvar(cost[succeeded], alpha) if succeeded.any() else None,
         "cvar_impact_force": upper_tail_cvar(column("peak_impact_force_n"), alpha),
         "torque_p95": float(np.percentile(np.concatenate([np.abs(rec.torque).ravel() for rec in records]), 95.0)),
         "cvar_max_pitch": upper_tail_cvar(column("max_abs_pitch_deg"), alpha),
@@ -316,6 +341,11 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA) -> dic
         "duration_s_mean": float(np.mean(column("duration_s"))),
         **extra,
     }
+    if all(rec.cost_estimated_normal is not None for rec in records):
+        estimated = np.array([float(np.sum(rec.cost_estimated_normal)) for rec in records])  # [n]
+        metrics["mean_cost_estimated_normal"] = float(np.mean(estimated))
+        metrics["cvar_cost_estimated_normal"] = upper_tail_cvar(estimated, alpha)
+    return metrics
 
 
 def horizontal_speeds_mps(rec: EpisodeRecord) -> np.ndarray:
@@ -338,6 +368,7 @@ def write_report(
     records: list[EpisodeRecord],
     extra: dict[str, Any],
     alpha: float = DEFAULT_ALPHA,
+    failure_cost: float = 0.0,
 ) -> dict[str, Any]:
     """Write ``out_dir/metrics.json`` and ``out_dir/episodes.csv`` atomically; return the metrics.
 
@@ -346,7 +377,7 @@ def write_report(
     ``extra`` that would overwrite a metric, or a value that is not strict JSON (NaN, infinity,
     an unserialisable object), raises :class:`~legged_firl.errors.InputError`.
     """
-    metrics = aggregate(records, alpha)
+    metrics = aggregate(records, alpha, failure_cost)
     clashes = sorted(set(metrics) & set(extra))
     if clashes:
         raise InputError(f"extra: keys {clashes} would overwrite metrics; use other names")

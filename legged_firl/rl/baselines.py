@@ -68,14 +68,15 @@ class CVaRPPO(EpisodeCostTailsMixin, PPO):
 
 
 class RiemannianPPO(EpisodeCostTailsMixin, PPO):
-    """Riemannian PPO as App. K approximates it: advantages multiplied by a state-dependent metric scale.
+    """"Riemannian PPO" here is rsl-rl's PPO with each advantage multiplied by a per-transition weight.
 
-    The scale comes from the env: ``extras["metric_scale"]`` ``[N]``, a positive per-env number
-    derived from the task metric ``M(x)`` for the transition just taken (the env decides the exact
-    map, e.g. ``1/sqrt(v̂ᵀ M(x) v̂)`` for the commanded direction ``v̂``, which makes the update a
-    diagonal natural-gradient-like preconditioning). When the key is absent the scale is 1 and this
-    is rsl-rl's PPO. Scaled advantages are renormalised over the batch, so only the relative
-    weighting of states changes. There is no explicit risk term (symmetric metric, as in App. M).
+    Exactly: after rsl-rl's GAE, ``A_t ← A_t · w_t`` and the batch is renormalised, where
+    ``w_t = extras["metric_scale"]`` ``[N]`` from the env (1 when absent, which is rsl-rl's PPO). The
+    locomotion env sends ``w_t = 1/(1 + v_tᵀ M v_t)`` with ``v_t`` the base velocity the step
+    produced and ``M = diag(cost.metric_diag)``: an action-dependent down-weighting of fast
+    transitions. This is not a natural gradient and no Riemannian geometry of the policy or state
+    space is used; it is the cheap surrogate of App. K's "advantages scaled by a state metric".
+    The reward cost is the isotropic one and there is no risk term.
     """
 
     def __init__(self, actor: MLPModel, critic: MLPModel, storage: RolloutStorage, **ppo_kwargs: object) -> None:
@@ -99,19 +100,17 @@ class RiemannianPPO(EpisodeCostTailsMixin, PPO):
 
 
 class QRL(EpisodeCostTailsMixin, StepwisePPO):
-    """PPO whose value loss adds ``λ△ = 0.1`` times a triangle-inequality penalty (App. C, M).
+    """PPO (stepwise, no KL penalty) whose value loss adds ``λ△ = 0.1`` times a one-sided multi-step TD bound.
 
-    The quasi-distance penalised: the critic's cost-to-go to the task goal ``d(x, g) = −V(x)``. For a
-    random triplet ``(x_t, x_s, g)`` with ``x_t``, ``x_s`` (``t < s``) from one env's rollout and no
-    episode end in between, the middle leg ``d(x_t → x_s)`` is the cost actually paid along the path,
-    ``−R_{t:s} = −Σ_{u=t}^{s−1} γ^{u−t} r_u``. The discounted triangle inequality
-    ``d(x_t, g) ≤ d(x_t → x_s) + γ^{s−t}·d(x_s, g)`` reads ``V(x_t) ≥ R_{t:s} + γ^{s−t} V(x_s)``; its
-    violation ``max(0, R_{t:s} + γ^{s−t}V(x_s) − V(x_t))`` is penalised, averaged over valid pairs
-    (``triangle_samples`` drawn per mini-batch). As in QRL this makes V an optimistic, quasi-metric
-    bound (it holds with equality in expectation for the on-policy value and as an inequality for
-    the optimal one), so it biases V upward. The goal is the third vertex because the critic is a
-    state value, not a pairwise one: any distance built from one scalar potential satisfies the
-    triangle inequality trivially, so real path costs must enter.
+    Exactly: for ``triangle_samples`` random pairs ``t < s`` of one env's rollout with no episode
+    end in between, the penalty is the mean of ``max(0, R_{t:s} + γ^{s−t}·V(x_s) − V(x_t))`` over valid
+    pairs, with ``R_{t:s} = Σ_{u=t}^{s−1} γ^{u−t} r_u`` the sampled return between them; gradients
+    flow into both ``V(x_t)`` and ``V(x_s)``. Read as costs ``d(x, g) = −V(x)``, it penalises
+    violations of ``d(x_t, g) ≤ d(x_t → x_s) + γ^{s−t} d(x_s, g)``, the triangle inequality with
+    the sampled path cost as the middle leg. That is all it is: a one-sided n-step TD bound that
+    biases V upward (toward the best sampled segment), added to rsl-rl's value loss. It is not
+    QRL's quasimetric critic (no pairwise distance network, no Lagrangian, no goal conditioning).
+    The reward cost is the isotropic one.
     """
 
     triangle_coef: float

@@ -18,8 +18,8 @@ part. Per iteration:
 
    Both are normalised over the batch.
 2. actor loss: PPO clipped surrogate (ε = 0.2) + β_KL·KL(π_old‖π), β_KL 0.1 → 0 linearly over
-   the KL schedule of :class:`StepwisePPO`, − entropy bonus.
-3. critic loss: quantile Huber on the atoms, plus the VaR head's RU loss for the
+   ``kl_anneal_fraction`` (0.1) of the planned run, − entropy bonus (:class:`StepwisePPO`).
+3. critic loss: quantile Huber (κ = 0.03, :mod:`legged_firl.rl.kappa_bias`) on the atoms, plus the VaR head's RU loss for the
    ``rockafellar_uryasev`` estimator; for ``batch`` (eq. 10 literally) a squared loss on
    ``y = r + γ(1 − d)·ρ̂_α[V(x')]`` with ρ̂ the bottom-α mean over the batch's next states
    (``batch`` works only with ``distorted_gae``: the episode mode needs atoms).
@@ -46,6 +46,7 @@ from legged_firl.errors import ConfigError
 from legged_firl.rl.alpha import RISK_ALPHA_GROUP, RiskAlphaMixin, add_risk_alpha_group
 from legged_firl.rl.cvar import batch_cvar, check_alpha, rockafellar_uryasev
 from legged_firl.rl.episode_cvar import EpisodeBudget, episode_cvar_advantages, value_at_risk_from_quantiles
+from legged_firl.rl.kappa_bias import DEFAULT_HUBER_KAPPA
 from legged_firl.rl.losses import (
     clipped_value_loss,
     lambda_returns,
@@ -101,9 +102,9 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
         alpha: float = DEFAULT_ALPHA,
         cvar_estimator: CVaREstimator = "quantile",
         kl_coef_start: float = 0.1,
-        kl_anneal_steps: float = 3e5,
+        kl_anneal_fraction: float = 0.1,
         num_quantiles: int = DEFAULT_NUM_QUANTILES,
-        huber_kappa: float = 1.0,
+        huber_kappa: float = DEFAULT_HUBER_KAPPA,
         critic_lambda: float = 0.0,
         alpha_range: list[float] | None = None,
         risk_mode: RiskMode = DEFAULT_RISK_MODE,
@@ -111,7 +112,7 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
     ) -> None:
         """Build the algorithm; the critic must match the estimator (see :meth:`construct_algorithm`)."""
         super().__init__(
-            actor, critic, storage, kl_coef_start=kl_coef_start, kl_anneal_steps=kl_anneal_steps, **ppo_kwargs
+            actor, critic, storage, kl_coef_start=kl_coef_start, kl_anneal_fraction=kl_anneal_fraction, **ppo_kwargs
         )
         self.alpha = check_alpha(alpha, "algo.alpha")
         if cvar_estimator not in CVAR_ESTIMATORS:

@@ -4,7 +4,7 @@ Every algorithm gets the same networks (actor and critic ``[256, 128, 64]``, ELU
 normalisation), the same optimiser settings and the same update budget, so that runs differ only
 in objective and reward cost. Defaults follow the paper's App. K/M where it gives a value (Adam
 3e-4 with a fixed rate, γ = 0.99, GAE λ = 0.95, clip ε = 0.2, α = 0.1, 50 quantiles, β_KL 0.1 → 0
-over 3e5 env steps, λ△ = 0.1) and rsl-rl's legged defaults where the paper's single-env MuJoCo
+over the first 10 % of the planned iterations, λ△ = 0.1) and rsl-rl's legged defaults where the paper's single-env MuJoCo
 numbers do not transfer to thousands of parallel envs (5 epochs × 4 mini-batches instead of 10
 epochs of 256-transition batches; entropy 0.01).
 
@@ -20,6 +20,7 @@ from typing import Any, Literal
 from legged_firl.config import from_dict
 from legged_firl.errors import ConfigError
 from legged_firl.rl.cvar import check_alpha
+from legged_firl.rl.kappa_bias import DEFAULT_HUBER_KAPPA
 
 ALGORITHMS: tuple[str, ...] = ("firl", "ppo", "cvar_ppo", "qr_ac", "ppo_finsler", "anf", "riemannian_ppo", "qrl")
 """Algorithm names accepted by ``--algo``."""
@@ -153,12 +154,13 @@ class FiRLSettings(PPOSettings):
     """Estimator of ρ̂_α (``batch`` is eq. 10 literally and uses a scalar critic)."""
     kl_coef_start: float = 0.1
     """Initial β_KL."""
-    kl_anneal_steps: float = 3e5
-    """Env steps over which β_KL decays linearly to 0."""
+    kl_anneal_fraction: float = 0.1
+    """Fraction of the planned iterations over which β_KL decays linearly to 0 (App. D's annealed KL;
+    a fixed 3e5 env steps was over by iteration 4 at 4096 envs)."""
     num_quantiles: int = 50
     """Quantile atoms of the critic."""
-    huber_kappa: float = 1.0
-    """κ of the quantile Huber loss."""
+    huber_kappa: float = DEFAULT_HUBER_KAPPA
+    """κ of the quantile Huber loss (0.03: its tail bias is measured in :mod:`legged_firl.rl.kappa_bias`)."""
     critic_lambda: float = 0.0
     """TD(λ) of the critic targets (0: the paper's one-step target)."""
     alpha_range: list[float] | None = None
@@ -172,7 +174,7 @@ class FiRLSettings(PPOSettings):
         check_alpha(self.alpha, "algo.alpha")
         if self.kl_coef_start < 0:
             raise ConfigError(f"algo.kl_coef_start={self.kl_coef_start!r} is not allowed; must be >= 0")
-        _positive("kl_anneal_steps", self.kl_anneal_steps)
+        _unit("kl_anneal_fraction", self.kl_anneal_fraction, low_open=True)
         _positive("huber_kappa", self.huber_kappa)
         _unit("critic_lambda", self.critic_lambda, low_open=False)
         if self.num_quantiles < 1:

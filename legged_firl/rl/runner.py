@@ -132,6 +132,8 @@ class FirlRunner(OnPolicyRunner):
         if num_learning_iterations <= 0:
             return
         start = self.current_learning_iteration
+        if hasattr(self.alg, "plan_iterations"):
+            self.alg.plan_iterations(start + num_learning_iterations)  # the KL anneal is a fraction of the run
         self._restart_step = start if start > 0 else None
         self._learn_started = time.monotonic()
         try:

@@ -5,7 +5,9 @@ everything else of rsl-rl's PPO (``act``, ``process_env_step`` with its time-out
 ``compute_returns``, storage, save/load, multi-GPU ``reduce_parameters``) and re-expresses the update
 as: mini-batches → actor loss → critic loss → optimizer step. With the default hooks it is PPO's
 update (clipped surrogate, optionally clipped squared value loss, entropy bonus, rsl-rl's adaptive
-learning rate) plus an optional KL(π_old‖π) penalty whose coefficient is annealed linearly to 0.
+learning rate) plus an optional KL(π_old‖π) penalty whose coefficient is annealed linearly to 0
+over ``kl_anneal_fraction`` of the planned run (:class:`~legged_firl.rl.runner.FirlRunner` tells
+the algorithm the run's length; under a bare rsl-rl runner nobody does and β_KL stays at its start).
 Not supported (``ConfigError``): recurrent models, RND, symmetry augmentation.
 """
 
@@ -56,8 +58,11 @@ class StepwisePPO(PPO):
     kl_coef_start: float
     """Initial coefficient β_KL of the KL(π_old‖π) penalty (0 disables it)."""
 
-    kl_anneal_steps: float
-    """Env steps (all envs, all ranks) over which β_KL decays linearly to 0."""
+    kl_anneal_fraction: float
+    """Fraction of the planned run (in env steps, all envs and ranks) over which β_KL decays to 0."""
+
+    planned_env_steps: float | None
+    """Env steps of the whole planned run (set by :meth:`plan_iterations`); None: not told."""
 
     env_steps: int
     """Env steps collected before the current rollout (iterations × envs × steps per env × ranks)."""
@@ -68,7 +73,7 @@ class StepwisePPO(PPO):
         critic: MLPModel,
         storage: RolloutStorage,
         kl_coef_start: float = 0.0,
-        kl_anneal_steps: float = 3e5,
+        kl_anneal_fraction: float = 0.1,
         **ppo_kwargs: object,
     ) -> None:
         """Build rsl-rl's PPO from ``ppo_kwargs`` and add the KL-penalty schedule."""
@@ -78,14 +83,24 @@ class StepwisePPO(PPO):
             raise ConfigError("recurrent actor/critic models are not supported by legged_firl's stepwise algorithms")
         if kl_coef_start < 0.0:
             raise ConfigError(f"algo.kl_coef_start={kl_coef_start} is not allowed; must be >= 0")
+        if not 0.0 < kl_anneal_fraction <= 1.0:
+            raise ConfigError(f"algo.kl_anneal_fraction={kl_anneal_fraction} is not allowed; must be in (0, 1]")
         super().__init__(actor, critic, storage, **ppo_kwargs)  # type: ignore[arg-type]
         self.kl_coef_start = float(kl_coef_start)
-        self.kl_anneal_steps = float(kl_anneal_steps)
+        self.kl_anneal_fraction = float(kl_anneal_fraction)
+        self.planned_env_steps = None
         self.env_steps = 0
+
+    def plan_iterations(self, total_iterations: int) -> None:
+        """Tell the KL schedule the run's length: iterations from 0 (a resumed run counts its past)."""
+        st = self.storage
+        self.planned_env_steps = float(total_iterations * st.num_envs * st.num_transitions_per_env * self.gpu_world_size)
 
     def current_kl_coef(self) -> float:
         """β_KL for the coming update, from the env steps collected before this iteration's rollout."""
-        return kl_coef(self.env_steps, self.kl_coef_start, self.kl_anneal_steps)
+        if self.planned_env_steps is None:
+            return self.kl_coef_start
+        return kl_coef(self.env_steps, self.kl_coef_start, self.kl_anneal_fraction * self.planned_env_steps)
 
     # ---- step 1: mini-batches -------------------------------------------------------------------
 

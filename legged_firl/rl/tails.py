@@ -1,7 +1,9 @@
 """Training-time tails of the task's yardstick cost (paper Fig. 10), shared by every algorithm.
 
 The env puts the per-step Finsler cost of every env in ``extras["yardstick_cost"]`` ``[N]`` (always
-the finsler kind, whatever cost the reward uses), so all algorithms are measured with one ruler.
+the finsler kind with the TRUE terrain normal, whatever cost the reward uses and whatever the
+estimator says), so all algorithms are measured with one ruler. Unlike play.py's episode cost,
+these training-time tails carry no failure cost M.
 Costs are accumulated per env in tensors during the rollout (no host synchronisation); at
 ``update()`` the episodes that ended in this iteration are collected and their mean and upper-tail
 CVaR_0.1 are added to the loss dict, which rsl-rl logs as ``Loss/episode_cost_mean`` and
