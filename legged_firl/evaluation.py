@@ -104,7 +104,11 @@ def play(req: PlayRequest) -> dict[str, Any]:
 
     torch.manual_seed(req.seed)
     env = make_env(task, num_envs=num_envs, device=device, seed=req.seed, cost_kind=presets.cost_kind(algo))
-    runner = FirlRunner(env, dict(infos["train_cfg"]), log_dir=None, device=device)
+    train_cfg = dict(infos["train_cfg"])
+    # Checkpoints from before issue 13 name kl_anneal_steps (now kl_anneal_fraction); evaluation
+    # never uses the KL schedule, so the old key is dropped rather than refused.
+    train_cfg["algorithm"] = {k: v for k, v in train_cfg["algorithm"].items() if k != "kl_anneal_steps"}
+    runner = FirlRunner(env, train_cfg, log_dir=None, device=device)
     # What this env really has, so a checkpoint made for other observation sizes is refused.
     runner.run_info = {
         "task": task.name,
