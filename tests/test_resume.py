@@ -15,7 +15,7 @@ import torch
 
 from legged_firl.errors import InputError
 
-OVERRIDES = ["algo.learning_rate=0.001", "algo.kl_anneal_steps=1000", "reward.shaping_anneal_steps=3000"]
+OVERRIDES = ["algo.learning_rate=0.001", "algo.kl_anneal_fraction=0.5", "reward.shaping_anneal_steps=3000"]
 COMMON = {"task": "flat", "algo": "firl", "num_envs": 8, "seed": 7, "overrides": OVERRIDES}
 STEPS_PER_ITERATION = 24  # make_train_cfg's num_steps_per_env
 
@@ -82,7 +82,7 @@ def test_overrides_survive_a_resume(runs):
     assert (plan.algo, plan.seed, plan.num_envs, plan.task.name) == ("firl", 7, 8, "flat")
     assert plan.task.reward.shaping_anneal_steps == 3000
     assert plan.train_cfg["algorithm"]["learning_rate"] == 0.001
-    assert plan.train_cfg["algorithm"]["kl_anneal_steps"] == 1000
+    assert plan.train_cfg["algorithm"]["kl_anneal_fraction"] == 0.5
     final = torch.load(runs["base"] / "split" / "model_3.pt", weights_only=True)
     assert final["optimizer_state_dict"]["param_groups"][0]["lr"] == 0.001
     assert final["infos"]["task_config"]["reward"]["shaping_anneal_steps"] == 3000

@@ -281,6 +281,9 @@ class FirlRunner(OnPolicyRunner):
             state["risk_alpha"] = alg.risk_alpha.clone()
         if isinstance(getattr(alg, "_episode_cost", None), torch.Tensor):
             state["episode_cost"] = alg._episode_cost.clone()
+        if getattr(alg, "_budget", None) is not None:  # FiRL-AC's episode-CVaR budget per env
+            state["cvar_budget"] = alg._budget.budget.clone()
+            state["cvar_budget_fresh"] = alg._budget.fresh.clone()
         return state
 
     def _load_rollout_state(self, state: dict[str, torch.Tensor]) -> None:
@@ -292,6 +295,8 @@ class FirlRunner(OnPolicyRunner):
             "cur_episode_length": self.logger.cur_episode_length,
             "risk_alpha": getattr(self.alg, "risk_alpha", None),
             "episode_cost": getattr(self.alg, "_episode_cost", None),
+            "cvar_budget": getattr(getattr(self.alg, "_budget", None), "budget", None),
+            "cvar_budget_fresh": getattr(getattr(self.alg, "_budget", None), "fresh", None),
         }
         for name, value in state.items():
             target = targets.get(name)
