@@ -1,8 +1,11 @@
 """Issue 14: a resumed run is the same run — config, schedules and env state carried.
 
 Cost control: three short in-process CPU runs of FiRL on ``flat`` (8 worlds, 24 steps per
-iteration; the policy export is skipped) are shared by the module: one of 4 iterations, one of 2,
-and its resume to 4 with nothing but the checkpoint and the iteration count on the command line.
+iteration; the policy export is skipped) are shared by the module: one of 4 iterations, one planned
+for 4 that is stopped after 2 (as a SIGINT does, at an iteration boundary), and its resume for the
+remaining 2 with nothing but the checkpoint and the iteration count on the command line. The
+split run is planned for 4 because β_KL anneals over a fraction of the planned run (iteration at
+start + ``--max-iterations``): a run planned for 2 anneals faster, by design.
 """
 
 from __future__ import annotations
@@ -30,15 +33,25 @@ def _scalars(run_dir: Path, tag: str) -> list[tuple[int, float]]:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory) -> dict[str, Any]:
-    from legged_firl.rl.runner import FirlRunner
+    from legged_firl.rl.runner import FirlRunner, TrainingStopped
     from legged_firl.training import TrainRequest, plan_training, train
+
+    log_and_maybe_stop = FirlRunner._log_and_maybe_stop
+
+    def stop_after_iteration_1(self, *args, **kwargs):
+        if int(kwargs["it"] if "it" in kwargs else args[0]) == 1:
+            self.stop_requested = True  # what train.py's SIGINT handler sets
+        log_and_maybe_stop(self, *args, **kwargs)
 
     base = tmp_path_factory.mktemp("resume")
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(FirlRunner, "export_policy_to_jit", lambda *a, **k: None)
         mp.setattr(FirlRunner, "export_policy_to_onnx", lambda *a, **k: None)
         train(plan_training(TrainRequest(**COMMON, max_iterations=4, run_dir=str(base / "whole"))))
-        train(plan_training(TrainRequest(**COMMON, max_iterations=2, run_dir=str(base / "split"))))
+        with mp.context() as stop_mp:
+            stop_mp.setattr(FirlRunner, "_log_and_maybe_stop", stop_after_iteration_1)
+            with pytest.raises(TrainingStopped):
+                train(plan_training(TrainRequest(**COMMON, max_iterations=4, run_dir=str(base / "split"))))
         # What a user types after a kill -9: the checkpoint and how many more iterations, nothing else.
         resumed = plan_training(TrainRequest(resume=str(base / "split" / "model_1.pt"), max_iterations=2))
         train(resumed)
@@ -100,7 +113,9 @@ def test_schedules_continue_across_a_resume(runs):
     logged = _scalars(runs["base"] / "split", "Loss/kl_coef")
     assert [step for step, _ in logged] == [0, 1, 2, 3]
     assert logged == _scalars(runs["base"] / "whole", "Loss/kl_coef")
-    assert logged[2][1] == pytest.approx(kl_coef(2 * STEPS_PER_ITERATION * 8, 0.1, 1000.0)) and logged[2][1] < 0.09
+    anneal_steps = 0.5 * 4 * STEPS_PER_ITERATION * 8  # kl_anneal_fraction of the planned 4 iterations
+    assert logged[1][1] == pytest.approx(kl_coef(1 * STEPS_PER_ITERATION * 8, 0.1, anneal_steps)) == pytest.approx(0.05)
+    assert logged[3][1] == 0.0
 
 
 def test_a_new_set_on_resume_is_applied_and_announced(runs, tmp_path):
@@ -148,8 +163,15 @@ def test_the_seed_cannot_change_on_resume(runs):
 
 
 def test_resume_with_another_world_count_starts_fresh_worlds_and_says_so(runs, tmp_path, capsys):
-    from legged_firl.rl.runner import FirlRunner
+    from legged_firl.rl.runner import FirlRunner, TrainingStopped
     from legged_firl.training import TrainRequest, plan_training, train
+
+    log_and_maybe_stop = FirlRunner._log_and_maybe_stop
+
+    def stop_after_iteration_1(self, *args, **kwargs):
+        if int(kwargs["it"] if "it" in kwargs else args[0]) == 1:
+            self.stop_requested = True  # what train.py's SIGINT handler sets
+        log_and_maybe_stop(self, *args, **kwargs)
 
     plan = plan_training(TrainRequest(resume=str(runs["base"] / "split" / "model_1.pt"), num_envs=4, max_iterations=1,
                                       run_dir=str(tmp_path / "run")))
