@@ -1,0 +1,153 @@
+"""Generate ``env_regression.json``: per-step digests of fixed rollouts of three envs on CPU.
+
+The reference pins what the envs compute, bit for bit, for a fixed seed, a few worlds and a fixed
+action sequence: observations (``actor`` and ``critic``), rewards (the total and each named term),
+dones and time-outs, the episode outcomes of ``env.last_record`` (success, fall, fall reason),
+the cost extras and the other logged scalars. Short episodes, pushes, a goal close to the start
+and large actions put successes, falls, time-outs and masked resets inside the recorded steps.
+
+Each quantity is stored as the sha256 (first 8 hex digits) of its float32 / int64 / bool bytes
+per step (one space-separated string per quantity, step 1 first), keyed by task, then by group (``observations``, ``rewards``, ``outcomes``, ``extras``,
+``logs``), then by name. Rewards are keyed apart from everything else so that a change meant to
+touch the reward alone regenerates only that group:
+
+    python tests/data/make_env_regression.py --groups rewards
+
+When regenerating is legitimate: only for an intentional change of what an env computes — a new
+or re-weighted reward term (e.g. issue 17's task reward: ``--groups rewards``), a new observation
+channel (``--groups observations``), a changed termination — and the commit says which. Never to
+make a refactor pass: a refactor must reproduce the reference as it is. Regenerating on another
+torch, warp or mujoco version may also change the digests; the reference was made with those
+pinned in pyproject.toml, on CPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[2]
+REFERENCE = Path(__file__).with_name("env_regression.json")
+GROUPS = ("observations", "rewards", "outcomes", "extras", "logs")
+NUM_WORLDS = 4
+STEPS = 60
+
+CASES: dict[str, dict[str, Any]] = {
+    # Goal 0.6 m ahead (radius 0.5: some worlds succeed at once), 0.5 s episodes, pushes every 0.2 s.
+    "flat": {
+        "overrides": [
+            ("terrain.params", {"goal.x_m": 1.6}),
+            ("episode_length_s", 0.5),
+            ("randomization.push_interval_s", 0.2),
+        ],
+        "action_scale": [0.0, 0.5, 2.0, 6.0],
+    },
+    # Curriculum rows, the hfield, over-torque falls (ratio 3) and 1 s episodes.
+    "ramp_climb": {
+        "overrides": [("episode_length_s", 1.0), ("randomization.push_interval_s", 0.3)],
+        "action_scale": [0.0, 1.0, 3.0, 10.0],
+    },
+    # Planar: 20-step horizon, goal 2 cm up the slope, gusts of tailwind, friction and mass draws.
+    "sloped_hopper_12": {
+        "overrides": [
+            ("episode_steps", 20),
+            ("goal_distance_m", 0.02),
+            ("wind.force_n", 100.0),
+            ("wind.direction", [1.0, 0.0, 0.0]),
+            ("wind.gust_mean_interval_s", 0.05),
+            ("wind.gust_duration_s", 0.04),
+            ("randomization.friction_range", [0.8, 1.2]),
+            ("randomization.added_base_mass_kg", [-0.5, 0.5]),
+        ],
+        "action_scale": [0.0, 0.3, 1.0, 3.0],
+    },
+}
+
+
+def digest(t: torch.Tensor) -> str:
+    """First 8 hex digits of the sha256 of ``t``'s bytes (float tensors as float32)."""
+    t = t.detach().cpu().contiguous()
+    if t.is_floating_point():
+        t = t.to(torch.float32)
+    return hashlib.sha256(t.numpy().tobytes()).hexdigest()[:8]
+
+
+def make_env(name: str):
+    """The case's env: ``NUM_WORLDS`` CPU worlds, seed 0, Finsler reward cost."""
+    from legged_firl.envs.kinds import make_env as make
+    from legged_firl.envs.task import load_task
+
+    return make(load_task(name, CASES[name]["overrides"]), num_envs=NUM_WORLDS, device="cpu", seed=0, cost_kind="finsler")
+
+
+def _step_digests(obs, reward, done, extras, record) -> dict[str, dict[str, str]]:
+    log = extras["log"]
+    return {
+        "observations": {k: digest(v) for k, v in obs.items()},
+        "rewards": {"reward": digest(reward), **{k: digest(v) for k, v in log.items() if k.startswith("Reward/")}},
+        "outcomes": {
+            "done": digest(done),
+            "time_outs": digest(extras["time_outs"]),
+            "success": digest(record.success),
+            "fall": digest(record.fall),
+            "time_out": digest(record.time_out),
+            "fall_reason": digest(record.fall_reason),
+        },
+        "extras": {"yardstick_cost": digest(extras["yardstick_cost"]), "metric_scale": digest(extras["metric_scale"])},
+        "logs": {k: digest(v) for k, v in log.items() if not k.startswith("Reward/")},
+    }
+
+
+def rollout(env, name: str, steps: int = STEPS) -> tuple[dict[str, dict[str, list[str]]], dict[str, int]]:
+    """Digests per group, name and step of the case's fixed rollout from ``env.reset()``, and outcome counts.
+
+    Step 0 holds the observations after reset; the other groups start at step 1.
+    """
+    scale = torch.tensor(CASES[name]["action_scale"])[:, None]  # [N, 1]
+    actions_gen = torch.Generator().manual_seed(1234)
+    obs = env.reset()
+    out: dict[str, dict[str, list[str]]] = {g: {} for g in GROUPS}
+    for k, v in obs.items():
+        out["observations"].setdefault(k, []).append(digest(v))
+    counts = {"success": 0, "fall": 0, "time_out": 0, "resets": 0}
+    for _ in range(steps):
+        actions = scale * torch.randn(env.num_envs, env.num_actions, generator=actions_gen)
+        obs, reward, done, extras = env.step(actions)
+        record = env.last_record
+        for group, values in _step_digests(obs, reward, done, extras, record).items():
+            for key, value in values.items():
+                out[group].setdefault(key, []).append(value)
+        counts["success"] += int(record.success.sum())
+        counts["fall"] += int(record.fall.sum())
+        counts["time_out"] += int(record.time_out.sum())
+        counts["resets"] += int(done.sum())
+    return out, counts
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Regenerate the reference (all groups, or only ``--groups``, keeping the others as they are)."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS))
+    args = parser.parse_args(argv)
+    sys.path.insert(0, str(ROOT))
+    reference = json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {}
+    for name in CASES:
+        digests, counts = rollout(make_env(name), name)
+        entry = reference.setdefault(name, {})
+        for group in args.groups:
+            entry[group] = {k: " ".join(v) for k, v in digests[group].items()}
+        entry["counts"] = counts
+        print(f"{name}: {counts}")
+    REFERENCE.write_text(json.dumps(reference, indent=1, sort_keys=True) + "\n")
+    print(f"wrote {REFERENCE}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
