@@ -18,8 +18,8 @@ import torch
 from legged_firl import ranges
 from legged_firl.config import from_dict, set_path
 from legged_firl.envs.kinds import config_class, make_env
-from legged_firl.envs.locomotion_env import FALL_REASONS, LocomotionEnv
-from legged_firl.envs.task import TaskConfig, check_no_cost_kind, split_overrides
+from legged_firl.envs.base import FALL_REASONS, EvalEnv
+from legged_firl.envs.task import check_no_cost_kind, split_overrides
 from legged_firl.errors import ConfigError, InputError
 from legged_firl.eval import metrics as metrics_mod
 from legged_firl.eval import plots
@@ -48,7 +48,7 @@ class PlayRequest:
     seed: int = 1
 
 
-def _perturbed_task(base: dict[str, Any], pairs: list[tuple[str, Any]]) -> tuple[TaskConfig, dict[str, Any]]:
+def _perturbed_task(base: dict[str, Any], pairs: list[tuple[str, Any]]) -> tuple[Any, dict[str, Any]]:
     data = {k: v for k, v in base.items()}
     eval_opts: dict[str, Any] = {}
     for key, value in pairs:
@@ -74,7 +74,7 @@ def _perturbed_task(base: dict[str, Any], pairs: list[tuple[str, Any]]) -> tuple
         eval_opts["action_noise"] = ranges.check_float("eval.action_noise", eval_opts["action_noise"], 0.0, 1e3)
     # The row is checked here, against the task's terrain, so a bad one fails before the env is built.
     num_rows = getattr(getattr(task, "terrain", None), "num_rows", 1)
-    row = eval_opts.get("row", task.curriculum.eval_row)
+    row = eval_opts.get("row", task.curriculum.eval_row if hasattr(task, "curriculum") else -1)  # planar: one row
     ranges.check_int("eval.row", row, -1, num_rows - 1)
     eval_opts["row"] = num_rows - 1 if row < 0 else row
     return task, eval_opts
@@ -136,8 +136,8 @@ def play(req: PlayRequest) -> dict[str, Any]:
         },
         "evaluation": {
             "row": row,
-            "difficulty": float(env.grid.difficulty[row]),
-            "difficulty_name": env.grid.difficulty_name,
+            "difficulty": env.difficulty(row)[1],
+            "difficulty_name": env.difficulty(row)[0],
             "overrides": list(req.overrides),
             "alpha": req.alpha,
             "num_envs": num_envs,
@@ -175,7 +175,7 @@ def _video_recorder(env):
         return None, str(err)
 
 
-def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, recorder=None) -> list:
+def _rollout(env: EvalEnv, policy, episodes: int, action_noise: float, recorder=None) -> list:
     n = env.num_envs
     quota = math.ceil(episodes / n)
     per_world: list[list[metrics_mod.EpisodeRecord]] = [[] for _ in range(n)]
@@ -183,7 +183,7 @@ def _rollout(env: LocomotionEnv, policy, episodes: int, action_noise: float, rec
     buffers: list[dict[str, list]] = [_empty_buffer() for _ in range(n)]
     start_dist = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1).cpu().numpy()
     obs = env.get_observations()
-    effort_limit = getattr(env.recipe.actuator, "effort_limit", None)  # the planar models' actuators have none
+    effort_limit = env.effort_limit_nm  # None for the planar models' motors
 
     limit = env.max_episode_length * (quota + 1) + 10
     for step in range(limit):
@@ -281,13 +281,10 @@ def _empty_buffer() -> dict[str, list]:
     return {k: [] for k in keys}
 
 
-def _plots(out: Path, env: LocomotionEnv, records: list, row: int) -> None:
-    grid = env.grid
-    ny, nx = grid.heights_m.shape
-    x0, y0 = grid.origin_xy
-    extent = (x0, x0 + (nx - 1) * grid.resolution_m, y0, y0 + (ny - 1) * grid.resolution_m)
+def _plots(out: Path, env: EvalEnv, records: list, row: int) -> None:
+    course = env.course_map(row)
     plots.visitation_png(out / "visitation.png", records)
     plots.trajectories_png(
-        out / "trajectories.png", records, heightmap=grid.heights_m, extent=extent, goal_xy=tuple(grid.goals[row, 0, :2])
+        out / "trajectories.png", records, heightmap=course.heights_m, extent=course.extent, goal_xy=course.goal_xy
     )
     plots.cost_hist_png(out / "cost_hist.png", [float(r.cost.sum()) for r in records])

@@ -23,7 +23,8 @@ import torch
 from legged_firl import ranges
 from legged_firl.config import to_dict
 from legged_firl.envs.kinds import make_env
-from legged_firl.envs.locomotion_env import LocomotionEnv
+from legged_firl.envs.base import EvalEnv
+from legged_firl.envs.planar_task import PlanarTaskConfig
 from legged_firl.envs.task import TaskConfig, load_task, split_overrides, task_from_data
 from legged_firl.errors import InputError
 from legged_firl.rl import presets
@@ -63,7 +64,7 @@ class TrainRequest:
 class TrainPlan:
     """A validated request: everything needed to start, nothing created yet."""
 
-    task: TaskConfig
+    task: TaskConfig | PlanarTaskConfig
     algo: str
     train_cfg: dict[str, Any]
     num_envs: int
@@ -258,12 +259,12 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def build_env(task: TaskConfig, algo: str, num_envs: int, device: str, seed: int) -> LocomotionEnv:
+def build_env(task: TaskConfig | PlanarTaskConfig, algo: str, num_envs: int, device: str, seed: int) -> EvalEnv:
     """The env for ``task`` with the reward cost ``algo`` asks for."""
     return make_env(task, num_envs=num_envs, device=device, seed=seed, cost_kind=presets.cost_kind(algo))
 
 
-def run_info(plan: TrainPlan, env: LocomotionEnv) -> dict[str, Any]:
+def run_info(plan: TrainPlan, env: EvalEnv) -> dict[str, Any]:
     """Plain-data metadata stored in every checkpoint (play.py rebuilds the env from it)."""
     obs = env.get_observations()
     return {

@@ -10,17 +10,16 @@ from legged_firl.envs.locomotion_env import LocomotionEnv
 
 def test_robot_stands_for_two_seconds(fresh_flat_env: LocomotionEnv):
     env = fresh_flat_env
-    zero = torch.zeros(env.num_envs, env.num_actions)
+    zero = torch.zeros(env.num_envs, env.num_actions)  # zero offsets: hold the default pose
     steps = int(round(2.0 / env.dt))
     heights = []
     for _ in range(steps):
-        env.sim.ctrl[:, env._act_idx] = env.default_joint_pos
-        env.sim.step()
-        heights.append(env.sim.qpos[:, 2].clone())
+        _, _, done, _ = env.step(zero)
+        assert not done.any()
+        heights.append(env.last_record.base_pos[:, 2].clone())
     heights = torch.stack(heights)  # [T, N]
     assert torch.isfinite(env.sim.qpos).all()
     assert heights[-20:].min() > 0.40 and heights.max() < 0.65, (heights.min(), heights.max())
-    del zero
 
 
 def test_observation_and_step_shapes(fresh_flat_env: LocomotionEnv):
@@ -49,7 +48,7 @@ def test_masked_reset_changes_only_chosen_worlds(fresh_flat_env: LocomotionEnv):
     before_len = env.episode_length_buf.clone()
     mask = torch.zeros(env.num_envs, dtype=torch.bool)
     mask[[1, 5]] = True
-    env._reset_worlds(mask)
+    env.reset_worlds(mask)
     after = env.sim.qpos
     assert torch.equal(after[~mask], before_qpos[~mask])
     assert not torch.allclose(after[mask], before_qpos[mask])
@@ -82,7 +81,7 @@ def test_nan_world_is_reset_and_counted(fresh_flat_env: LocomotionEnv):
 
 
 def test_over_torque_demand_is_a_fall_with_its_own_reason(fresh_flat_env: LocomotionEnv):
-    from legged_firl.envs.locomotion_env import FALL_REASONS
+    from legged_firl.envs.base import FALL_REASONS
 
     env = fresh_flat_env
     term = env.task.termination

@@ -18,7 +18,7 @@ from conftest import run_script
 from legged_firl.config import from_dict, to_dict
 from legged_firl.cost import beta
 from legged_firl.envs.kinds import config_class
-from legged_firl.envs.locomotion_env import FALL_REASONS, StepRecord
+from legged_firl.envs.base import FALL_REASONS, EvalEnv, StepRecord
 from legged_firl.envs.planar_env import PlanarEnv, build_planar_model, slope_gravity
 from legged_firl.envs.planar_task import PlanarTaskConfig
 from legged_firl.envs.task import load_task
@@ -127,13 +127,13 @@ def test_unactuated_hopper_slides_downhill(hopper_slope: PlanarEnv, hopper_level
     drift = {}
     for env in (hopper_slope, hopper_level):
         _reset(env)
-        x0 = env.sim.qpos[:, env._rootx].clone()
+        x0 = env.sim.qpos[:, env.root_qpos["x"]].clone()
         env.sim.ctrl.zero_()
         velocities = []
         for _ in range(40):  # 0.32 s, before the torso reaches the floor
             env.sim.step()
-            velocities.append(env.sim.qvel[:, env._rootx_dof].clone())
-        drift[env.task.slope_deg] = (env.sim.qpos[:, env._rootx] - x0, torch.stack(velocities))
+            velocities.append(env.sim.qvel[:, env.root_dof["x"]].clone())
+        drift[env.task.slope_deg] = (env.sim.qpos[:, env.root_qpos["x"]] - x0, torch.stack(velocities))
     dx_slope, v_slope = drift[12.0]
     dx_level, v_level = drift[0.0]
     assert (dx_slope < -0.05).all(), dx_slope
@@ -152,16 +152,16 @@ def test_finsler_cost_in_the_physical_frame(hopper_slope: PlanarEnv, hopper_leve
         _reset(env)
         n = env.num_envs
         qpos = env.sim.qpos0.expand(n, -1).clone()
-        qpos[:, env._rootz] = 1.5  # airborne: no impact feature
+        qpos[:, env.root_qpos["z"]] = 1.5  # airborne: no impact feature
         qvel = torch.zeros_like(env.sim.qvel)
-        qvel[:, env._rootx_dof] = torch.tensor([1.0, -1.0, 0.5, 0.0])
-        qvel[:, env._rootz_dof] = torch.tensor([0.0, 0.0, 0.5, -0.5])
+        qvel[:, env.root_dof["x"]] = torch.tensor([1.0, -1.0, 0.5, 0.0])
+        qvel[:, env.root_dof["z"]] = torch.tensor([0.0, 0.0, 0.5, -0.5])
         env.sim.reset_worlds(torch.ones(n, dtype=torch.bool), qpos, qvel)
         _, _, done, extras = env.step(torch.zeros(n, env.num_actions))
         assert not done.any()
         theta = math.radians(env.task.slope_deg)
         c, s = math.cos(theta), math.sin(theta)
-        vx, vz = env.sim.qvel[:, env._rootx_dof], env.sim.qvel[:, env._rootz_dof]
+        vx, vz = env.sim.qvel[:, env.root_dof["x"]], env.sim.qvel[:, env.root_dof["z"]]
         wx, wz = c * vx - s * vz, s * vx + c * vz
         energy = torch.sqrt(wx**2 + 2.0 * wz**2)
         drift = beta(torch.tensor(theta), 1.0) * vx.clamp(min=0.0)
@@ -175,11 +175,11 @@ def test_wind_shows_in_applied_forces(hopper_lateral: PlanarEnv, hopper_headwind
     for env, expected in ((hopper_lateral, [0.0, 50.0, 0.0]), (hopper_headwind, [-50.0, 0.0, 0.0])):
         _reset(env)
         env.step(torch.zeros(env.num_envs, env.num_actions))
-        applied = env.sim.xfrc_applied[:, env._torso_body]  # [N, 6]
+        applied = env.sim.xfrc_applied[:, env.torso_body]  # [N, 6]
         live = env.episode_length_buf > 0  # worlds just reset have their forces cleared until the next step
         assert torch.allclose(applied[live, :3], torch.tensor(expected).expand(int(live.sum()), 3), atol=1e-4)
         assert (applied[:, 3:] == 0).all()
-        others = torch.cat([env.sim.xfrc_applied[:, : env._torso_body], env.sim.xfrc_applied[:, env._torso_body + 1 :]], 1)
+        others = torch.cat([env.sim.xfrc_applied[:, : env.torso_body], env.sim.xfrc_applied[:, env.torso_body + 1 :]], 1)
         assert (others == 0).all()
 
 
@@ -193,7 +193,7 @@ def test_lateral_wind_is_a_no_op_and_headwind_is_not(
     assert (hopper_lateral.episode_length_buf == steps).all()  # the unactuated hopper stands, wind or not
     headwind = _rollout_qpos(hopper_headwind, steps)
     # 50 N against 15.8 kg (0.32 g) tips the unactuated hopper over backwards within ~0.15 s
-    pushed_back = (headwind - calm)[:, :, hopper_level._rootx].min(dim=0).values
+    pushed_back = (headwind - calm)[:, :, hopper_level.root_qpos["x"]].min(dim=0).values
     assert (pushed_back < -0.08).all(), pushed_back
     assert (hopper_headwind.episode_length_buf < steps).all()  # it fell and restarted
 
@@ -211,7 +211,7 @@ def test_gusts_come_and_go():
     for _ in range(1000):  # 8 s
         env.step(torch.zeros(N, env.num_actions))
         active.append(env.wind_active.clone())
-        forces.append(env.sim.xfrc_applied[:, env._torso_body, 0].clone())
+        forces.append(env.sim.xfrc_applied[:, env.torso_body, 0].clone())
     active_t, forces_t = torch.stack(active), torch.stack(forces)  # [T, N]
     assert (env.episode_length_buf == 1000).all()
     assert torch.allclose(forces_t, torch.where(active_t, -50.0, 0.0), atol=1e-4)
@@ -239,15 +239,14 @@ def test_protocol_attributes(hopper_level: PlanarEnv):
     assert env.cfg == to_dict(env.task)
     obs = env.get_observations()
     assert obs["actor"].shape == (N, 5 + 6 + 3) and obs["critic"].shape[-1] > obs["actor"].shape[-1]
-    grid = env.grid
-    assert grid.heights_m.ndim == 2 and grid.num_rows == 1 and grid.difficulty_name == "slope_deg"
-    assert tuple(grid.goals[0, 0, :2]) == (8.0, 0.0) and float(grid.difficulty[0]) == 0.0
-    x0, _ = grid.origin_xy
-    assert x0 < 0.0 < 8.0 < x0 + (grid.heights_m.shape[1] - 1) * grid.resolution_m
-    assert env.recipe.actuator.action_scale == 1.0 and env.task.curriculum.eval_row == -1
+    assert isinstance(env, EvalEnv)
+    assert env.num_rows == 1 and env.default_eval_row == 0 and env.difficulty(0) == ("slope_deg", 0.0)
+    course = env.course_map(0)
+    assert course.heights_m.ndim == 2 and course.goal_xy == (8.0, 0.0)
+    x0, x1, _, _ = course.extent
+    assert x0 < 0.0 < 8.0 < x1
     assert env.robot_mass_kg() == pytest.approx(torch.full((N,), 15.82), abs=0.01)
     assert env.goal.shape == (N, 3) and env.start_xy.shape == (N, 2)
-    env.load_curriculum_state(env.curriculum_state())
     env.set_rows(torch.zeros(N, dtype=torch.long))
     assert (env.episode_length_buf == 0).all()
 
@@ -258,9 +257,9 @@ def test_step_outcomes_and_masked_reset(hopper_level: PlanarEnv):
     _reset(env)
     n = env.num_envs
     qpos = env.sim.qpos.clone()
-    qpos[0, env._rootz] = 0.5
-    qpos[1, env._rooty] = 0.5
-    qpos[2, env._rootx] = 9.0
+    qpos[0, env.root_qpos["z"]] = 0.5
+    qpos[1, env.root_qpos["angle"]] = 0.5
+    qpos[2, env.root_qpos["x"]] = 9.0
     env.sim.reset_worlds(torch.ones(n, dtype=torch.bool), qpos, torch.zeros_like(env.sim.qvel))
     env.prev_goal_dist[2] = env.goal[2, 0] - 9.0  # teleported: no progress reward for the jump
     env.episode_length_buf[3] = env.max_episode_length - 1
@@ -288,7 +287,7 @@ def test_step_outcomes_and_masked_reset(hopper_level: PlanarEnv):
 
     # Masked reset: only the world that falls restarts; the others keep counting.
     qpos = env.sim.qpos.clone()
-    qpos[0, env._rootz] = 0.5
+    qpos[0, env.root_qpos["z"]] = 0.5
     env.sim.reset_worlds(torch.tensor([True, False, False, False]), qpos, env.sim.qvel.clone())
     _, _, done, _ = env.step(torch.zeros(n, env.num_actions))
     assert done.tolist() == [True, False, False, False]

@@ -183,19 +183,6 @@ class PlanarRandomizationConfig:
 
 
 @dataclass(kw_only=True)
-class PlanarCurriculumConfig:
-    """The course is one row (one slope); kept so play.py's ``task.curriculum.eval_row`` reads the same."""
-
-    eval_row: int = -1
-    """Row used by play.py (-1: the last, here the only one)."""
-
-    def validate(self) -> None:
-        """Only row 0 (or -1) exists."""
-        if self.eval_row not in (-1, 0):
-            raise ConfigError(f"curriculum.eval_row={self.eval_row} is not allowed; the planar course has one row: 0 or -1")
-
-
-@dataclass(kw_only=True)
 class PlanarTaskConfig:
     """A planar MuJoCo goal-distance task: model, slope, horizon, goal, healthy limits, reward, cost, wind."""
 
@@ -224,7 +211,6 @@ class PlanarTaskConfig:
     cost: CostConfig = field(default_factory=CostConfig)
     wind: WindConfig = field(default_factory=WindConfig)
     randomization: PlanarRandomizationConfig = field(default_factory=PlanarRandomizationConfig)
-    curriculum: PlanarCurriculumConfig = field(default_factory=PlanarCurriculumConfig)
     algo: dict[str, Any] = field(default_factory=dict)
     """Algorithm overrides this task prefers (``--set algo.KEY=VALUE`` wins over them)."""
 

@@ -65,6 +65,7 @@ from typing import Any
 
 import numpy as np
 
+from legged_firl.envs.terms import FALL_REASONS
 from legged_firl.errors import InputError
 from legged_firl.eval._atomic import write_text_atomic
 
@@ -74,8 +75,6 @@ SATURATION_TOL = 1e-3
 OUTCOMES: tuple[str, ...] = ("success", "fall", "timeout")
 """Allowed values of :attr:`EpisodeRecord.outcome`."""
 
-FALL_REASONS: tuple[str, ...] = ("base_contact", "orientation", "height", "over_torque")
-"""Allowed values of :attr:`EpisodeRecord.fall_reason` for a fall."""
 
 PROGRESS_EPS_M: float = 0.01
 """Floor (m) of the progress in ``energy_per_m``: 1 cm, below any meaningful advance to a goal."""
