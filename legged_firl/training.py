@@ -158,10 +158,7 @@ def plan_training(req: TrainRequest) -> TrainPlan:
             req, task=req.task or infos.get("task", DEFAULT_TASK), algo=req.algo or infos.get("algo", "ppo")
         )
     req = dataclasses.replace(req, task=req.task or DEFAULT_TASK, algo=req.algo or "ppo")
-    if req.algo not in presets.ALGORITHMS:
-        from legged_firl.errors import ConfigError
-
-        raise ConfigError(f"unknown --algo {req.algo!r}; allowed: {', '.join(presets.ALGORITHMS)}")
+    presets.check_algo(req.algo)
     for key, mine in (("task", req.task), ("algo", req.algo)):
         if key in infos and infos[key] != mine:
             raise InputError(f"--resume {str(req.resume)!r} was made for {key}={infos[key]!r}, not {mine!r}")

@@ -10,6 +10,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from legged_firl.eval.cli import OneLineArgumentParser, run_cli  # noqa: E402
+from legged_firl.rl import presets  # noqa: E402
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -17,8 +18,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = OneLineArgumentParser(prog="train.py", description=__doc__)
     parser.add_argument("--task", default=None, help="task name (see --list-tasks); default: flat, or the --resume checkpoint's")
     parser.add_argument(
-        "--algo", default=None, help="firl | ppo | cvar_ppo | qr_ac | ppo_finsler | anf | riemannian_ppo | qrl (default: ppo,"
-        " or the --resume checkpoint's)"
+        "--algo", default=None, help=f"{' | '.join(presets.ALGORITHMS)} (default: ppo, or the --resume checkpoint's) -- {presets.help_text()}"
     )
     parser.add_argument("--num-envs", type=int, default=None, help="parallel worlds, 1 to 2**20 (default: 128 on CPU, the task's on GPU, or the --resume checkpoint's)")
     parser.add_argument("--max-iterations", type=int, default=None, help="learning iterations, 0 to 10**9; with --resume, how many more (default: 300 on CPU, 1500 on GPU)")

@@ -14,7 +14,7 @@ from rsl_rl.runners import OnPolicyRunner
 from legged_firl.errors import ConfigError
 from legged_firl.rl.alpha import RISK_ALPHA_GROUP, add_alpha_obs, set_deploy_alpha
 from legged_firl.rl.cvar import cvar_from_quantiles, cvar_of_costs
-from legged_firl.rl.presets import ALGORITHMS, allowed_keys, cost_kind, make_train_cfg
+from legged_firl.rl.presets import ALGORITHMS, allowed_keys, cost_kind, help_text, make_train_cfg
 from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 
 SMALL = {"hidden_dims": [16, 16]}
@@ -208,6 +208,7 @@ def test_presets_shape_and_matched_networks() -> None:
     assert cfgs["firl"]["algorithm"]["kl_coef_start"] == 0.1
     assert (cost_kind("firl"), cost_kind("anf"), cost_kind("ppo")) == ("finsler", "anf", "isotropic")
     assert make_train_cfg("firl", {"algo.alpha": 0.2})["algorithm"]["alpha"] == 0.2
+    assert all(f"{algo}:" in help_text() for algo in ALGORITHMS)
 
 
 def test_config_errors() -> None:
@@ -217,7 +218,7 @@ def test_config_errors() -> None:
         make_train_cfg("firl", {"bogus": 1})
     with pytest.raises(ConfigError, match="unknown key 'algo.alpha'"):
         make_train_cfg("ppo", {"alpha": 0.1})  # ppo has no risk level
-    with pytest.raises(ConfigError, match="unknown algorithm 'sac'; known: firl, ppo"):
+    with pytest.raises(ConfigError, match="unknown algorithm 'sac'; allowed: firl, ppo"):
         make_train_cfg("sac")
     with pytest.raises(ConfigError, match="unknown algorithm"):
         cost_kind("sac")

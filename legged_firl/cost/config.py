@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 from legged_firl.errors import ConfigError
+from legged_firl.validation import check_number
 
 COST_KINDS = ("isotropic", "finsler", "anf")
 """Allowed values of ``CostConfig.kind``."""
@@ -86,22 +86,13 @@ class CostConfig:
             "support_threshold_m", "anf_w1", "anf_w2", "isotropic_w", "anf_min_slope_deg", "failure_cost",
         )
         for name in non_negative:
-            _check_number(name, getattr(self, name), lower=0.0, strict=False)
+            check_number(f"cost.{name}", getattr(self, name), lower=0.0, strict=False)
         for name in ("friction_floor", "impact_scale_n"):
-            _check_number(name, getattr(self, name), lower=0.0, strict=True)
-        _check_number("narrow_support_gain", self.narrow_support_gain, lower=1.0, strict=False)
+            check_number(f"cost.{name}", getattr(self, name), lower=0.0, strict=True)
+        check_number("cost.narrow_support_gain", self.narrow_support_gain, lower=1.0, strict=False)
         if len(self.metric_diag) != 3:
             raise ConfigError(
                 f"cost.metric_diag={self.metric_diag!r} is not allowed; must be 3 numbers > 0 (world x, y, z)"
             )
         for i, value in enumerate(self.metric_diag):
-            _check_number(f"metric_diag[{i}]", value, lower=0.0, strict=True)
-
-
-def _check_number(name: str, value: object, *, lower: float, strict: bool) -> None:
-    """Raise ``ConfigError`` unless ``value`` is a finite real number above ``lower`` (or equal if not strict)."""
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    ok = ok and (value > lower if strict else value >= lower)  # type: ignore[operator]
-    if not ok:
-        bound = f"> {lower:g}" if strict else f">= {lower:g}"
-        raise ConfigError(f"cost.{name}={value!r} is not allowed; must be a finite number {bound}")
+            check_number(f"cost.metric_diag[{i}]", value, lower=0.0, strict=True)

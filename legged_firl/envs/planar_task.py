@@ -23,6 +23,7 @@ from typing import Any
 
 from legged_firl.cost import CostConfig
 from legged_firl.errors import ConfigError
+from legged_firl.validation import check_interval, check_number
 
 QVEL_NOISE_KINDS = ("uniform", "normal")
 """Allowed values of ``PlanarTaskConfig.reset_qvel_noise`` (gymnasium: Hopper/Walker2d uniform, HalfCheetah normal)."""
@@ -60,18 +61,6 @@ PLANAR_MODELS: dict[str, PlanarModel] = {
 """Model name (a task's ``model`` key) -> what the env needs to know about its MJCF."""
 
 
-def _check_pair(where: str, value: list[float] | None, *, ordered_strictly: bool = True) -> None:
-    if value is None:
-        return
-    if len(value) != 2 or any(math.isnan(v) for v in value) or not (value[0] < value[1] or not ordered_strictly):
-        raise ConfigError(f"{where}={value} is not allowed; must be [low, high] with low < high (inf allowed)")
-
-
-def _check_finite_nonneg(where: str, value: float) -> None:
-    if not (math.isfinite(value) and value >= 0.0):
-        raise ConfigError(f"{where}={value} is not allowed; must be a finite number >= 0")
-
-
 @dataclass(kw_only=True)
 class HealthyConfig:
     """Gymnasium's healthy-state limits; leaving them is a fall. ``None`` switches a check off.
@@ -94,9 +83,9 @@ class HealthyConfig:
 
     def validate(self) -> None:
         """Ranges ordered."""
-        _check_pair("healthy.z_range_m", self.z_range_m)
-        _check_pair("healthy.angle_range_rad", self.angle_range_rad)
-        _check_pair("healthy.state_range", self.state_range)
+        check_interval("healthy.z_range_m", self.z_range_m)
+        check_interval("healthy.angle_range_rad", self.angle_range_rad)
+        check_interval("healthy.state_range", self.state_range)
 
 
 @dataclass(kw_only=True)
@@ -126,7 +115,7 @@ class PlanarRewardConfig:
     def validate(self) -> None:
         """Every weight is a magnitude; signs are fixed by the reward formula."""
         for name in ("progress_weight", "healthy_reward", "ctrl_cost_weight", "success_bonus", "fall_penalty", "cost_weight"):
-            _check_finite_nonneg(f"reward.{name}", getattr(self, name))
+            check_number(f"reward.{name}", getattr(self, name))
 
 
 @dataclass(kw_only=True)
@@ -152,7 +141,7 @@ class WindConfig:
     def validate(self) -> None:
         """Magnitudes non-negative, direction a non-zero 3-vector."""
         for name in ("force_n", "gust_mean_interval_s", "gust_duration_s"):
-            _check_finite_nonneg(f"wind.{name}", getattr(self, name))
+            check_number(f"wind.{name}", getattr(self, name))
         if len(self.direction) != 3 or not all(math.isfinite(v) for v in self.direction) or not any(self.direction):
             raise ConfigError(f"wind.direction={self.direction} is not allowed; must be 3 finite numbers, not all 0")
         if self.gust_mean_interval_s > 0 and self.gust_duration_s <= 0:
@@ -174,8 +163,8 @@ class PlanarRandomizationConfig:
 
     def validate(self) -> None:
         """Ranges ordered; friction factor positive."""
-        _check_pair("randomization.friction_range", self.friction_range, ordered_strictly=False)
-        _check_pair("randomization.added_base_mass_kg", self.added_base_mass_kg, ordered_strictly=False)
+        check_interval("randomization.friction_range", self.friction_range, strict=False)
+        check_interval("randomization.added_base_mass_kg", self.added_base_mass_kg, strict=False)
         if not (math.isfinite(self.friction_range[0]) and self.friction_range[0] > 0 and math.isfinite(self.friction_range[1])):
             raise ConfigError(f"randomization.friction_range={self.friction_range} is not allowed; factors must be finite and > 0")
         if not all(math.isfinite(v) for v in self.added_base_mass_kg):
@@ -227,7 +216,7 @@ class PlanarTaskConfig:
                 raise ConfigError(f"{name}={getattr(self, name)} is not allowed; must be >= 1")
         if not (math.isfinite(self.goal_distance_m) and self.goal_distance_m > 0):
             raise ConfigError(f"goal_distance_m={self.goal_distance_m} is not allowed; must be a finite number > 0")
-        _check_finite_nonneg("reset_noise_scale", self.reset_noise_scale)
+        check_number("reset_noise_scale", self.reset_noise_scale)
         if self.reset_qvel_noise not in QVEL_NOISE_KINDS:
             raise ConfigError(
                 f"reset_qvel_noise={self.reset_qvel_noise!r} is not allowed; allowed: {', '.join(QVEL_NOISE_KINDS)}"

@@ -11,7 +11,6 @@ from __future__ import annotations
 import copy
 import importlib
 import importlib.metadata
-import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,6 +23,7 @@ from legged_firl.ranges import check_task_ranges
 from legged_firl.paths import data_dir
 from legged_firl.sim import PhysicsConfig
 from legged_firl.terrain import TerrainConfig
+from legged_firl.validation import check_number, check_range
 
 ENTRY_POINT_GROUP = "legged_firl.tasks"
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
@@ -31,16 +31,7 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 
 def _check_nonneg(section: str, obj: object, names: tuple[str, ...]) -> None:
     for name in names:
-        value = getattr(obj, name)
-        if not (math.isfinite(value) and value >= 0.0):
-            raise ConfigError(f"{section}.{name}={value} is not allowed; must be a finite number >= 0")
-
-
-def _check_range(section: str, name: str, lo_hi: list[float], lower: float | None = None) -> None:
-    if len(lo_hi) != 2 or not all(math.isfinite(v) for v in lo_hi) or lo_hi[0] > lo_hi[1]:
-        raise ConfigError(f"{section}.{name}={lo_hi} is not allowed; must be [low, high] with low <= high")
-    if lower is not None and lo_hi[0] < lower:
-        raise ConfigError(f"{section}.{name}={lo_hi} is not allowed; values must be >= {lower}")
+        check_number(f"{section}.{name}", getattr(obj, name))
 
 
 @dataclass(kw_only=True)
@@ -155,10 +146,10 @@ class RandomizationConfig:
 
     def validate(self) -> None:
         """Ranges ordered and physical."""
-        _check_range("randomization", "friction_range", self.friction_range, lower=0.0)
-        _check_range("randomization", "added_base_mass_kg", self.added_base_mass_kg)
-        _check_range("randomization", "motor_strength_range", self.motor_strength_range, lower=0.0)
-        _check_range("randomization", "wind_force_n", self.wind_force_n, lower=0.0)
+        check_range("randomization.friction_range", self.friction_range, lower=0.0)
+        check_range("randomization.added_base_mass_kg", self.added_base_mass_kg)
+        check_range("randomization.motor_strength_range", self.motor_strength_range, lower=0.0)
+        check_range("randomization.wind_force_n", self.wind_force_n, lower=0.0)
         _check_nonneg(
             "randomization",
             self,

@@ -15,7 +15,7 @@ from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
 
 from legged_firl.errors import ConfigError
-from legged_firl.rl.cvar import check_alpha, tail_count
+from legged_firl.rl.cvar import DEFAULT_ALPHA, tail_count
 from legged_firl.rl.losses import normalize_advantages
 from legged_firl.rl.stepwise_ppo import LossTerms, StepwisePPO, record_extra
 from legged_firl.rl.tails import EpisodeCostTailsMixin
@@ -42,11 +42,11 @@ class CVaRPPO(EpisodeCostTailsMixin, PPO):
     """Risk level of the cap (0.1, matched to FiRL)."""
 
     def __init__(
-        self, actor: MLPModel, critic: MLPModel, storage: RolloutStorage, alpha: float = 0.1, **ppo_kwargs: object
+        self, actor: MLPModel, critic: MLPModel, storage: RolloutStorage, alpha: float = DEFAULT_ALPHA, **ppo_kwargs: object
     ) -> None:
         """rsl-rl's PPO plus the cap level α."""
         super().__init__(actor, critic, storage, **ppo_kwargs)
-        self.alpha = check_alpha(alpha, "algo.alpha")
+        self.alpha = float(alpha)  # validated by presets.resolve_settings
         self._return_cap = torch.zeros((), device=self.device)
 
     def compute_returns(self, obs: TensorDict) -> None:

@@ -15,20 +15,16 @@ import math
 
 import torch
 
-from legged_firl.errors import ConfigError
+from legged_firl.validation import check_alpha
+
+DEFAULT_ALPHA = 0.1
+"""The CVaR level α every algorithm and critic defaults to (App. K/M)."""
 
 Alpha = float | torch.Tensor
 """A risk level: one float for all rows, or a tensor ``[N]`` / ``[N, 1]`` with one level per row."""
 
 _CEIL_SLACK = 1e-6
 """Slack subtracted before ``ceil(α·K)`` so that float32 ``0.1·50 = 5.0000001`` still counts 5 atoms."""
-
-
-def check_alpha(alpha: float, where: str = "alpha") -> float:
-    """Return ``alpha`` as a float, or raise ``ConfigError`` naming ``where`` if it is not in ``(0, 1]``."""
-    if isinstance(alpha, bool) or not isinstance(alpha, (int, float)) or not (0.0 < float(alpha) <= 1.0):
-        raise ConfigError(f"{where}={alpha!r} is not allowed; must be in (0, 1]")
-    return float(alpha)
 
 
 def _alpha_rows(alpha: Alpha, rows: int, like: torch.Tensor) -> torch.Tensor:

@@ -44,7 +44,7 @@ from rsl_rl.utils import resolve_class
 
 from legged_firl.errors import ConfigError
 from legged_firl.rl.alpha import RISK_ALPHA_GROUP, RiskAlphaMixin, add_risk_alpha_group
-from legged_firl.rl.cvar import batch_cvar, check_alpha, rockafellar_uryasev
+from legged_firl.rl.cvar import DEFAULT_ALPHA, batch_cvar, rockafellar_uryasev
 from legged_firl.rl.episode_cvar import EpisodeBudget, episode_cvar_advantages, value_at_risk_from_quantiles
 from legged_firl.rl.kappa_bias import DEFAULT_HUBER_KAPPA
 from legged_firl.rl.losses import (
@@ -72,7 +72,6 @@ RISK_MODES: tuple[str, ...] = ("episode_cvar", "distorted_gae")
 DEFAULT_RISK_MODE = "episode_cvar"
 """FiRL's default: the mode that passes the risky-vs-safe test (tests/test_risky_vs_safe.py)."""
 
-DEFAULT_ALPHA = 0.1
 DEFAULT_NUM_QUANTILES = 50
 
 
@@ -114,7 +113,7 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
         super().__init__(
             actor, critic, storage, kl_coef_start=kl_coef_start, kl_anneal_fraction=kl_anneal_fraction, **ppo_kwargs
         )
-        self.alpha = check_alpha(alpha, "algo.alpha")
+        self.alpha = float(alpha)  # validated by presets.resolve_settings
         if cvar_estimator not in CVAR_ESTIMATORS:
             raise ConfigError(
                 f"algo.cvar_estimator={cvar_estimator!r} is not allowed; allowed: {', '.join(CVAR_ESTIMATORS)}"
@@ -166,7 +165,7 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
         ``alpha_range`` the ``"risk_alpha"`` group is added to the observations and obs sets.
         """
         alg_cfg = cfg["algorithm"]
-        alpha = check_alpha(alg_cfg.get("alpha", DEFAULT_ALPHA), "algo.alpha")
+        alpha = float(alg_cfg.get("alpha", DEFAULT_ALPHA))
         estimator = alg_cfg.get("cvar_estimator", "quantile")
         critic_class, _ = resolve_class(cfg["critic"])
         if estimator != "batch" and isinstance(critic_class, type) and issubclass(critic_class, QuantileCritic):

@@ -10,6 +10,11 @@ epochs of 256-transition batches; entropy 0.01).
 
 ``overrides`` are the user's ``--set algo.KEY=VALUE`` pairs with ``KEY`` stripped of ``algo.``;
 each algorithm accepts the keys of its settings dataclass below and nothing else.
+
+Each algorithm is one :class:`Algorithm` record in :data:`REGISTRY` (class, settings dataclass,
+reward cost, defaults, one-line summary); ``--algo``'s choices and help text, the cost the env
+charges and the settings validation all derive from it. Adding an algorithm is one record; adding
+a setting is one field (with its check in ``validate``) of a settings dataclass.
 """
 
 from __future__ import annotations
@@ -19,24 +24,11 @@ from typing import Any, Literal
 
 from legged_firl.config import from_dict
 from legged_firl.errors import ConfigError
-from legged_firl.rl.cvar import check_alpha
+from legged_firl.rl.cvar import DEFAULT_ALPHA
 from legged_firl.rl.kappa_bias import DEFAULT_HUBER_KAPPA
-
-ALGORITHMS: tuple[str, ...] = ("firl", "ppo", "cvar_ppo", "qr_ac", "ppo_finsler", "anf", "riemannian_ppo", "qrl")
-"""Algorithm names accepted by ``--algo``."""
+from legged_firl.validation import check_alpha, check_at_least, check_positive, check_unit
 
 CostKind = Literal["isotropic", "finsler", "anf"]
-
-_COST_KIND: dict[str, CostKind] = {
-    "firl": "finsler",
-    "ppo": "isotropic",
-    "cvar_ppo": "isotropic",
-    "qr_ac": "isotropic",
-    "ppo_finsler": "finsler",
-    "anf": "anf",
-    "riemannian_ppo": "isotropic",
-    "qrl": "isotropic",
-}
 
 _MLP_MODEL = "rsl_rl.models:MLPModel"
 _RISK_MODEL = "legged_firl.rl.alpha:RiskConditionedMLPModel"
@@ -45,17 +37,6 @@ _GAUSSIAN = "rsl_rl.modules.distribution:GaussianDistribution"
 
 _NETWORK_KEYS = ("hidden_dims", "activation", "init_std", "obs_normalization")
 """Settings that go to the actor/critic sections instead of the algorithm section."""
-
-
-def _positive(name: str, value: float) -> None:
-    if not value > 0:
-        raise ConfigError(f"algo.{name}={value!r} is not allowed; must be > 0")
-
-
-def _unit(name: str, value: float, low_open: bool) -> None:
-    ok = (0.0 < value <= 1.0) if low_open else (0.0 <= value <= 1.0)
-    if not ok:
-        raise ConfigError(f"algo.{name}={value!r} is not allowed; must be in {'(0, 1]' if low_open else '[0, 1]'}")
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -100,15 +81,13 @@ class PPOSettings:
     def validate(self) -> None:
         """Reject values rsl-rl would accept but that make no sense."""
         for name in ("learning_rate", "desired_kl", "clip_param", "max_grad_norm", "init_std"):
-            _positive(name, getattr(self, name))
-        _unit("gamma", self.gamma, low_open=True)
-        _unit("lam", self.lam, low_open=False)
+            check_positive(f"algo.{name}", getattr(self, name))
+        check_unit("algo.gamma", self.gamma, low_open=True)
+        check_unit("algo.lam", self.lam, low_open=False)
         for name in ("entropy_coef", "value_loss_coef"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"algo.{name}={getattr(self, name)!r} is not allowed; must be >= 0")
+            check_at_least(f"algo.{name}", getattr(self, name), 0)
         for name in ("num_learning_epochs", "num_mini_batches"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"algo.{name}={getattr(self, name)!r} is not allowed; must be >= 1")
+            check_at_least(f"algo.{name}", getattr(self, name), 1)
         if not self.hidden_dims or any(d < 1 for d in self.hidden_dims):
             raise ConfigError(f"algo.hidden_dims={self.hidden_dims!r} is not allowed; need positive layer sizes")
 
@@ -117,7 +96,7 @@ class PPOSettings:
 class CVaRPPOSettings(PPOSettings):
     """``cvar_ppo``: returns capped at the batch α-quantile."""
 
-    alpha: float = 0.1
+    alpha: float = DEFAULT_ALPHA
     """Risk level of the cap."""
 
     def validate(self) -> None:
@@ -138,17 +117,15 @@ class QRLSettings(PPOSettings):
     def validate(self) -> None:
         """Common checks plus a non-negative weight and at least one sample."""
         super().validate()
-        if self.triangle_coef < 0:
-            raise ConfigError(f"algo.triangle_coef={self.triangle_coef!r} is not allowed; must be >= 0")
-        if self.triangle_samples < 1:
-            raise ConfigError(f"algo.triangle_samples={self.triangle_samples!r} is not allowed; must be >= 1")
+        check_at_least("algo.triangle_coef", self.triangle_coef, 0)
+        check_at_least("algo.triangle_samples", self.triangle_samples, 1)
 
 
 @dataclasses.dataclass(kw_only=True)
 class FiRLSettings(PPOSettings):
     """``firl``, ``anf``, ``qr_ac``: FiRL-AC (``qr_ac`` defaults to no KL penalty)."""
 
-    alpha: float = 0.1
+    alpha: float = DEFAULT_ALPHA
     """CVaR level α ∈ (0, 1] (1 = risk-neutral)."""
     cvar_estimator: Literal["quantile", "rockafellar_uryasev", "batch"] = "quantile"
     """Estimator of ρ̂_α (``batch`` is eq. 10 literally and uses a scalar critic)."""
@@ -172,13 +149,11 @@ class FiRLSettings(PPOSettings):
         """Common checks plus the CVaR and quantile settings."""
         super().validate()
         check_alpha(self.alpha, "algo.alpha")
-        if self.kl_coef_start < 0:
-            raise ConfigError(f"algo.kl_coef_start={self.kl_coef_start!r} is not allowed; must be >= 0")
-        _unit("kl_anneal_fraction", self.kl_anneal_fraction, low_open=True)
-        _positive("huber_kappa", self.huber_kappa)
-        _unit("critic_lambda", self.critic_lambda, low_open=False)
-        if self.num_quantiles < 1:
-            raise ConfigError(f"algo.num_quantiles={self.num_quantiles!r} is not allowed; must be >= 1")
+        check_at_least("algo.kl_coef_start", self.kl_coef_start, 0)
+        check_unit("algo.kl_anneal_fraction", self.kl_anneal_fraction, low_open=True)
+        check_positive("algo.huber_kappa", self.huber_kappa)
+        check_unit("algo.critic_lambda", self.critic_lambda, low_open=False)
+        check_at_least("algo.num_quantiles", self.num_quantiles, 1)
         if self.alpha_range is not None:
             if len(self.alpha_range) != 2:
                 raise ConfigError(f"algo.alpha_range={self.alpha_range!r} is not allowed; expected [lo, hi]")
@@ -194,44 +169,65 @@ class FiRLSettings(PPOSettings):
 
 
 @dataclasses.dataclass(frozen=True)
-class _Preset:
+class Algorithm:
+    """One ``--algo`` choice: what rsl-rl builds, which settings it takes, which cost the env charges."""
+
     class_name: str
+    """``"module:Class"`` of the rsl-rl algorithm."""
     settings: type[PPOSettings]
+    """Settings dataclass: its fields are the ``--set algo.KEY`` keys this algorithm accepts."""
+    cost_kind: CostKind
+    """Reward cost the env charges (``isotropic``, ``finsler`` or ``anf``)."""
+    summary: str
+    """One line for ``--algo``'s help and the docs."""
     defaults: dict[str, Any] = dataclasses.field(default_factory=dict)
+    """Settings that differ from the dataclass defaults for this algorithm."""
 
 
-_PRESETS: dict[str, _Preset] = {
-    "firl": _Preset("legged_firl.rl.firl_ac:FiRLAC", FiRLSettings),
-    "anf": _Preset("legged_firl.rl.firl_ac:FiRLAC", FiRLSettings),
-    "qr_ac": _Preset("legged_firl.rl.firl_ac:FiRLAC", FiRLSettings, {"kl_coef_start": 0.0}),
-    "ppo": _Preset("legged_firl.rl.baselines:PPOWithTails", PPOSettings),
-    "ppo_finsler": _Preset("legged_firl.rl.baselines:PPOWithTails", PPOSettings),
-    "cvar_ppo": _Preset("legged_firl.rl.baselines:CVaRPPO", CVaRPPOSettings),
-    "riemannian_ppo": _Preset("legged_firl.rl.baselines:RiemannianPPO", PPOSettings),
-    "qrl": _Preset("legged_firl.rl.baselines:QRL", QRLSettings),
+_FIRL_AC = "legged_firl.rl.firl_ac:FiRLAC"
+_PPO_WITH_TAILS = "legged_firl.rl.baselines:PPOWithTails"
+
+REGISTRY: dict[str, Algorithm] = {
+    "firl": Algorithm(_FIRL_AC, FiRLSettings, "finsler", "FiRL-AC: CVaR quantile critic + Finsler cost"),
+    "ppo": Algorithm(_PPO_WITH_TAILS, PPOSettings, "isotropic", "PPO, isotropic cost"),
+    "cvar_ppo": Algorithm("legged_firl.rl.baselines:CVaRPPO", CVaRPPOSettings, "isotropic", "returns capped at the batch α-quantile"),
+    "qr_ac": Algorithm(_FIRL_AC, FiRLSettings, "isotropic", "quantile critic, CVaR, isotropic cost", {"kl_coef_start": 0.0}),
+    "ppo_finsler": Algorithm(_PPO_WITH_TAILS, PPOSettings, "finsler", "PPO, Finsler cost"),
+    "anf": Algorithm(_FIRL_AC, FiRLSettings, "anf", "FiRL-AC with the ANF cost (eq. 9)"),
+    "riemannian_ppo": Algorithm("legged_firl.rl.baselines:RiemannianPPO", PPOSettings, "isotropic", "advantages scaled by M(x)"),
+    "qrl": Algorithm("legged_firl.rl.baselines:QRL", QRLSettings, "isotropic", "value loss + triangle-inequality penalty"),
 }
+"""Every algorithm ``--algo`` accepts, by name."""
+
+ALGORITHMS: tuple[str, ...] = tuple(REGISTRY)
+"""Algorithm names accepted by ``--algo``."""
 
 
-def _check_algo(algo: str) -> _Preset:
-    if algo not in _PRESETS:
-        raise ConfigError(f"unknown algorithm {algo!r}; known: {', '.join(ALGORITHMS)}")
-    return _PRESETS[algo]
+def check_algo(algo: object) -> Algorithm:
+    """The record of ``algo``, or ``ConfigError`` naming the known ones."""
+    if algo not in REGISTRY:
+        raise ConfigError(f"unknown algorithm {algo!r}; allowed: {', '.join(ALGORITHMS)}")
+    return REGISTRY[algo]  # type: ignore[index]
+
+
+def help_text() -> str:
+    """``--algo``'s help: every name with its summary."""
+    return "; ".join(f"{name}: {a.summary}" for name, a in REGISTRY.items())
 
 
 def cost_kind(algo: str) -> CostKind:
     """The reward cost the env must use for ``algo``: ``isotropic``, ``finsler`` or ``anf``."""
-    _check_algo(algo)
-    return _COST_KIND[algo]
+    return check_algo(algo).cost_kind
 
 
 def allowed_keys(algo: str) -> tuple[str, ...]:
     """The ``--set algo.KEY`` keys that ``algo`` accepts, sorted."""
-    return tuple(sorted(f.name for f in dataclasses.fields(_check_algo(algo).settings)))
+    return tuple(sorted(f.name for f in dataclasses.fields(check_algo(algo).settings)))
 
 
 def resolve_settings(algo: str, overrides: dict[str, object] | None = None) -> PPOSettings:
     """Validated settings of ``algo`` with the user's overrides (``ConfigError`` names a bad key/value)."""
-    preset = _check_algo(algo)
+    preset = check_algo(algo)
     values = dict(preset.defaults)
     for key, value in (overrides or {}).items():
         values[key.removeprefix("algo.")] = value
@@ -242,7 +238,7 @@ def make_train_cfg(algo: str, overrides: dict[str, object] | None = None, num_st
     """A full rsl-rl ``OnPolicyRunner`` train config for ``algo`` (a fresh dict; rsl-rl mutates it)."""
     if isinstance(num_steps_per_env, bool) or not isinstance(num_steps_per_env, int) or num_steps_per_env < 1:
         raise ConfigError(f"num_steps_per_env={num_steps_per_env!r} is not allowed; must be an integer >= 1")
-    preset = _check_algo(algo)
+    preset = check_algo(algo)
     settings = resolve_settings(algo, overrides)
     algorithm = {k: v for k, v in dataclasses.asdict(settings).items() if k not in _NETWORK_KEYS}
     if algorithm.get("alpha_range", ...) is None:

@@ -19,7 +19,7 @@ from rsl_rl.modules import HiddenState
 
 from legged_firl.errors import ConfigError
 from legged_firl.rl.alpha import RISK_ALPHA_GROUP
-from legged_firl.rl.cvar import check_alpha, cvar_from_quantiles, rockafellar_uryasev
+from legged_firl.rl.cvar import DEFAULT_ALPHA, check_alpha, cvar_from_quantiles, rockafellar_uryasev
 from legged_firl.rl.losses import quantile_midpoints
 
 QuantileEstimator = Literal["quantile", "rockafellar_uryasev"]
@@ -51,7 +51,7 @@ class QuantileCritic(MLPModel):
         activation: str = "elu",
         obs_normalization: bool = False,
         num_quantiles: int = 50,
-        alpha: float = 0.1,
+        alpha: float = DEFAULT_ALPHA,
         cvar_estimator: QuantileEstimator = "quantile",
         distribution_cfg: dict | None = None,
     ) -> None:

@@ -21,8 +21,9 @@ from typing import Any
 from legged_firl.config import from_dict, load_toml
 from legged_firl.errors import ConfigError
 from legged_firl.paths import data_dir
+from legged_firl.terrain.builders import BUILDERS
 
-RECIPES: tuple[str, ...] = ("flat", "ramp", "staircase", "platform_beam", "rough")
+RECIPES: tuple[str, ...] = tuple(BUILDERS)
 """Names of the terrain recipes; each has a builder and a file ``terrains/<name>.toml``."""
 
 MIN_RESOLUTION_M = 0.01
