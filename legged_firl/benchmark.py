@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import platform
 import time
+from functools import partial
 from dataclasses import dataclass
 from importlib.metadata import version
 from typing import Any
@@ -140,7 +141,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
 
         for _ in range(5):
             env.step(actions)
-        env_s = _timed(lambda: env.step(actions), req.steps, device)
+        env_s = _timed(partial(env.step, actions), req.steps, device)
         physics_s = _timed(env.sim.step, req.steps, device)
         bare = bare_physics(env, req.steps)
         bare_env_state = bare_physics(env, req.steps, from_env_state=True)
@@ -151,7 +152,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
         if req.eager:
             eager_env = LocomotionEnv(task, num_envs=num_envs, device=device, seed=0, capture=False)
             eager_steps = max(req.steps // 5, 5)
-            eager_sps = num_envs * eager_steps / _timed(lambda: eager_env.step(actions), eager_steps, device)
+            eager_sps = num_envs * eager_steps / _timed(partial(eager_env.step, actions), eager_steps, device)
             del eager_env
 
         cfg = presets.make_train_cfg(req.algo, dict(task.algo))

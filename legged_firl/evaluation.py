@@ -62,7 +62,7 @@ def _perturbed_task(base: dict[str, Any], pairs: list[tuple[str, Any]]) -> tuple
             check_no_cost_kind({"kind": value}, "--set")
         else:
             set_path(data, key, value)
-    task = from_dict(config_class(data.get("env", "locomotion")), data, "")
+    task: Any = from_dict(config_class(data.get("env", "locomotion")), data, "")
     ranges.check_task_ranges(task)
     if "friction_scale" in eval_opts:
         scale = ranges.check_float("eval.friction_scale", eval_opts["friction_scale"], 0.0, 1e3, low_open=True)
@@ -175,7 +175,7 @@ def _video_recorder(env):
         return None, str(err)
 
 
-def _rollout(env: EvalEnv, policy, episodes: int, action_noise: float, recorder=None) -> list:
+def _rollout(env: EvalEnv, policy, episodes: int, action_noise: float, recorder=None) -> tuple[list, list[float]]:
     n = env.num_envs
     quota = math.ceil(episodes / n)
     per_world: list[list[metrics_mod.EpisodeRecord]] = [[] for _ in range(n)]
@@ -202,6 +202,7 @@ def _rollout(env: EvalEnv, policy, episodes: int, action_noise: float, recorder=
         goals = env.goal[:, :2].cpu().numpy()
         obs, _, done, _ = env.step(actions)
         rec = env.last_record
+        assert rec is not None  # set by every step
         arrays = {
             "torque": rec.torque.cpu().numpy(),
             "joint_vel": rec.joint_vel.cpu().numpy(),

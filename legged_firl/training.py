@@ -224,7 +224,7 @@ def plan_training(req: TrainRequest) -> TrainPlan:
             raise InputError(f"--run-dir {str(run_dir)!r} already holds a run; use --resume or another directory")
     return TrainPlan(
         task=task,
-        algo=req.algo,
+        algo=algo,
         train_cfg=train_cfg,
         num_envs=num_envs,
         max_iterations=max_iterations,

@@ -25,7 +25,17 @@ from legged_firl.config import to_dict
 from legged_firl.cost import COST_KINDS, CostConfig, CostInputs, step_cost
 from legged_firl.envs.common import episode_state, load_episode_state
 from legged_firl.envs.episode_stats import EpisodeAverages
-from legged_firl.envs.terms import FALL_REASONS, FallTerm, ObsTerm, RewardTerms, State, falls, noise_half_widths, observe
+from legged_firl.envs.terms import (
+    FALL_REASONS,
+    FallTerm,
+    ObsTerm,
+    RewardTerm,
+    RewardTerms,
+    State,
+    falls,
+    noise_half_widths,
+    observe,
+)
 from legged_firl.errors import ConfigError
 from legged_firl.sim import SimWorld
 
@@ -110,7 +120,7 @@ class EvalEnv(Protocol):
 class GoalReachingEnv(VecEnv):
     """Batched goal-reaching episodes in mujoco-warp worlds, an rsl-rl ``VecEnv``; subclasses fill in the hooks."""
 
-    reward_terms: dict[str, Any] = {}
+    reward_terms: dict[str, RewardTerm] = {}
     """Name -> :class:`~legged_firl.envs.terms.RewardTerm`, summed in this order."""
     fall_terms: tuple[FallTerm, ...] = ()
     """Ways to fall, lowest priority first (a later term's reason wins)."""
@@ -118,8 +128,8 @@ class GoalReachingEnv(VecEnv):
     """Blocks of the actor observation (the critic sees them noise-free first)."""
     critic_terms: dict[str, ObsTerm] = {}
     """Privileged blocks the critic adds."""
-    observation_noise: bool = False
-    """Draw uniform noise on the actor blocks (scaled by :meth:`_noise_level`)."""
+    actor_noise: bool = False
+    """Draw uniform noise on the actor blocks (half-widths from the terms, times :meth:`_noise_level`)."""
     episode_values: tuple[str, ...] = ("success", "fall")
     """Per-episode quantities averaged over recently finished episodes (see :meth:`_episode_values`)."""
     log_cost_share: bool = False
@@ -181,6 +191,11 @@ class GoalReachingEnv(VecEnv):
         self._choose_rows()
         self.reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         return self._obs
+
+    @property
+    def state(self) -> State:
+        """The state dict the observations were made from (after the last step's resets), for terms and tools."""
+        return self._state
 
     EPISODE_STATE: tuple[str, ...] = ()
     """Attributes :meth:`state_dict` saves besides the simulator, reward-term memory, averages, observations, generator."""
@@ -320,7 +335,7 @@ class GoalReachingEnv(VecEnv):
         blocks = observe(self.actor_terms, self, s)
         base = torch.nan_to_num(torch.cat(blocks, dim=-1), nan=0.0, posinf=0.0, neginf=0.0)
         actor = base
-        if self.observation_noise:
+        if self.actor_noise:
             if self._noise_widths is None:
                 self._noise_widths = noise_half_widths(self.actor_terms, blocks).to(self.device)
             widths = self._noise_widths * self._noise_level()

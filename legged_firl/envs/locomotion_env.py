@@ -17,7 +17,7 @@ from legged_firl.envs import curriculum
 from legged_firl.envs import locomotion_terms as terms
 from legged_firl.envs.base import FALL_REASONS, CourseMap, GoalReachingEnv, StepOutcome, StepRecord
 from legged_firl.envs.math_utils import quat_rotate, quat_rotate_inverse, roll_pitch_yaw, yaw_quat
-from legged_firl.envs.randomization import random_sign, uniform
+from legged_firl.envs.randomization import random_sign, uniform, uniform_in
 from legged_firl.envs.task import TaskConfig
 from legged_firl.envs.terms import State
 from legged_firl.estimation import TerrainNormalEstimator, angular_error_deg
@@ -39,7 +39,7 @@ class LocomotionEnv(GoalReachingEnv):
     fall_terms = terms.FALLS
     actor_terms = terms.ACTOR_OBS
     critic_terms = terms.CRITIC_OBS
-    observation_noise = True
+    actor_noise = True
     log_cost_share = True
     keeps_reward_terms = True
 
@@ -252,8 +252,8 @@ class LocomotionEnv(GoalReachingEnv):
     def _metric_scale(self, cost_inputs: CostInputs) -> torch.Tensor:
         """Per-world scale for Riemannian PPO: 1 / (1 + vᵀMv) with the cost's metric M.
 
-        Taken at the state the returned observation shows (after this step's resets), as it was
-        before the env skeleton was shared; the planar env takes it before the reset."""
+        Taken at the state the returned observation shows (after this step's resets), where the
+        planar env takes it before the reset; the regression test pins both as they were."""
         v = torch.nan_to_num(self._state["lin_vel_w"])
         return 1.0 / (1.0 + (v.square() * self._metric_diag).sum(-1))
 
@@ -294,18 +294,18 @@ class LocomotionEnv(GoalReachingEnv):
         self.sim.reset_worlds(mask, qpos, qvel)
         self.sim.ctrl.copy_(torch.where(mask[:, None], self.default_joint_pos.expand(n, -1), self.sim.ctrl))
 
-        friction = uniform(*rc.friction_range, (n,), g, dev)
+        friction = uniform_in(rc.friction_range, (n,), g, dev)
         self.friction = torch.where(mask, friction, self.friction)
         self.sim.geom_friction[:, :, 0] = self.friction[:, None]
-        added = uniform(*rc.added_base_mass_kg, (n,), g, dev)
+        added = uniform_in(rc.added_base_mass_kg, (n,), g, dev)
         base_mass = self.sim.body_mass[:, self._base_body]
         self.sim.body_mass[:, self._base_body] = torch.where(mask, self._base_mass0 + added, base_mass)
-        strength = uniform(*rc.motor_strength_range, (n,), g, dev)
+        strength = uniform_in(rc.motor_strength_range, (n,), g, dev)
         self.motor_strength = torch.where(mask, strength, self.motor_strength)
         self.sim.actuator_gainprm[:, :, 0] = self._kp * self.motor_strength[:, None]
         self.sim.actuator_biasprm[:, :, 1] = -self._kp * self.motor_strength[:, None]
         self.sim.actuator_biasprm[:, :, 2] = -self._kd * self.motor_strength[:, None]
-        wind_mag = uniform(*rc.wind_force_n, (n,), g, dev) * random_sign((n,), g, dev)
+        wind_mag = uniform_in(rc.wind_force_n, (n,), g, dev) * random_sign((n,), g, dev)
         lateral = torch.stack([-torch.sin(start[:, 3]), torch.cos(start[:, 3]), torch.zeros_like(yaw)], -1)
         self.wind_force = torch.where(mask[:, None], lateral * wind_mag[:, None], self.wind_force)
         self.sim.xfrc_applied[:, self._base_body, 0:3] = self.wind_force

@@ -26,6 +26,7 @@ import torch
 from legged_firl.cost import CostInputs
 from legged_firl.envs import planar_terms as terms
 from legged_firl.envs.base import CourseMap, GoalReachingEnv, StepOutcome
+from legged_firl.envs.randomization import uniform, uniform_in
 from legged_firl.envs.planar_task import PLANAR_MODELS, PlanarModel, PlanarTaskConfig
 from legged_firl.envs.terms import State
 from legged_firl.errors import ConfigError
@@ -306,26 +307,23 @@ class PlanarEnv(GoalReachingEnv):
             self.wind_active = torch.ones_like(self.wind_active)
         self.sim.xfrc_applied[:, self.torso_body, 0:3] = self.wind_active[:, None] * self.wind_slope
 
-    def _uniform(self, lo: float, hi: float, shape: tuple[int, ...]) -> torch.Tensor:
-        return lo + (hi - lo) * torch.rand(shape, device=self.device, generator=self.generator)
-
     def _reset_worlds(self, mask: torch.Tensor) -> None:
         """Gymnasium's reset for the worlds in ``mask`` [N]: qpos0 + U(−s, s), qvel noise, fresh draws."""
         n, task = self.num_envs, self.task
         s = task.reset_noise_scale
         nq, nv = self.sim.qpos.shape[1], self.sim.qvel.shape[1]
-        qpos = self.sim.qpos0.expand(n, -1) + self._uniform(-s, s, (n, nq))
+        qpos = self.sim.qpos0.expand(n, -1) + uniform(-s, s, (n, nq), self.generator, self.device)
         if task.reset_qvel_noise == "normal":
             qvel = s * torch.randn((n, nv), device=self.device, generator=self.generator)
         else:
-            qvel = self._uniform(-s, s, (n, nv))
+            qvel = uniform(-s, s, (n, nv), self.generator, self.device)
         self.sim.reset_worlds(mask, qpos, qvel)
         self.sim.ctrl.masked_fill_(mask[:, None], 0.0)
 
         rc = task.randomization
-        self.friction_scale = torch.where(mask, self._uniform(*rc.friction_range, (n,)), self.friction_scale)
+        self.friction_scale = torch.where(mask, uniform_in(rc.friction_range, (n,), self.generator, self.device), self.friction_scale)
         self.sim.geom_friction[:, :, 0] = self._friction0[None, :] * self.friction_scale[:, None]
-        self.added_mass_kg = torch.where(mask, self._uniform(*rc.added_base_mass_kg, (n,)), self.added_mass_kg)
+        self.added_mass_kg = torch.where(mask, uniform_in(rc.added_base_mass_kg, (n,), self.generator, self.device), self.added_mass_kg)
         self.sim.body_mass[:, self.torso_body] = self.torso_mass0 + self.added_mass_kg
 
         # A constant wind blows from the first step; gusts start calm.

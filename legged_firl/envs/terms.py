@@ -44,7 +44,7 @@ class RewardTerm:
 
     func: TermFn | type
     weight: str | None
-    """Field of the task's reward config holding the weight (a magnitude); None: weight 1."""
+    """Field of the task's reward config holding the weight (a magnitude); None: weight 1 (the sign still applies)."""
     sign: float = 1.0
     """-1 for a penalty: task files declare weights as magnitudes."""
     dt_power: int = 0
@@ -95,11 +95,10 @@ class RewardTerms:
         parts: dict[str, Tensor] = {}
         for name, term in self.terms.items():
             value = self.funcs[name](env, state)
-            if term.weight is not None:
-                weight = term.sign * getattr(self.weights, term.weight)
-                if term.schedule is not None:
-                    weight = weight * term.schedule(env)
-                value = weight * value
+            weight = term.sign * (1.0 if term.weight is None else getattr(self.weights, term.weight))
+            if term.schedule is not None:
+                weight = weight * term.schedule(env)
+            value = weight * value
             if term.dt_power == 1:
                 value = value * env.dt
             elif term.dt_power == -1:

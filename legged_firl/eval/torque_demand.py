@@ -63,6 +63,7 @@ def measure_demand(env: LocomotionEnv, source: str, steps: int = 500, seed: int 
         for t in range(steps):
             env.step(_actions(env, source, t, generator))
             rec = env.last_record
+            assert rec is not None  # set by every step
             falls += int(rec.fall.sum())
             # env._state is after the reset of finished worlds; keep only worlds that ran on.
             ratios.append(env.torque_demand_ratio(env._state)[~rec.done].cpu())

@@ -248,9 +248,9 @@ def make_train_cfg(algo: str, overrides: dict[str, object] | None = None, num_st
         "activation": settings.activation,
         "obs_normalization": settings.obs_normalization,
     }
-    is_firl = isinstance(settings, FiRLSettings)
-    conditioned = is_firl and settings.alpha_range is not None  # type: ignore[union-attr]
-    quantile_critic = is_firl and settings.cvar_estimator != "batch"  # type: ignore[union-attr]
+    firl = settings if isinstance(settings, FiRLSettings) else None
+    conditioned = firl is not None and firl.alpha_range is not None
+    quantile_critic = firl is not None and firl.cvar_estimator != "batch"
     return {
         "algorithm": {"class_name": preset.class_name, **algorithm},
         "actor": {
