@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import pytest
+
 from legged_firl.envs.locomotion_env import LocomotionEnv
 from legged_firl.envs.task import load_task, split_overrides
 from legged_firl.eval.estimator_walk import SPOTS, measure_estimator
 
 
+@pytest.mark.slow
 def test_estimator_tracks_a_gentle_ramp_from_real_footholds():
     task = load_task("ramp_climb", split_overrides(["terrain.num_rows=2", "terrain.num_cols=1"]))
     env = LocomotionEnv(task, num_envs=8, device="cpu", seed=0)

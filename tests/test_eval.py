@@ -338,6 +338,7 @@ def test_baseline_normalisation(run_dirs: list[Path]) -> None:
     assert firl.normalised["fall_rate"] == firl.stats["fall_rate"]  # rates are not normalised
 
 
+@pytest.mark.slow
 def test_compare_cli_writes_tables(run_dirs: list[Path], tmp_path: Path) -> None:
     single = write_run(tmp_path / "single", "qr_ac", 0, {"energy_per_m": 95.0, "cvar_cost": 9.0, "fall_rate": 0.1})
     out = tmp_path / "cmp"
@@ -371,6 +372,7 @@ def test_compare_groups_variants_apart(tmp_path: Path) -> None:
     assert compare.compare_runs(dirs, baseline="firl [alpha=0.5]").groups[0].normalised["energy_per_m"].mean == 0.3
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
@@ -440,6 +442,7 @@ def test_sweep_parsers_reject(spec: str, parser: Any) -> None:
         parser(spec)
 
 
+@pytest.mark.slow
 def test_sweep_dry_run_lists_commands(tmp_path: Path) -> None:
     proc = run_script("sweep.py", "--task", "ramp_climb", "--algo", "firl", "--grid", "algo.alpha=0.1,0.5",
                       "--seeds", "2", "--out", str(tmp_path / "sw"), "--dry-run")  # fmt: skip
@@ -451,6 +454,7 @@ def test_sweep_dry_run_lists_commands(tmp_path: Path) -> None:
     assert not (tmp_path / "sw").exists()  # a dry run creates nothing
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
@@ -487,6 +491,7 @@ report = {"energy_per_m": 10.0 + point["seed"], "cvar_cost": 1.0, "run": {"task"
 """
 
 
+@pytest.mark.slow
 def test_sweep_executes_with_stand_in_scripts(tmp_path: Path) -> None:
     scripts = tmp_path / "scripts"
     scripts.mkdir()

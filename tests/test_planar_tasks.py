@@ -101,6 +101,7 @@ def test_bad_values_are_config_errors():
 
 
 # ------------------------------------------------------------------------------- train / play
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["sloped_hopper_12", "sloped_walker2d_5", "sloped_halfcheetah_5", "hopper_wind"])
 def test_task_trains_one_iteration(name: str, tmp_path: Path):
     run_dir = tmp_path / "run"
@@ -198,6 +199,7 @@ def test_lateral_wind_is_a_no_op_and_headwind_is_not(
     assert (hopper_headwind.episode_length_buf < steps).all()  # it fell and restarted
 
 
+@pytest.mark.slow
 def test_gusts_come_and_go():
     """hopper_gust's wind blows in 1 s gusts after calms of 2 s on average (terminations off to watch it)."""
     never_fall = [

@@ -24,6 +24,8 @@ import torch
 
 from conftest import ROOT, run_script
 
+pytestmark = pytest.mark.slow  # trainings and script runs: minutes on 2 cores
+
 SCRIPTS = ROOT / "scripts"
 
 

@@ -102,6 +102,7 @@ def test_crossing_quantiles_are_sorted_first() -> None:
     assert cvar_from_quantiles(torch.tensor([[5.0, 0.0, 1.0, 2.0]]), 0.25).item() == 0.0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("alpha", ALPHAS)
 def test_rockafellar_uryasev_maximum_is_cvar(alpha: float) -> None:
     gen = torch.Generator().manual_seed(2)

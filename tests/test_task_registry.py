@@ -43,6 +43,7 @@ def test_task_name_cannot_be_a_path():
         load_task("../../etc/passwd")
 
 
+@pytest.mark.slow
 def test_tasks_from_an_installed_package_are_found(tmp_path: Path):
     site = tmp_path / "site"
     pkg_tasks = site / "mylab_tasks" / "tasks"

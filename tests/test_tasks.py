@@ -80,6 +80,7 @@ def test_randomisation_in_range_and_seeded(flat_env: LocomotionEnv):
     assert not torch.equal(draws[0][0], draws[2][0])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("task", ["ramp_climb", "staircase", "platform_beam"])
 def test_each_task_trains_one_iteration(task: str, tmp_path):
     args = ["--task", task, "--num-envs", "8", "--max-iterations", "1", "--device", "cpu", "--run-dir", str(tmp_path / task)]

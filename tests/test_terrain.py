@@ -297,6 +297,7 @@ def test_difficulty_increases_over_rows(ramp_grid: TerrainGrid, stairs: TerrainG
     assert np.all(np.diff(peaks) > 0)
 
 
+@pytest.mark.slow
 def test_same_seed_same_grid_different_seed_different_rough() -> None:
     a = build_terrain(TerrainConfig(recipe="rough", num_rows=1, num_cols=2, seed=7))
     b = build_terrain(TerrainConfig(recipe="rough", num_rows=1, num_cols=2, seed=7))
@@ -376,6 +377,7 @@ def test_bad_recipe_and_bad_params_raise_config_error() -> None:
 # --- CLI ---------------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_cli_writes_png_and_mesh(tmp_path: Path) -> None:
     out = tmp_path / "ramp"
     res = subprocess.run(
@@ -394,6 +396,7 @@ def test_cli_writes_png_and_mesh(tmp_path: Path) -> None:
     assert heights.max() >= 2.5 * math.tan(math.radians(25.0)) * 0.9
 
 
+@pytest.mark.slow
 def test_cli_bad_recipe_one_stderr_line_exit_2(tmp_path: Path) -> None:
     res = subprocess.run(
         [sys.executable, "-m", "legged_firl.terrain", "--recipe", "lava", "--out", str(tmp_path)],
@@ -415,6 +418,7 @@ def test_cli_seed_out_of_range_one_stderr_line_exit_2(
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.slow
 def test_cli_reads_a_task_files_terrain_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
                                               capsys: pytest.CaptureFixture[str]) -> None:
     tasks = tmp_path / "tasks"

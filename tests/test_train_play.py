@@ -10,6 +10,8 @@ import torch
 
 from conftest import run_script
 
+pytestmark = pytest.mark.slow  # trainings and script runs: minutes on 2 cores
+
 
 @pytest.fixture(scope="module")
 def trained_run(tmp_path_factory) -> Path:
