@@ -14,8 +14,8 @@ from __future__ import annotations
 
 import platform
 import time
-from functools import partial
 from dataclasses import dataclass
+from functools import partial
 from importlib.metadata import version
 from typing import Any
 
@@ -27,8 +27,8 @@ from legged_firl.envs.locomotion_env import LocomotionEnv
 from legged_firl.envs.task import load_task, split_overrides
 from legged_firl.rl import presets
 from legged_firl.rl.runner import FirlRunner
-from legged_firl.training import build_env
 from legged_firl.sim import resolve_device
+from legged_firl.training import build_env
 
 
 @dataclass(kw_only=True)
@@ -192,18 +192,28 @@ def measure(req: BenchRequest) -> dict[str, Any]:
         "task": req.task,
         "algo": req.algo,
         "device": device,
-        "device_name": torch.cuda.get_device_name(device) if device.startswith("cuda") else platform.processor() or platform.machine(),
+        "device_name": torch.cuda.get_device_name(device)
+        if device.startswith("cuda")
+        else platform.processor() or platform.machine(),
         "cpu_count": __import__("os").cpu_count(),
-        "versions": {
-            p: version(p) for p in ("torch", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib")
-        },
+        "versions": {p: version(p) for p in ("torch", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib")},
         "results": rows,
     }
 
 
 def table(report: dict[str, Any]) -> str:
     """Plain-text table of a report."""
-    head = ["envs", "bare phys/s", "bare same st", "env phys/s", "ratio", "ratio same st", "env steps/s", "train steps/s", "iter s"]
+    head = [
+        "envs",
+        "bare phys/s",
+        "bare same st",
+        "env phys/s",
+        "ratio",
+        "ratio same st",
+        "env steps/s",
+        "train steps/s",
+        "iter s",
+    ]
     lines = [
         f"{report['task']} / {report['algo']} on {report['device']} ({report['device_name']})",
         "  ".join(f"{h:>13}" for h in head),

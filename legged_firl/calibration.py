@@ -74,7 +74,9 @@ def calibrate(
     torch.manual_seed(seed)
     env = make_env(measured, num_envs=num_envs, device=device, seed=seed, cost_kind=CALIBRATION_COST_KIND)
     if not hasattr(env, "last_reward_terms"):
-        raise InputError(f"task {task_name!r}: env kind {task.env!r} does not expose its reward terms; calibration needs them")
+        raise InputError(
+            f"task {task_name!r}: env kind {task.env!r} does not expose its reward terms; calibration needs them"
+        )
     progress, cost = measure_terms(env, steps, _warm_up_policy(env, checkpoint, device), seed)
     if not (math.isfinite(progress) and math.isfinite(cost) and progress > 0.0 and cost > 0.0):
         raise InputError(

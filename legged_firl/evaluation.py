@@ -17,8 +17,8 @@ import torch
 
 from legged_firl import ranges
 from legged_firl.config import from_dict, set_path
-from legged_firl.envs.kinds import config_class, make_env
 from legged_firl.envs.base import FALL_REASONS, EvalEnv
+from legged_firl.envs.kinds import config_class, make_env
 from legged_firl.envs.task import check_no_cost_kind, split_overrides
 from legged_firl.errors import ConfigError, InputError
 from legged_firl.eval import metrics as metrics_mod
@@ -278,7 +278,19 @@ def control_energy_summary(values: list[float]) -> dict[str, float] | None:
 
 
 def _empty_buffer() -> dict[str, list]:
-    keys = ("torque", "joint_vel", "base_pos", "rpy", "foot_force", "cost", "cost_est", "est", "progress", "lateral", "control_sq")
+    keys = (
+        "torque",
+        "joint_vel",
+        "base_pos",
+        "rpy",
+        "foot_force",
+        "cost",
+        "cost_est",
+        "est",
+        "progress",
+        "lateral",
+        "control_sq",
+    )
     return {k: [] for k in keys}
 
 

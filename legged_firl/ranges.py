@@ -43,7 +43,9 @@ def check_seed(flag: str, value: object) -> int:
     return check_int(flag, value, 0, SEED_MAX)
 
 
-def check_float(flag: str, value: object, low: float, high: float, low_open: bool = False, high_open: bool = False) -> float:
+def check_float(
+    flag: str, value: object, low: float, high: float, low_open: bool = False, high_open: bool = False
+) -> float:
     """``value`` if it is a finite number in the interval, else ``InputError`` naming the interval
     (``(`` / ``)`` for an open end)."""
     number = float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else math.nan

@@ -22,13 +22,13 @@ import torch
 
 from legged_firl import ranges
 from legged_firl.config import to_dict
-from legged_firl.envs.kinds import make_env
 from legged_firl.envs.base import EvalEnv
+from legged_firl.envs.kinds import make_env
 from legged_firl.envs.planar_task import PlanarTaskConfig
 from legged_firl.envs.task import TaskConfig, load_task, split_overrides, task_from_data
 from legged_firl.errors import InputError
-from legged_firl.rl import presets
 from legged_firl.eval._atomic import write_text_atomic
+from legged_firl.rl import presets
 from legged_firl.rl.runner import FirlRunner, TrainingStopped, safe_torch_load
 from legged_firl.sim import resolve_device
 
@@ -81,9 +81,24 @@ class TrainPlan:
 
 
 FROZEN_ON_RESUME = (
-    "name", "env", "robot", "model", "terrain", "physics", "control_decimation", "frame_skip", "slope_deg",
-    "goal_distance_m", "estimator.history", "algo.hidden_dims", "algo.activation", "algo.obs_normalization",
-    "algo.init_std", "algo.num_quantiles", "algo.cvar_estimator", "algo.alpha_range",
+    "name",
+    "env",
+    "robot",
+    "model",
+    "terrain",
+    "physics",
+    "control_decimation",
+    "frame_skip",
+    "slope_deg",
+    "goal_distance_m",
+    "estimator.history",
+    "algo.hidden_dims",
+    "algo.activation",
+    "algo.obs_normalization",
+    "algo.init_std",
+    "algo.num_quantiles",
+    "algo.cvar_estimator",
+    "algo.alpha_range",
 )
 """``--set`` keys (and the tables under them) a resumed run refuses: they rebuild another world (robot,
 terrain, physics, control interval, planar model, slope and course), change a saved buffer's shape
@@ -131,7 +146,7 @@ def _resume_task(
     old_settings = dataclasses.asdict(presets.resolve_settings(req.algo, old.get("algo") or {}))
     changed = {}
     for key, value in pairs:
-        before = old_settings.get(key[len("algo."):]) if key.startswith("algo.") else _lookup(old, key)
+        before = old_settings.get(key[len("algo.") :]) if key.startswith("algo.") else _lookup(old, key)
         if before == value:
             continue
         if _frozen(key):
@@ -199,7 +214,9 @@ def plan_training(req: TrainRequest) -> TrainPlan:
 
     on_cpu = device == "cpu"
     num_envs = req.num_envs if req.num_envs is not None else (DEFAULT_CPU_NUM_ENVS if on_cpu else task.num_envs)
-    max_iterations = req.max_iterations if req.max_iterations is not None else (DEFAULT_CPU_ITERATIONS if on_cpu else 1500)
+    max_iterations = (
+        req.max_iterations if req.max_iterations is not None else (DEFAULT_CPU_ITERATIONS if on_cpu else 1500)
+    )
     time_limit_s = None if req.time_limit_min is None else 60.0 * req.time_limit_min
     batch = num_envs * train_cfg["num_steps_per_env"]
     if train_cfg["algorithm"]["num_mini_batches"] > batch:
@@ -224,7 +241,7 @@ def plan_training(req: TrainRequest) -> TrainPlan:
             raise InputError(f"--run-dir {str(run_dir)!r} already holds a run; use --resume or another directory")
     return TrainPlan(
         task=task,
-        algo=algo,
+        algo=req.algo,
         train_cfg=train_cfg,
         num_envs=num_envs,
         max_iterations=max_iterations,

@@ -25,7 +25,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--eager", action="store_true", help="also time uncaptured (eager) physics")
     parser.add_argument(
-        "--profile-steps", type=int, default=0, metavar="K", help="also profile K env steps (torch.profiler table in the JSON)"
+        "--profile-steps",
+        type=int,
+        default=0,
+        metavar="K",
+        help="also profile K env steps (torch.profiler table in the JSON)",
     )
     parser.add_argument("--out", default=None, help="JSON file to write (default: print only)")
     args = parser.parse_args(argv)

@@ -17,7 +17,9 @@ from legged_firl.eval.compare import compare_runs, write_comparison
 def build_parser() -> OneLineArgumentParser:
     """The command line of this script."""
     parser = OneLineArgumentParser(prog="compare.py", description=__doc__.splitlines()[0])
-    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", help="run directories (metrics.json or eval/metrics.json)")
+    parser.add_argument(
+        "run_dirs", nargs="+", metavar="RUN_DIR", help="run directories (metrics.json or eval/metrics.json)"
+    )
     parser.add_argument("--baseline", default=None, help="algorithm (or 'algo [variant]') to normalise to, per task")
     parser.add_argument("--out", default="compare", help="output folder for compare.md, compare.csv, pareto.png")
     parser.add_argument("--metrics", default=None, help="comma-separated metric keys (default: the paper's set)")

@@ -71,7 +71,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     failed = [outcome for outcome in outcomes if outcome.status == "failed"]
     if finished:
         print(write_comparison(out, compare_runs(finished)), end="")
-    print(f"sweep: {len(finished)} of {len(runs)} runs evaluated, {len(failed)} failed; results in {out}", file=sys.stderr)
+    print(
+        f"sweep: {len(finished)} of {len(runs)} runs evaluated, {len(failed)} failed; results in {out}", file=sys.stderr
+    )
     return 1 if failed or not finished else 0
 
 

@@ -1,6 +1,6 @@
 """Check the paper's theory on a tabular slope: writes DIR/theory.json and DIR/value_levels.png.
 
-    python scripts/theory.py --out DIR [--gamma 0.95] [--alpha 0.1] [--seed 0]
+python scripts/theory.py --out DIR [--gamma 0.95] [--alpha 0.1] [--seed 0]
 """
 
 from __future__ import annotations
@@ -31,7 +31,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="seed of the random value-function pairs")
     args = parser.parse_args(argv)
     try:
-        validate_run_args(args.gamma, args.alpha, seed=args.seed)  # before the torch import, so bad input fails in a blink
+        validate_run_args(
+            args.gamma, args.alpha, seed=args.seed
+        )  # before the torch import, so bad input fails in a blink
         from legged_firl.theory.checks import run_theory
         from legged_firl.theory.plot import plot_value_levels
 
@@ -44,17 +46,28 @@ def main(argv: list[str] | None = None) -> int:
         suffix = f"alpha={args.alpha:g}, gamma={args.gamma:g}, goal = top centre"
         plot_value_levels(
             grids,
-            {"_value_grid": "Finsler, uniform 15 deg", "_value_grid_varying": "Finsler, slope 0 -> 30 deg",
-             "_value_grid_anf": "ANF (eq. 9), uniform 15 deg"},
+            {
+                "_value_grid": "Finsler, uniform 15 deg",
+                "_value_grid_varying": "Finsler, slope 0 -> 30 deg",
+                "_value_grid_anf": "ANF (eq. 9), uniform 15 deg",
+            },
             args.out / "value_levels.png",
             f"CVaR-Finsler value levels ({suffix})",
         )
     except LeggedFirlError as err:
         sys.stderr.write(f"theory.py: {err}\n")
         return 2
-    keys = ("contraction_ratio_max", "fixed_point_unique", "alpha_monotone", "triangle_violations_value_finsler",
-            "triangle_violations_value_anf", "step_violations_finsler", "step_violations_anf", "d_bottom_top",
-            "d_top_bottom")
+    keys = (
+        "contraction_ratio_max",
+        "fixed_point_unique",
+        "alpha_monotone",
+        "triangle_violations_value_finsler",
+        "triangle_violations_value_anf",
+        "step_violations_finsler",
+        "step_violations_anf",
+        "d_bottom_top",
+        "d_top_bottom",
+    )
     print(json.dumps({k: report[k] for k in keys}))
     return 0
 

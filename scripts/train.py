@@ -16,27 +16,49 @@ from legged_firl.rl import presets  # noqa: E402
 def main(argv: Sequence[str] | None = None) -> int:
     """Parse arguments, validate them all, then train."""
     parser = OneLineArgumentParser(prog="train.py", description=__doc__)
-    parser.add_argument("--task", default=None, help="task name (see --list-tasks); default: flat, or the --resume checkpoint's")
     parser.add_argument(
-        "--algo", default=None, help=f"{' | '.join(presets.ALGORITHMS)} (default: ppo, or the --resume checkpoint's) -- {presets.help_text()}"
+        "--task", default=None, help="task name (see --list-tasks); default: flat, or the --resume checkpoint's"
     )
-    parser.add_argument("--num-envs", type=int, default=None, help="parallel worlds, 1 to 2**20 (default: 128 on CPU, the task's on GPU, or the --resume checkpoint's)")
-    parser.add_argument("--max-iterations", type=int, default=None, help="learning iterations, 0 to 10**9; with --resume, how many more (default: 300 on CPU, 1500 on GPU)")
+    parser.add_argument(
+        "--algo",
+        default=None,
+        help=f"{' | '.join(presets.ALGORITHMS)} (default: ppo, or the --resume checkpoint's) -- {presets.help_text()}",
+    )
+    parser.add_argument(
+        "--num-envs",
+        type=int,
+        default=None,
+        help="parallel worlds, 1 to 2**20 (default: 128 on CPU, the task's on GPU, or the --resume checkpoint's)",
+    )
+    parser.add_argument(
+        "--max-iterations",
+        type=int,
+        default=None,
+        help="learning iterations, 0 to 10**9; with --resume, how many more (default: 300 on CPU, 1500 on GPU)",
+    )
     parser.add_argument("--device", default="cpu", help="cpu | cuda | cuda:I")
-    parser.add_argument("--seed", type=int, default=None, help="0 to 2**32-1 (default: 0, or the --resume checkpoint's)")
+    parser.add_argument(
+        "--seed", type=int, default=None, help="0 to 2**32-1 (default: 0, or the --resume checkpoint's)"
+    )
     parser.add_argument("--run-dir", default=None, help="output folder (default: runs/TASK/ALGO_sSEED_TIME)")
     parser.add_argument(
-        "--resume", default=None,
+        "--resume",
+        default=None,
         help="checkpoint to continue from: its task, settings, seed and worlds; --set on top (see training.FROZEN_ON_RESUME)",
     )
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a task or algo field")
     parser.add_argument("--save-interval", type=int, default=None, help="iterations between checkpoints")
     parser.add_argument(
-        "--time-limit-min", type=float, default=None, metavar="MIN",
+        "--time-limit-min",
+        type=float,
+        default=None,
+        metavar="MIN",
         help="wall-clock budget of learning in minutes (env build and kernel compile not counted): the first"
         " iteration that ends past it is the last, then the run ends normally (checkpoint, export)",
     )
-    parser.add_argument("--distributed", action="store_true", help="multi-GPU through torchrun (one cuda:LOCAL_RANK per rank)")
+    parser.add_argument(
+        "--distributed", action="store_true", help="multi-GPU through torchrun (one cuda:LOCAL_RANK per rank)"
+    )
     parser.add_argument("--list-tasks", action="store_true", help="print the known tasks and exit")
     args = parser.parse_args(argv)
 
@@ -71,7 +93,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         run_dir = train(plan)
     except TrainingStopped as stop:
-        print(f"train.py: interrupted after iteration {stop.iteration}; checkpoint saved to {stop.checkpoint}", file=sys.stderr)
+        print(
+            f"train.py: interrupted after iteration {stop.iteration}; checkpoint saved to {stop.checkpoint}",
+            file=sys.stderr,
+        )
         return 130
     except KeyboardInterrupt:
         print("train.py: interrupted; stopped without a new checkpoint", file=sys.stderr)

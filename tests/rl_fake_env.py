@@ -13,9 +13,8 @@ from collections.abc import Iterator
 
 import pytest
 import torch
-from tensordict import TensorDict
-
 from rsl_rl.env import VecEnv
+from tensordict import TensorDict
 
 
 class PointGoalEnv(VecEnv):
@@ -168,7 +167,9 @@ class RiskyChoiceEnv(VecEnv):
             paying = ~deciding & (self.steps_left <= 1.0)
             rewards = torch.where(paying, self._outcome(self.path == 1), torch.zeros(self.num_envs, device=self.device))
             dones = paying
-            self.steps_left = torch.where(deciding, torch.full_like(self.steps_left, self.wait_steps), self.steps_left - 1.0)
+            self.steps_left = torch.where(
+                deciding, torch.full_like(self.steps_left, self.wait_steps), self.steps_left - 1.0
+            )
             self.path = torch.where(deciding, torch.where(chose_risky, 1, 2), self.path)
         self.episode_length_buf = self.episode_length_buf + 1
         extras = {"time_outs": torch.zeros_like(dones), "log": {}}

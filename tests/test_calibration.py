@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import pytest
-
 from conftest import run_script
+
 from legged_firl.calibration import Calibration, measure_terms, toml_line
 
 

@@ -16,8 +16,14 @@ from legged_firl.errors import ConfigError
 DT = torch.float64  # exact-ish arithmetic for the property checks; the module default stays float32
 
 
-def ramp_state(slope_deg: float, uphill_az_deg: float = 0.0, heading_az_deg: float = 0.0, n: int = 1,
-               friction: float = 1.0, support_width_m: float = 2.0) -> CostInputs:
+def ramp_state(
+    slope_deg: float,
+    uphill_az_deg: float = 0.0,
+    heading_az_deg: float = 0.0,
+    n: int = 1,
+    friction: float = 1.0,
+    support_width_m: float = 2.0,
+) -> CostInputs:
     """A world standing on a plane of the given slope; uphill and heading given as azimuths (deg)."""
     th, ph, hd = (math.radians(a) for a in (slope_deg, uphill_az_deg, heading_az_deg))
     uphill = torch.tensor([math.cos(ph) * math.cos(th), math.sin(ph) * math.cos(th), math.sin(th)], dtype=DT)
@@ -28,18 +34,25 @@ def ramp_state(slope_deg: float, uphill_az_deg: float = 0.0, heading_az_deg: flo
     heading = heading - (heading @ normal) * normal
     heading = heading / heading.norm()
     return CostInputs(
-        v_world=torch.zeros(n, 3, dtype=DT), heading_world=heading.expand(n, 3).clone(),
+        v_world=torch.zeros(n, 3, dtype=DT),
+        heading_world=heading.expand(n, 3).clone(),
         normal=normal.expand(n, 3).clone(),
-        slope_rad=torch.full((n,), th, dtype=DT), uphill_dir=uphill.expand(n, 3).clone(),
-        friction=torch.full((n,), friction, dtype=DT), support_width_m=torch.full((n,), support_width_m, dtype=DT),
-        impact_n=torch.zeros(n, dtype=DT), yaw_rate=torch.zeros(n, dtype=DT),
+        slope_rad=torch.full((n,), th, dtype=DT),
+        uphill_dir=uphill.expand(n, 3).clone(),
+        friction=torch.full((n,), friction, dtype=DT),
+        support_width_m=torch.full((n,), support_width_m, dtype=DT),
+        impact_n=torch.zeros(n, dtype=DT),
+        yaw_rate=torch.zeros(n, dtype=DT),
     )
 
 
 states = st.builds(
     ramp_state,
-    slope_deg=st.floats(0.0, 35.0), uphill_az_deg=st.floats(-180.0, 180.0), heading_az_deg=st.floats(-180.0, 180.0),
-    friction=st.floats(0.05, 1.5), support_width_m=st.floats(0.1, 3.0),
+    slope_deg=st.floats(0.0, 35.0),
+    uphill_az_deg=st.floats(-180.0, 180.0),
+    heading_az_deg=st.floats(-180.0, 180.0),
+    friction=st.floats(0.05, 1.5),
+    support_width_m=st.floats(0.1, 3.0),
 )
 vectors = st.lists(st.floats(-5.0, 5.0), min_size=3, max_size=3).map(lambda xs: torch.tensor([xs], dtype=DT))
 CFG = CostConfig()

@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from conftest import run_script
 
 pytestmark = [
@@ -67,21 +66,49 @@ def test_train_resume_play_export_on_cuda(tmp_path: Path):
     for algo in ("ppo", "firl"):
         run_dir = tmp_path / algo
         proc = run_script(
-            "train.py", "--task", "ramp_climb", "--algo", algo, "--device", "cuda", "--num-envs", str(NUM_ENVS),
-            "--max-iterations", "2", "--run-dir", str(run_dir),
+            "train.py",
+            "--task",
+            "ramp_climb",
+            "--algo",
+            algo,
+            "--device",
+            "cuda",
+            "--num-envs",
+            str(NUM_ENVS),
+            "--max-iterations",
+            "2",
+            "--run-dir",
+            str(run_dir),
         )
         assert proc.returncode == 0, proc.stderr[-3000:]
         assert (run_dir / "model_1.pt").is_file()
         assert (run_dir / "exported" / "policy.onnx").stat().st_size > 1000
         proc = run_script(
-            "train.py", "--device", "cuda", "--num-envs", str(NUM_ENVS), "--max-iterations", "1",
-            "--resume", str(run_dir / "model_1.pt"), "--run-dir", str(run_dir),
+            "train.py",
+            "--device",
+            "cuda",
+            "--num-envs",
+            str(NUM_ENVS),
+            "--max-iterations",
+            "1",
+            "--resume",
+            str(run_dir / "model_1.pt"),
+            "--run-dir",
+            str(run_dir),
         )
         assert proc.returncode == 0, proc.stderr[-3000:]
         assert torch.load(run_dir / "model_2.pt", weights_only=True)["iter"] == 2
         out = tmp_path / f"{algo}_eval"
         proc = run_script(
-            "play.py", "--checkpoint", str(run_dir / "model_2.pt"), "--device", "cuda", "--episodes", "4", "--out", str(out)
+            "play.py",
+            "--checkpoint",
+            str(run_dir / "model_2.pt"),
+            "--device",
+            "cuda",
+            "--episodes",
+            "4",
+            "--out",
+            str(out),
         )
         assert proc.returncode == 0, proc.stderr[-3000:]
         metrics = json.loads((out / "metrics.json").read_text())

@@ -42,7 +42,9 @@ def test_a_new_term_reads_torque_joint_velocity_foot_force_and_base_velocity(fre
 
 def test_step_reward_is_the_sum_of_the_logged_terms(fresh_flat_env: LocomotionEnv):
     env = fresh_flat_env
-    _, reward, done, extras = env.step(0.3 * torch.randn(env.num_envs, env.num_actions, generator=torch.Generator().manual_seed(0)))
+    _, reward, done, extras = env.step(
+        0.3 * torch.randn(env.num_envs, env.num_actions, generator=torch.Generator().manual_seed(0))
+    )
     assert not done.any()
     logged = {k.removeprefix("Reward/"): v for k, v in extras["log"].items() if k.startswith("Reward/")}
     assert list(logged) == list(env.reward_terms)

@@ -38,8 +38,13 @@ def trot(ramp: Ramp, heading: torch.Tensor, steps: int, noise_m: float, seed: in
     """Yield (measured foot positions [N, F, 3], contact [N, F]) of a 0.5 m/s trot, 0.5 s period, dt 0.02 s."""
     gen = torch.Generator().manual_seed(seed)
     n = heading.shape[0]
-    rot = torch.stack([torch.stack([torch.cos(heading), -torch.sin(heading)], -1),
-                       torch.stack([torch.sin(heading), torch.cos(heading)], -1)], -2)  # [N, 2, 2]
+    rot = torch.stack(
+        [
+            torch.stack([torch.cos(heading), -torch.sin(heading)], -1),
+            torch.stack([torch.sin(heading), torch.cos(heading)], -1),
+        ],
+        -2,
+    )  # [N, 2, 2]
     fwd = torch.stack([torch.cos(heading), torch.sin(heading)], -1)  # [N, 2]
     start = torch.rand(n, 2, generator=gen) * 4.0 - 2.0  # [N, 2]
     dt, half_period, speed = 0.02, 12, 0.5
@@ -161,7 +166,9 @@ def test_angular_error_small_angles_exact() -> None:
 
 @settings(max_examples=200, deadline=None)
 @given(
-    points=arrays(np.float64, (7, 3), elements=st.integers(-10_000, 10_000).map(lambda mm10: mm10 * 1e-4)),  # metres, 0.1 mm grid
+    points=arrays(
+        np.float64, (7, 3), elements=st.integers(-10_000, 10_000).map(lambda mm10: mm10 * 1e-4)
+    ),  # metres, 0.1 mm grid
     flatten=st.floats(0.0, 1.0),
 )
 def test_closed_form_eigenpair_matches_eigh(points, flatten):
@@ -173,7 +180,9 @@ def test_closed_form_eigenpair_matches_eigh(points, flatten):
     evals, vec = smallest_eigenpair_sym3(cov)
     ref_vals, ref_vecs = torch.linalg.eigh(cov)
     scale = float(ref_vals.abs().max()) + 1e-12
-    assert torch.allclose(evals, ref_vals, atol=1e-7 * scale + 1e-12)  # trigonometric roots: ~sqrt(eps) at a double root
+    assert torch.allclose(
+        evals, ref_vals, atol=1e-7 * scale + 1e-12
+    )  # trigonometric roots: ~sqrt(eps) at a double root
     gap = float(ref_vals[0, 1] - ref_vals[0, 0])
     if gap > 1e-3 * scale:  # eigenvector defined only up to the plane when the two smallest coincide
         alignment = (vec[0] @ ref_vecs[0, :, 0]).abs()

@@ -82,7 +82,9 @@ def all_finite(value: Any) -> bool:
 
 def run_script(name: str, *args: str) -> subprocess.CompletedProcess[str]:
     """Run a CLI as ``python scripts/NAME ARGS`` in a fresh interpreter."""
-    return subprocess.run([sys.executable, str(REPO / "scripts" / name), *args], capture_output=True, text=True, timeout=60)
+    return subprocess.run(
+        [sys.executable, str(REPO / "scripts" / name), *args], capture_output=True, text=True, timeout=60
+    )
 
 
 def run_main(name: str, *args: str) -> subprocess.CompletedProcess[str]:
@@ -97,7 +99,9 @@ def run_main(name: str, *args: str) -> subprocess.CompletedProcess[str]:
     finally:
         sys.argv = argv
     code = exit_info.value.code
-    return subprocess.CompletedProcess([name, *args], code if isinstance(code, int) else 1, out.getvalue(), err.getvalue())
+    return subprocess.CompletedProcess(
+        [name, *args], code if isinstance(code, int) else 1, out.getvalue(), err.getvalue()
+    )
 
 
 # --- metrics -------------------------------------------------------------------------------------
@@ -230,7 +234,9 @@ def test_aggregate_rejects_no_episodes() -> None:
 
 
 def test_write_report_files(tmp_path: Path) -> None:
-    records = [make_record(seed=i, cost_total=i) for i in range(3)] + [make_record(outcome="fall", fall_reason="height")]
+    records = [make_record(seed=i, cost_total=i) for i in range(3)] + [
+        make_record(outcome="fall", fall_reason="height")
+    ]
     run = {"task": "ramp_climb", "algo": "firl", "seed": 3}
     returned = metrics.write_report(tmp_path / "eval", records, {"run": run})
     on_disk = json.loads((tmp_path / "eval" / "metrics.json").read_text())
@@ -309,7 +315,9 @@ def run_dirs(tmp_path: Path) -> list[Path]:
     dirs = []
     for algo, table in METHODS.items():
         for seed in range(3):
-            dirs.append(write_run(tmp_path / "runs", algo, seed, {k: v[seed] for k, v in table.items()}, nested=seed == 1))
+            dirs.append(
+                write_run(tmp_path / "runs", algo, seed, {k: v[seed] for k, v in table.items()}, nested=seed == 1)
+            )
     return dirs
 
 
@@ -366,7 +374,10 @@ def test_compare_groups_variants_apart(tmp_path: Path) -> None:
         for s in range(2)
     ] + [write_run(tmp_path / "b", "firl", 0, {"energy_per_m": 5.0, "cvar_cost": 1.0}, variant="alpha=0.5")]
     result = compare.compare_runs(dirs)
-    assert [(g.label, g.seeds) for g in result.groups] == [("firl [algo.alpha=0.1]", (0, 1)), ("firl [alpha=0.5]", (0,))]
+    assert [(g.label, g.seeds) for g in result.groups] == [
+        ("firl [algo.alpha=0.1]", (0, 1)),
+        ("firl [alpha=0.5]", (0,)),
+    ]
     with pytest.raises(InputError, match="ambiguous"):
         compare.compare_runs(dirs, baseline="firl")
     assert compare.compare_runs(dirs, baseline="firl [alpha=0.5]").groups[0].normalised["energy_per_m"].mean == 0.3
@@ -426,7 +437,10 @@ def test_sweep_plan_grid_times_seeds(tmp_path: Path) -> None:
 
 def test_sweep_names_are_sanitised_and_unique(tmp_path: Path) -> None:
     runs = plan(tmp_path, grid=[sweep.parse_grid('terrain.kind="a b",c/d')], seeds=(0,))
-    assert [run.name for run in runs] == ['ramp_climb__firl__terrain.kind-_a_b___seed0', "ramp_climb__firl__terrain.kind-c_d__seed0"]
+    assert [run.name for run in runs] == [
+        "ramp_climb__firl__terrain.kind-_a_b___seed0",
+        "ramp_climb__firl__terrain.kind-c_d__seed0",
+    ]
     with pytest.raises(InputError, match="run name"):
         plan(tmp_path, grid=[sweep.parse_grid("x.y=a/b,a_b")])
     assert len(plan(tmp_path, grid=[], seeds=(4, 7))) == 2

@@ -13,12 +13,12 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from conftest import run_script
+
 from legged_firl.config import from_dict, to_dict
 from legged_firl.cost import beta
-from legged_firl.envs.kinds import config_class
 from legged_firl.envs.base import FALL_REASONS, EvalEnv, StepRecord
+from legged_firl.envs.kinds import config_class
 from legged_firl.envs.planar_env import PlanarEnv, build_planar_model, slope_gravity
 from legged_firl.envs.planar_task import PlanarTaskConfig
 from legged_firl.envs.task import load_task
@@ -112,7 +112,17 @@ def test_task_trains_one_iteration(name: str, tmp_path: Path):
     assert config["task"]["env"] == "planar" and config["task"]["name"] == name
     if name == "sloped_hopper_12":  # play.py reads the same env protocol as the legged tasks
         out = tmp_path / "eval"
-        proc = run_script("play.py", "--checkpoint", str(run_dir / "model_0.pt"), "--episodes", "2", "--num-envs", "2", "--out", str(out))
+        proc = run_script(
+            "play.py",
+            "--checkpoint",
+            str(run_dir / "model_0.pt"),
+            "--episodes",
+            "2",
+            "--num-envs",
+            "2",
+            "--out",
+            str(out),
+        )
         assert proc.returncode == 0, proc.stderr[-3000:]
         metrics = json.loads((out / "metrics.json").read_text())
         assert metrics["episodes"] == 2 and metrics["evaluation"]["difficulty"] == 12.0
@@ -180,7 +190,9 @@ def test_wind_shows_in_applied_forces(hopper_lateral: PlanarEnv, hopper_headwind
         live = env.episode_length_buf > 0  # worlds just reset have their forces cleared until the next step
         assert torch.allclose(applied[live, :3], torch.tensor(expected).expand(int(live.sum()), 3), atol=1e-4)
         assert (applied[:, 3:] == 0).all()
-        others = torch.cat([env.sim.xfrc_applied[:, : env.torso_body], env.sim.xfrc_applied[:, env.torso_body + 1 :]], 1)
+        others = torch.cat(
+            [env.sim.xfrc_applied[:, : env.torso_body], env.sim.xfrc_applied[:, env.torso_body + 1 :]], 1
+        )
         assert (others == 0).all()
 
 
@@ -273,7 +285,9 @@ def test_step_outcomes_and_masked_reset(hopper_level: PlanarEnv):
     assert done.tolist() == [True, True, True, True]
     assert rec.fall.tolist() == [True, True, False, False] and rec.success.tolist() == [False, False, True, False]
     assert extras["time_outs"].tolist() == [False, False, False, True]
-    assert rec.fall_reason[0] == FALL_REASONS.index("height") and rec.fall_reason[1] == FALL_REASONS.index("orientation")
+    assert rec.fall_reason[0] == FALL_REASONS.index("height") and rec.fall_reason[1] == FALL_REASONS.index(
+        "orientation"
+    )
     assert (rec.fall_reason[2:] == -1).all()
     assert float(rew[2]) > env.task.reward.success_bonus and float(rew[0]) < -env.task.reward.fall_penalty + 5
     assert (env.episode_length_buf == 0).all()  # every world finished, every world reset
@@ -334,5 +348,7 @@ def test_env_state_round_trip_continues_bit_for_bit():
     for a in actions[30:]:
         obs_a, rew_a, done_a, _ = first.step(a)
         obs_b, rew_b, done_b, _ = second.step(a)
-        assert torch.equal(obs_a["critic"], obs_b["critic"]) and torch.equal(rew_a, rew_b) and torch.equal(done_a, done_b)
+        assert (
+            torch.equal(obs_a["critic"], obs_b["critic"]) and torch.equal(rew_a, rew_b) and torch.equal(done_a, done_b)
+        )
     assert torch.equal(first.gust_left_s, second.gust_left_s)

@@ -21,7 +21,6 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from conftest import ROOT, run_script
 
 pytestmark = pytest.mark.slow  # trainings and script runs: minutes on 2 cores
@@ -41,7 +40,9 @@ def _error_lines(stderr: str) -> list[str]:
 @pytest.fixture(scope="module")
 def base_ckpt(tmp_path_factory) -> Path:
     run_dir = tmp_path_factory.mktemp("base") / "run"
-    proc = run_script("train.py", "--task", "flat", "--num-envs", "8", "--max-iterations", "1", "--run-dir", str(run_dir))
+    proc = run_script(
+        "train.py", "--task", "flat", "--num-envs", "8", "--max-iterations", "1", "--run-dir", str(run_dir)
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return run_dir / "model_0.pt"
 
@@ -114,7 +115,9 @@ def task_site(tmp_path_factory) -> Path:
     site = tmp_path_factory.mktemp("site")
     tasks = site / "reliab_tasks" / "tasks"
     tasks.mkdir(parents=True)
-    (site / "reliab_tasks" / "__init__.py").write_text("from pathlib import Path\nTASK_DIR = Path(__file__).parent / 'tasks'\n")
+    (site / "reliab_tasks" / "__init__.py").write_text(
+        "from pathlib import Path\nTASK_DIR = Path(__file__).parent / 'tasks'\n"
+    )
     flat = (ROOT / "tasks" / "flat.toml").read_text()
     (tasks / "bad_key.toml").write_text(flat.replace("[reward]\n", "[reward]\nspeed = 3.0\n"))
     (tasks / "bad_type.toml").write_text(flat.replace("progress = 2.0", 'progress = "fast"'))
@@ -153,68 +156,238 @@ BAD_INPUTS = [
     ("time_limit_zero", "train.py", ["--time-limit-min", "0"], ["--time-limit-min 0", "(0, 1e+07]"]),
     ("time_limit_nan", "train.py", ["--time-limit-min", "nan"], ["--time-limit-min nan", "(0, 1e+07]"]),
     ("time_limit_inf", "train.py", ["--time-limit-min", "inf"], ["--time-limit-min inf", "(0, 1e+07]"]),
-    ("set_terrain_seed_oversized", "train.py", ["--set", "terrain.seed=4294967296"], ["terrain.seed=4294967296", "[0, 4294967295]"]),
+    (
+        "set_terrain_seed_oversized",
+        "train.py",
+        ["--set", "terrain.seed=4294967296"],
+        ["terrain.seed=4294967296", "[0, 4294967295]"],
+    ),
     ("set_episode_length_inf", "train.py", ["--set", "episode_length_s=inf"], ["episode_length_s=inf", "(0, 1e+06]"]),
-    ("set_decimation_huge", "train.py", ["--set", "control_decimation=1000000000000"], ["control_decimation=", "[1, 1000]"]),
+    (
+        "set_decimation_huge",
+        "train.py",
+        ["--set", "control_decimation=1000000000000"],
+        ["control_decimation=", "[1, 1000]"],
+    ),
     ("set_history_huge", "train.py", ["--set", "estimator.history=100000"], ["estimator.history=100000", "[3, 1000]"]),
-    ("set_initial_row_negative", "train.py", ["--set", "curriculum.initial_max_row=-1"], ["initial_max_row=-1", "[0, "]),
-    ("set_shaping_steps_negative", "train.py", ["--set", "reward.shaping_anneal_steps=-1"], ["shaping_anneal_steps=-1", "[1, "]),
+    (
+        "set_initial_row_negative",
+        "train.py",
+        ["--set", "curriculum.initial_max_row=-1"],
+        ["initial_max_row=-1", "[0, "],
+    ),
+    (
+        "set_shaping_steps_negative",
+        "train.py",
+        ["--set", "reward.shaping_anneal_steps=-1"],
+        ["shaping_anneal_steps=-1", "[1, "],
+    ),
     ("set_learning_rate_inf", "train.py", ["--set", "algo.learning_rate=inf"], ["algo.learning_rate=inf", "(0, 1]"]),
-    ("set_epochs_huge", "train.py", ["--set", "algo.num_learning_epochs=1000000000000"], ["num_learning_epochs", "[1, 1000]"]),
-    ("set_mini_batches_too_many", "train.py", ["--set", "algo.num_mini_batches=1000"], ["num_mini_batches=1000", "192 transitions"]),
-    ("set_quantiles_huge", "train.py", ["--algo", "firl", "--set", "algo.num_quantiles=100000000"], ["num_quantiles", "[1, 10000]"]),
+    (
+        "set_epochs_huge",
+        "train.py",
+        ["--set", "algo.num_learning_epochs=1000000000000"],
+        ["num_learning_epochs", "[1, 1000]"],
+    ),
+    (
+        "set_mini_batches_too_many",
+        "train.py",
+        ["--set", "algo.num_mini_batches=1000"],
+        ["num_mini_batches=1000", "192 transitions"],
+    ),
+    (
+        "set_quantiles_huge",
+        "train.py",
+        ["--algo", "firl", "--set", "algo.num_quantiles=100000000"],
+        ["num_quantiles", "[1, 10000]"],
+    ),
     ("set_layer_huge", "train.py", ["--set", "algo.hidden_dims=[100000000]"], ["hidden_dims", "[1, 100000]"]),
     ("resume_missing", "train.py", ["--resume", "{missing}"], ["no_such_model.pt", "does not exist"]),
     ("resume_truncated", "train.py", ["--resume", "{truncated}"], ["truncated.pt", "truncated or corrupt"]),
     ("resume_garbage", "train.py", ["--resume", "{garbage}"], ["garbage.pt", "truncated or corrupt"]),
     ("resume_empty", "train.py", ["--resume", "{empty}"], ["empty.pt", "truncated or corrupt"]),
-    ("resume_bad_opcode", "train.py", ["--resume", "{bad_opcode}"], ["bad_opcode.pt", "truncated or corrupt", "not a pickle"]),
-    ("resume_not_a_dict", "train.py", ["--resume", "{not_a_dict}"], ["not_a_dict.pt", "not an rsl-rl/legged_firl checkpoint"]),
-    ("resume_foreign_task", "train.py", ["--task", "flat", "--resume", "{foreign_task}"], ["task='ramp_climb'", "'flat'"]),
-    ("resume_foreign_obs", "train.py", ["--resume", "{foreign_obs}"], ["foreign_obs.pt", "obs_dims", "'actor': 51", "48"]),
+    (
+        "resume_bad_opcode",
+        "train.py",
+        ["--resume", "{bad_opcode}"],
+        ["bad_opcode.pt", "truncated or corrupt", "not a pickle"],
+    ),
+    (
+        "resume_not_a_dict",
+        "train.py",
+        ["--resume", "{not_a_dict}"],
+        ["not_a_dict.pt", "not an rsl-rl/legged_firl checkpoint"],
+    ),
+    (
+        "resume_foreign_task",
+        "train.py",
+        ["--task", "flat", "--resume", "{foreign_task}"],
+        ["task='ramp_climb'", "'flat'"],
+    ),
+    (
+        "resume_foreign_obs",
+        "train.py",
+        ["--resume", "{foreign_obs}"],
+        ["foreign_obs.pt", "obs_dims", "'actor': 51", "48"],
+    ),
     ("resume_other_algo", "train.py", ["--algo", "firl", "--resume", "{good}"], ["algo='ppo'", "'firl'"]),
-    ("resume_malicious", "train.py", ["--resume", "{malicious}"], ["malicious.pt", "refused", "would call io.open", "tensors"]),
+    (
+        "resume_malicious",
+        "train.py",
+        ["--resume", "{malicious}"],
+        ["malicious.pt", "refused", "would call io.open", "tensors"],
+    ),
     ("play_missing", "play.py", ["--checkpoint", "{missing}"], ["no_such_model.pt", "does not exist"]),
     ("play_truncated", "play.py", ["--checkpoint", "{truncated}"], ["truncated.pt", "truncated or corrupt"]),
     ("play_garbage", "play.py", ["--checkpoint", "{garbage}"], ["garbage.pt", "truncated or corrupt"]),
     ("play_foreign_obs", "play.py", ["--checkpoint", "{foreign_obs}"], ["obs_dims", "'actor': 51", "48"]),
-    ("play_misfit_weights", "play.py", ["--checkpoint", "{misfit_weights}"], ["misfit_weights.pt", "does not fit", "size mismatch"]),
-    ("play_plain_rsl_rl", "play.py", ["--checkpoint", "{plain_rsl_rl}"], ["plain_rsl_rl.pt", "not written by legged_firl"]),
-    ("play_malicious", "play.py", ["--checkpoint", "{malicious}"], ["malicious.pt", "refused", "would call io.open", "tensors"]),
+    (
+        "play_misfit_weights",
+        "play.py",
+        ["--checkpoint", "{misfit_weights}"],
+        ["misfit_weights.pt", "does not fit", "size mismatch"],
+    ),
+    (
+        "play_plain_rsl_rl",
+        "play.py",
+        ["--checkpoint", "{plain_rsl_rl}"],
+        ["plain_rsl_rl.pt", "not written by legged_firl"],
+    ),
+    (
+        "play_malicious",
+        "play.py",
+        ["--checkpoint", "{malicious}"],
+        ["malicious.pt", "refused", "would call io.open", "tensors"],
+    ),
     ("play_episodes_zero", "play.py", ["--checkpoint", "{good}", "--episodes", "0"], ["--episodes 0", "[1, 10000000]"]),
-    ("play_episodes_oversized", "play.py", ["--checkpoint", "{good}", "--episodes", "100000000"], ["--episodes", "[1, 10000000]"]),
+    (
+        "play_episodes_oversized",
+        "play.py",
+        ["--checkpoint", "{good}", "--episodes", "100000000"],
+        ["--episodes", "[1, 10000000]"],
+    ),
     ("play_num_envs_zero", "play.py", ["--checkpoint", "{good}", "--num-envs", "0"], ["--num-envs 0", "[1, 1048576]"]),
     ("play_seed_negative", "play.py", ["--checkpoint", "{good}", "--seed", "-1"], ["--seed -1", "[0, 4294967295]"]),
-    ("play_seed_oversized", "play.py", ["--checkpoint", "{good}", "--seed", "4294967296"], ["--seed 4294967296", "[0, 4294967295]"]),
+    (
+        "play_seed_oversized",
+        "play.py",
+        ["--checkpoint", "{good}", "--seed", "4294967296"],
+        ["--seed 4294967296", "[0, 4294967295]"],
+    ),
     ("play_alpha", "play.py", ["--checkpoint", "{good}", "--alpha", "1.5"], ["--alpha 1.5", "(0, 1]"]),
-    ("play_alpha_not_conditioned", "play.py", ["--checkpoint", "{good}", "--alpha", "0.5"], ["alpha=0.5", "not trained alpha-conditioned"]),
+    (
+        "play_alpha_not_conditioned",
+        "play.py",
+        ["--checkpoint", "{good}", "--alpha", "0.5"],
+        ["alpha=0.5", "not trained alpha-conditioned"],
+    ),
     ("play_alpha_nan", "play.py", ["--checkpoint", "{good}", "--alpha", "nan"], ["--alpha nan", "(0, 1]"]),
-    ("play_eval_row_out_of_range", "play.py", ["--checkpoint", "{good}", "--set", "eval.row=3"], ["eval.row=3", "[-1, 0]"]),
-    ("play_eval_row_not_int", "play.py", ["--checkpoint", "{good}", "--set", "eval.row=top"], ["eval.row=top", "integer"]),
-    ("play_friction_scale_text", "play.py", ["--checkpoint", "{good}", "--set", "eval.friction_scale=abc"], ["eval.friction_scale=abc", "(0, 1000]"]),
-    ("play_action_noise_negative", "play.py", ["--checkpoint", "{good}", "--set", "eval.action_noise=-1"], ["eval.action_noise=-1", "[0, 1000]"]),
-    ("resume_frozen_terrain", "train.py", ["--resume", "{good}", "--set", "terrain.num_rows=3"], ["terrain.num_rows=3", "cannot change on resume", "fixed on resume"]),
-    ("resume_other_seed", "train.py", ["--resume", "{good}", "--seed", "5"], ["--seed 5", "cannot change on resume", "seed is 0"]),
+    (
+        "play_eval_row_out_of_range",
+        "play.py",
+        ["--checkpoint", "{good}", "--set", "eval.row=3"],
+        ["eval.row=3", "[-1, 0]"],
+    ),
+    (
+        "play_eval_row_not_int",
+        "play.py",
+        ["--checkpoint", "{good}", "--set", "eval.row=top"],
+        ["eval.row=top", "integer"],
+    ),
+    (
+        "play_friction_scale_text",
+        "play.py",
+        ["--checkpoint", "{good}", "--set", "eval.friction_scale=abc"],
+        ["eval.friction_scale=abc", "(0, 1000]"],
+    ),
+    (
+        "play_action_noise_negative",
+        "play.py",
+        ["--checkpoint", "{good}", "--set", "eval.action_noise=-1"],
+        ["eval.action_noise=-1", "[0, 1000]"],
+    ),
+    (
+        "resume_frozen_terrain",
+        "train.py",
+        ["--resume", "{good}", "--set", "terrain.num_rows=3"],
+        ["terrain.num_rows=3", "cannot change on resume", "fixed on resume"],
+    ),
+    (
+        "resume_other_seed",
+        "train.py",
+        ["--resume", "{good}", "--seed", "5"],
+        ["--seed 5", "cannot change on resume", "seed is 0"],
+    ),
     ("benchmark_num_envs_zero", "benchmark.py", ["--num-envs", "64", "0"], ["--num-envs 0", "[1, 1048576]"]),
     ("benchmark_steps_oversized", "benchmark.py", ["--steps", "1000000000"], ["--steps 1000000000", "[1, 100000000]"]),
-    ("benchmark_profile_steps_negative", "benchmark.py", ["--profile-steps", "-1"], ["--profile-steps -1", "[0, 100000000]"]),
+    (
+        "benchmark_profile_steps_negative",
+        "benchmark.py",
+        ["--profile-steps", "-1"],
+        ["--profile-steps -1", "[0, 100000000]"],
+    ),
     ("benchmark_train_iterations_zero", "benchmark.py", ["--train-iterations", "0"], ["--train-iterations 0", "[1, "]),
-    ("sweep_seed_oversized", "sweep.py", ["--task", "flat", "--algo", "ppo", "--seeds", "1,4294967296", "--dry-run"], ["--seeds 4294967296", "[0, 4294967295]"]),
-    ("sweep_seed_count_huge", "sweep.py", ["--task", "flat", "--algo", "ppo", "--seeds", "1000000000", "--dry-run"], ["--seeds 1000000000", "[1, 10000]"]),
-    ("sweep_num_envs_oversized", "sweep.py", ["--task", "flat", "--algo", "ppo", "--num-envs", "2000000", "--dry-run"], ["--num-envs 2000000", "[1, 1048576]"]),
-    ("sweep_parallel_huge", "sweep.py", ["--task", "flat", "--algo", "ppo", "--parallel", "100000", "--dry-run"], ["--parallel 100000", "[1, 1024]"]),
-    ("play_unknown_eval_key", "play.py", ["--checkpoint", "{good}", "--set", "eval.gravity=0"], ["eval.gravity", "allowed", "eval.row"]),
+    (
+        "sweep_seed_oversized",
+        "sweep.py",
+        ["--task", "flat", "--algo", "ppo", "--seeds", "1,4294967296", "--dry-run"],
+        ["--seeds 4294967296", "[0, 4294967295]"],
+    ),
+    (
+        "sweep_seed_count_huge",
+        "sweep.py",
+        ["--task", "flat", "--algo", "ppo", "--seeds", "1000000000", "--dry-run"],
+        ["--seeds 1000000000", "[1, 10000]"],
+    ),
+    (
+        "sweep_num_envs_oversized",
+        "sweep.py",
+        ["--task", "flat", "--algo", "ppo", "--num-envs", "2000000", "--dry-run"],
+        ["--num-envs 2000000", "[1, 1048576]"],
+    ),
+    (
+        "sweep_parallel_huge",
+        "sweep.py",
+        ["--task", "flat", "--algo", "ppo", "--parallel", "100000", "--dry-run"],
+        ["--parallel 100000", "[1, 1024]"],
+    ),
+    (
+        "play_unknown_eval_key",
+        "play.py",
+        ["--checkpoint", "{good}", "--set", "eval.gravity=0"],
+        ["eval.gravity", "allowed", "eval.row"],
+    ),
     ("device_cuda", "train.py", ["--device", "cuda"], ["--device cuda", "no CUDA GPU", "allowed here: cpu"]),
     ("device_unknown", "train.py", ["--device", "tpu"], ["'tpu'", "allowed: cpu, cuda, cuda:I"]),
     ("play_device_cuda", "play.py", ["--checkpoint", "{good}", "--device", "cuda:0"], ["cuda:0", "no CUDA GPU"]),
-    ("task_file_unknown_key", "train.py", ["--task", "bad_key"], ["bad_key", "unknown key 'reward.speed'", "allowed keys", "progress"]),
-    ("task_file_wrong_type", "train.py", ["--task", "bad_type"], ["bad_type", "reward.progress", "expected a number", "'fast'"]),
+    (
+        "task_file_unknown_key",
+        "train.py",
+        ["--task", "bad_key"],
+        ["bad_key", "unknown key 'reward.speed'", "allowed keys", "progress"],
+    ),
+    (
+        "task_file_wrong_type",
+        "train.py",
+        ["--task", "bad_type"],
+        ["bad_type", "reward.progress", "expected a number", "'fast'"],
+    ),
     ("task_file_name_escapes", "train.py", ["--task", "evil_name"], ["evil_name", "'../../evil'"]),
     ("set_unknown_key", "train.py", ["--set", "reward.speed=3"], ["unknown key 'reward.speed'", "allowed keys"]),
     ("set_unknown_table", "train.py", ["--set", "nonsense.x=1"], ["nonsense", "allowed keys"]),
-    ("set_wrong_type", "train.py", ["--set", "reward.progress=fast"], ["reward.progress", "expected a number", "'fast'"]),
+    (
+        "set_wrong_type",
+        "train.py",
+        ["--set", "reward.progress=fast"],
+        ["reward.progress", "expected a number", "'fast'"],
+    ),
     ("set_not_key_value", "train.py", ["--set", "reward.progress"], ["'reward.progress'", "key=value"]),
-    ("set_code_is_data", "train.py", ["--set", "reward.progress=" + INJECTED], ["reward.progress", "expected a number", "__import__"]),
+    (
+        "set_code_is_data",
+        "train.py",
+        ["--set", "reward.progress=" + INJECTED],
+        ["reward.progress", "expected a number", "__import__"],
+    ),
     ("set_unknown_algo_key", "train.py", ["--set", "algo.quantiles=7"], ["quantiles"]),
     ("task_path_escapes", "train.py", ["--task", "../../x"], ["'../../x'", "known tasks"]),
     ("task_absolute_path", "train.py", ["--task", "/etc/passwd"], ["'/etc/passwd'", "known tasks"]),
@@ -267,7 +440,11 @@ def bad_input_results(files: dict[str, Path], task_site: Path, tmp_path_factory)
             argv += [] if "--num-envs" in argv else ["--num-envs", "8"]
             argv += [] if "--max-iterations" in argv else ["--max-iterations", "1"]
         elif script == "play.py":
-            argv += ["--out", str(work / "out" / row_id), "--episodes", "1"] if "--episodes" not in argv else ["--out", str(work / "out" / row_id)]
+            argv += (
+                ["--out", str(work / "out" / row_id), "--episodes", "1"]
+                if "--episodes" not in argv
+                else ["--out", str(work / "out" / row_id)]
+            )
         else:
             argv += ["--out", str(work / "out" / row_id)]
         rows.append({"id": row_id, "script": script, "argv": argv})
@@ -278,7 +455,11 @@ def bad_input_results(files: dict[str, Path], task_site: Path, tmp_path_factory)
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(task_site), str(ROOT)])}
     proc = subprocess.run(
         [sys.executable, str(work / "driver.py"), str(work / "rows.json"), str(SCRIPTS), str(work / "results.json")],
-        capture_output=True, text=True, timeout=600, cwd=str(cwd), env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=str(cwd),
+        env=env,
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return json.loads((work / "results.json").read_text()), work
@@ -309,7 +490,10 @@ def test_bad_input_rows_exit_2_in_a_fresh_process(files: dict[str, Path], tmp_pa
     run = tmp_path / "run"
     procs = [
         subprocess.Popen(
-            [sys.executable, str(SCRIPTS / script), *argv], cwd=str(ROOT), text=True, stdout=subprocess.PIPE,
+            [sys.executable, str(SCRIPTS / script), *argv],
+            cwd=str(ROOT),
+            text=True,
+            stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
         )
         for script, argv in (
@@ -358,7 +542,9 @@ def _own_flat_env():
     from legged_firl.envs.locomotion_env import LocomotionEnv
     from legged_firl.envs.task import load_task
 
-    return LocomotionEnv(load_task("flat", [("randomization.observation_noise", 0.0)]), num_envs=8, device="cpu", seed=0)
+    return LocomotionEnv(
+        load_task("flat", [("randomization.observation_noise", 0.0)]), num_envs=8, device="cpu", seed=0
+    )
 
 
 def test_nan_worlds_reset_during_training_and_never_reach_the_optimiser(tmp_path: Path):
@@ -381,8 +567,11 @@ def test_nan_worlds_reset_during_training_and_never_reach_the_optimiser(tmp_path
         obs, reward, done, extras = step(actions)
         if seen["calls"] == poison_at:
             seen.update(
-                obs={k: v.clone() for k, v in obs.items()}, reward=reward.clone(), done=done.clone(),
-                count=float(extras["log"]["Health/nan_resets"]), len_after=env.episode_length_buf.clone(),
+                obs={k: v.clone() for k, v in obs.items()},
+                reward=reward.clone(),
+                done=done.clone(),
+                count=float(extras["log"]["Health/nan_resets"]),
+                len_after=env.episode_length_buf.clone(),
                 qvel=env.sim.qvel.clone(),
             )
         seen["calls"] += 1
@@ -466,7 +655,9 @@ def _checkpoints(run_dir: Path) -> dict[int, Path]:
 def _logged_steps(event_files: list[Path], tag: str = "Loss/learning_rate") -> list[int]:
     from tensorboard.backend.event_processing.event_file_loader import EventFileLoader
 
-    return [ev.step for f in event_files for ev in EventFileLoader(str(f)).Load() for v in ev.summary.value if v.tag == tag]
+    return [
+        ev.step for f in event_files for ev in EventFileLoader(str(f)).Load() for v in ev.summary.value if v.tag == tag
+    ]
 
 
 def _wait_for(pred, proc: subprocess.Popen, timeout: float = 240.0) -> None:
@@ -477,7 +668,14 @@ def _wait_for(pred, proc: subprocess.Popen, timeout: float = 240.0) -> None:
         time.sleep(0.05)
 
 
-ALWAYS_LOGGED = ("Loss/learning_rate", "Loss/value", "Loss/surrogate", "Perf/total_fps", "Policy/mean_std", "Health/nan_resets")
+ALWAYS_LOGGED = (
+    "Loss/learning_rate",
+    "Loss/value",
+    "Loss/surrogate",
+    "Perf/total_fps",
+    "Policy/mean_std",
+    "Health/nan_resets",
+)
 """Scalars rsl-rl writes every iteration (others, e.g. Loss/episode_cost_mean, only when an episode ended)."""
 
 
@@ -503,8 +701,20 @@ def test_kill_9_and_sigint_never_lose_a_run(tmp_path: Path):
         latest = max(existing) if existing else None
         mtimes = {k: p.stat().st_mtime_ns for k, p in existing.items()}
         old_events = set(run.glob("events.out.tfevents.*"))
-        argv = [sys.executable, str(SCRIPTS / "train.py"), "--task", "flat", "--num-envs", "8", "--max-iterations", "60",
-                "--save-interval", str(save_interval), "--run-dir", str(run)]
+        argv = [
+            sys.executable,
+            str(SCRIPTS / "train.py"),
+            "--task",
+            "flat",
+            "--num-envs",
+            "8",
+            "--max-iterations",
+            "60",
+            "--save-interval",
+            str(save_interval),
+            "--run-dir",
+            str(run),
+        ]
         if latest is not None:
             argv += ["--resume", str(existing[latest])]
             resumed_from.append(latest)
@@ -602,7 +812,9 @@ def _train_in_process(run_dir: Path, seed: int, iterations: int = 3) -> tuple[di
 
     from legged_firl.training import TrainRequest, plan_training, train
 
-    train(plan_training(TrainRequest(task="flat", num_envs=8, max_iterations=iterations, seed=seed, run_dir=str(run_dir))))
+    train(
+        plan_training(TrainRequest(task="flat", num_envs=8, max_iterations=iterations, seed=seed, run_dir=str(run_dir)))
+    )
     events = EventAccumulator(str(run_dir), size_guidance={"scalars": 0})
     events.Reload()
     losses = {t: [e.value for e in events.Scalars(t)] for t in events.Tags()["scalars"] if t.startswith("Loss/")}

@@ -80,8 +80,16 @@ def test_resumed_run_equals_the_uninterrupted_run_bit_for_bit(runs):
     whole = torch.load(runs["base"] / "whole" / "model_3.pt", weights_only=True)
     split = torch.load(runs["base"] / "split" / "model_3.pt", weights_only=True)
     assert whole["iter"] == split["iter"] == 3
-    for key in ("actor_state_dict", "critic_state_dict", "optimizer_state_dict", "env_steps", "env_state",
-                "rollout_state", "rng", "curriculum"):
+    for key in (
+        "actor_state_dict",
+        "critic_state_dict",
+        "optimizer_state_dict",
+        "env_steps",
+        "env_state",
+        "rollout_state",
+        "rng",
+        "curriculum",
+    ):
         _assert_same(whole[key], split[key], key)
     # Not vacuous: the weights moved during the resumed iterations.
     mid = torch.load(runs["base"] / "split" / "model_1.pt", weights_only=True)
@@ -124,8 +132,12 @@ def test_a_new_set_on_resume_is_applied_and_announced(runs, tmp_path):
 
     ckpt = str(runs["base"] / "split" / "model_1.pt")
     plan = plan_training(
-        TrainRequest(resume=ckpt, max_iterations=1, run_dir=str(tmp_path / "run"),
-                     overrides=["algo.learning_rate=0.002", "reward.progress=3.0", "reward.shaping_anneal_steps=3000"])
+        TrainRequest(
+            resume=ckpt,
+            max_iterations=1,
+            run_dir=str(tmp_path / "run"),
+            overrides=["algo.learning_rate=0.002", "reward.progress=3.0", "reward.shaping_anneal_steps=3000"],
+        )
     )
     assert plan.changed_on_resume == {"algo.learning_rate": (0.001, 0.002), "reward.progress": (2.0, 3.0)}
     assert resume_notice(plan) == "changed on resume: algo.learning_rate 0.001 -> 0.002, reward.progress 2.0 -> 3.0"
@@ -145,8 +157,16 @@ def test_a_new_set_on_resume_is_applied_and_announced(runs, tmp_path):
 
 @pytest.mark.parametrize(
     "override",
-    ["terrain.num_rows=3", "robot='anymal_b'", "physics.timestep_s=0.002", "control_decimation=2",
-     "estimator.history=5", "algo.hidden_dims=[32, 32]", "algo.num_quantiles=20", "algo.alpha_range=[0.1, 0.5]"],
+    [
+        "terrain.num_rows=3",
+        "robot='anymal_b'",
+        "physics.timestep_s=0.002",
+        "control_decimation=2",
+        "estimator.history=5",
+        "algo.hidden_dims=[32, 32]",
+        "algo.num_quantiles=20",
+        "algo.alpha_range=[0.1, 0.5]",
+    ],
 )
 def test_settings_that_cannot_change_mid_run_are_refused(runs, override):
     from legged_firl.training import TrainRequest, plan_training
@@ -163,7 +183,7 @@ def test_the_seed_cannot_change_on_resume(runs):
 
 
 def test_resume_with_another_world_count_starts_fresh_worlds_and_says_so(runs, tmp_path, capsys):
-    from legged_firl.rl.runner import FirlRunner, TrainingStopped
+    from legged_firl.rl.runner import FirlRunner
     from legged_firl.training import TrainRequest, plan_training, train
 
     log_and_maybe_stop = FirlRunner._log_and_maybe_stop
@@ -173,8 +193,14 @@ def test_resume_with_another_world_count_starts_fresh_worlds_and_says_so(runs, t
             self.stop_requested = True  # what train.py's SIGINT handler sets
         log_and_maybe_stop(self, *args, **kwargs)
 
-    plan = plan_training(TrainRequest(resume=str(runs["base"] / "split" / "model_1.pt"), num_envs=4, max_iterations=1,
-                                      run_dir=str(tmp_path / "run")))
+    plan = plan_training(
+        TrainRequest(
+            resume=str(runs["base"] / "split" / "model_1.pt"),
+            num_envs=4,
+            max_iterations=1,
+            run_dir=str(tmp_path / "run"),
+        )
+    )
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(FirlRunner, "export_policy_to_jit", lambda *a, **k: None)
         mp.setattr(FirlRunner, "export_policy_to_onnx", lambda *a, **k: None)

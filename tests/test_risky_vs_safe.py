@@ -16,13 +16,12 @@ import io
 
 import pytest
 import torch
-
+from rl_fake_env import PointGoalEnv, RiskyChoiceEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 from rsl_rl.runners import OnPolicyRunner
 
-from legged_firl.rl.episode_cvar import EpisodeBudget, episode_cvar_advantages, value_at_risk_from_quantiles
 from legged_firl.rl.cvar import cvar_from_quantiles, rockafellar_uryasev
+from legged_firl.rl.episode_cvar import EpisodeBudget, episode_cvar_advantages, value_at_risk_from_quantiles
 from legged_firl.rl.presets import make_train_cfg
-from rl_fake_env import PointGoalEnv, RiskyChoiceEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 
 SMALL = {"hidden_dims": [16, 16]}
 QUANTILES = {"num_quantiles": 20}
@@ -33,7 +32,12 @@ SAFE_SHARE_NEEDED = 0.9
 EXPECTED = [
     ("ppo", "ppo", {}, "risky"),
     ("firl (α = 0.1, episode_cvar)", "firl", QUANTILES, "safe"),
-    ("firl (α = 0.1, rockafellar_uryasev critic)", "firl", {**QUANTILES, "cvar_estimator": "rockafellar_uryasev"}, "safe"),
+    (
+        "firl (α = 0.1, rockafellar_uryasev critic)",
+        "firl",
+        {**QUANTILES, "cvar_estimator": "rockafellar_uryasev"},
+        "safe",
+    ),
     ("firl (α = 1)", "firl", {**QUANTILES, "alpha": 1.0}, "risky"),
     ("firl (α = 0.1, distorted_gae)", "firl", {**QUANTILES, "risk_mode": "distorted_gae"}, "risky"),
     ("cvar_ppo (α = 0.1)", "cvar_ppo", {}, "safe"),

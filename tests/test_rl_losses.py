@@ -7,14 +7,13 @@ import io
 
 import pytest
 import torch
-
+from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 from rsl_rl.algorithms import PPO
 from rsl_rl.runners import OnPolicyRunner
 
 from legged_firl.rl.firl_ac import FiRLAC
 from legged_firl.rl.losses import kl_coef, lambda_returns, quantile_huber_loss, quantile_midpoints, quantile_rewards
 from legged_firl.rl.presets import make_train_cfg
-from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 
 
 def test_quantile_midpoints() -> None:

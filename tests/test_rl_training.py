@@ -8,14 +8,13 @@ from pathlib import Path
 
 import pytest
 import torch
-
+from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 from rsl_rl.runners import OnPolicyRunner
 
 from legged_firl.errors import ConfigError
 from legged_firl.rl.alpha import RISK_ALPHA_GROUP, add_alpha_obs, set_deploy_alpha
 from legged_firl.rl.cvar import cvar_from_quantiles, cvar_of_costs
 from legged_firl.rl.presets import ALGORITHMS, allowed_keys, cost_kind, help_text, make_train_cfg
-from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 
 SMALL = {"hidden_dims": [16, 16]}
 STEPS = 8

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-
 from conftest import run_script
+
 from legged_firl.envs import curriculum
 from legged_firl.envs.locomotion_env import LocomotionEnv
 from legged_firl.envs.task import load_task, split_overrides
@@ -83,7 +83,18 @@ def test_randomisation_in_range_and_seeded(flat_env: LocomotionEnv):
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["ramp_climb", "staircase", "platform_beam"])
 def test_each_task_trains_one_iteration(task: str, tmp_path):
-    args = ["--task", task, "--num-envs", "8", "--max-iterations", "1", "--device", "cpu", "--run-dir", str(tmp_path / task)]
+    args = [
+        "--task",
+        task,
+        "--num-envs",
+        "8",
+        "--max-iterations",
+        "1",
+        "--device",
+        "cpu",
+        "--run-dir",
+        str(tmp_path / task),
+    ]
     for override in SMALL:
         args += ["--set", override]
     proc = run_script("train.py", *args)

@@ -63,7 +63,10 @@ def _mujoco_roundtrip(heights: np.ndarray) -> tuple[np.ndarray, float]:
 
 def _tile_index(grid: TerrainGrid, x: float, y: float) -> tuple[int, int]:
     """(iy, ix) of the sample nearest world (x, y)."""
-    return (int(round((y - grid.origin_xy[1]) / grid.resolution_m)), int(round((x - grid.origin_xy[0]) / grid.resolution_m)))
+    return (
+        int(round((y - grid.origin_xy[1]) / grid.resolution_m)),
+        int(round((x - grid.origin_xy[0]) / grid.resolution_m)),
+    )
 
 
 # --- ramp --------------------------------------------------------------------------------------
@@ -209,8 +212,11 @@ def _planar_face_checks(grid: TerrainGrid, gt: GroundTruth, rng: np.random.Gener
         p = pts[f_idx, s_idx]  # [K, 3]
         n = nrm[f_idx]  # [K, 3]
         stencil = p[:, None, :2] + offs  # [K, 25, 2]
-        plane_z = p[:, None, 2] - (n[:, None, 0] * (stencil[..., 0] - p[:, None, 0])
-                                   + n[:, None, 1] * (stencil[..., 1] - p[:, None, 1])) / n[:, None, 2]
+        plane_z = (
+            p[:, None, 2]
+            - (n[:, None, 0] * (stencil[..., 0] - p[:, None, 0]) + n[:, None, 1] * (stencil[..., 1] - p[:, None, 1]))
+            / n[:, None, 2]
+        )
         hf = gt.height(torch.tensor(stencil.reshape(-1, 2), dtype=torch.float32)).numpy().reshape(plane_z.shape)
         visible = np.all(np.abs(hf - plane_z) < 1e-4, axis=1)  # [K]
         if not visible.any():
@@ -223,8 +229,9 @@ def _planar_face_checks(grid: TerrainGrid, gt: GroundTruth, rng: np.random.Gener
     return checked, sloped
 
 
-def test_mesh_face_normals_agree_with_heightfield_normals(ramp_grid: TerrainGrid, stairs: TerrainGrid,
-                                                          beam: TerrainGrid) -> None:
+def test_mesh_face_normals_agree_with_heightfield_normals(
+    ramp_grid: TerrainGrid, stairs: TerrainGrid, beam: TerrainGrid
+) -> None:
     rng = np.random.default_rng(0)
     checked, sloped = _planar_face_checks(ramp_grid, GroundTruth(ramp_grid), rng)
     assert checked > 100 and sloped > 50  # every ramp face was reached, not only flat tops
@@ -272,7 +279,7 @@ def test_grid_layout_border_and_starts(recipe: str) -> None:
     assert grid.starts.shape == (2, 2, 4) and grid.goals.shape == (2, 2, 3)
     assert grid.difficulty.shape == (2,)
     gt = GroundTruth(grid)
-    for arr, k in ((grid.starts, 3), (grid.goals, 3)):
+    for arr in (grid.starts, grid.goals):
         pts = torch.tensor(arr[..., :2].reshape(-1, 2))
         # the stored z is the ground under the point, and each point lies in its own tile
         assert torch.allclose(gt.height(pts), torch.tensor(arr[..., 2].reshape(-1)), atol=1e-5)
@@ -292,7 +299,7 @@ def test_difficulty_increases_over_rows(ramp_grid: TerrainGrid, stairs: TerrainG
     assert np.all(np.diff(stairs.difficulty) > 0)
     assert np.all(np.diff(stairs.goals[:, 0, 2]) > 0.1)
     rough = build_terrain(TerrainConfig(recipe="rough", num_rows=3, num_cols=1))
-    peaks = [rough.heights_m[r * 160 + 20:(r + 1) * 160 + 20].max() for r in range(3)]
+    peaks = [rough.heights_m[r * 160 + 20 : (r + 1) * 160 + 20].max() for r in range(3)]
     np.testing.assert_allclose(peaks, rough.difficulty, rtol=0.05)
     assert np.all(np.diff(peaks) > 0)
 
@@ -312,9 +319,9 @@ def test_variants_jitter_columns_but_column_zero_is_nominal() -> None:
     a = build_terrain(TerrainConfig(recipe="ramp", num_rows=1, num_cols=3, seed=0))
     b = build_terrain(TerrainConfig(recipe="ramp", num_rows=1, num_cols=3, seed=1))
     tile = 160  # 8 m / 5 cm
-    np.testing.assert_array_equal(a.heights_m[:, 20:20 + tile], b.heights_m[:, 20:20 + tile])
-    assert not np.array_equal(a.heights_m[:, 20 + tile:], b.heights_m[:, 20 + tile:])
-    assert not np.array_equal(a.heights_m[:, 20:20 + tile], a.heights_m[:, 20 + tile:20 + 2 * tile])
+    np.testing.assert_array_equal(a.heights_m[:, 20 : 20 + tile], b.heights_m[:, 20 : 20 + tile])
+    assert not np.array_equal(a.heights_m[:, 20 + tile :], b.heights_m[:, 20 + tile :])
+    assert not np.array_equal(a.heights_m[:, 20 : 20 + tile], a.heights_m[:, 20 + tile : 20 + 2 * tile])
 
 
 # --- ground truth: batching --------------------------------------------------------------------
@@ -381,8 +388,23 @@ def test_bad_recipe_and_bad_params_raise_config_error() -> None:
 def test_cli_writes_png_and_mesh(tmp_path: Path) -> None:
     out = tmp_path / "ramp"
     res = subprocess.run(
-        [sys.executable, "-m", "legged_firl.terrain", "--recipe", "ramp", "--rows", "2", "--cols", "2", "--out", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        [
+            sys.executable,
+            "-m",
+            "legged_firl.terrain",
+            "--recipe",
+            "ramp",
+            "--rows",
+            "2",
+            "--cols",
+            "2",
+            "--out",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert res.returncode == 0, res.stderr
     png = (out / "heightmap.png").read_bytes()
@@ -400,7 +422,10 @@ def test_cli_writes_png_and_mesh(tmp_path: Path) -> None:
 def test_cli_bad_recipe_one_stderr_line_exit_2(tmp_path: Path) -> None:
     res = subprocess.run(
         [sys.executable, "-m", "legged_firl.terrain", "--recipe", "lava", "--out", str(tmp_path)],
-        cwd=ROOT, capture_output=True, text=True, timeout=120,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
@@ -408,7 +433,9 @@ def test_cli_bad_recipe_one_stderr_line_exit_2(tmp_path: Path) -> None:
     assert not (tmp_path / "heightmap.png").exists()
 
 
-@pytest.mark.parametrize(("seed", "needle"), [("-1", "terrain.seed: -1"), ("4294967296", "--seed 4294967296 is not allowed")])
+@pytest.mark.parametrize(
+    ("seed", "needle"), [("-1", "terrain.seed: -1"), ("4294967296", "--seed 4294967296 is not allowed")]
+)
 def test_cli_seed_out_of_range_one_stderr_line_exit_2(
     tmp_path: Path, capsys: pytest.CaptureFixture, seed: str, needle: str
 ) -> None:
@@ -419,8 +446,9 @@ def test_cli_seed_out_of_range_one_stderr_line_exit_2(
 
 
 @pytest.mark.slow
-def test_cli_reads_a_task_files_terrain_table(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_reads_a_task_files_terrain_table(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     tasks = tmp_path / "tasks"
     tasks.mkdir()
     (tasks / "stairs_task.toml").write_text(

@@ -25,8 +25,9 @@ GAMMA = 0.9
 @given(values=st.lists(st.floats(-100, 100), min_size=1, max_size=6), data=st.data())
 def test_discrete_cvar_matches_expanded_samples(values: list[float], data: st.DataObject) -> None:
     """With probabilities in multiples of 1/20, CVaR_{j/20} is the mean of the j largest of 20 samples."""
-    counts = data.draw(st.lists(st.integers(0, 20), min_size=len(values), max_size=len(values)).filter(
-        lambda c: sum(c) > 0))
+    counts = data.draw(
+        st.lists(st.integers(0, 20), min_size=len(values), max_size=len(values)).filter(lambda c: sum(c) > 0)
+    )
     total = sum(counts)
     samples = np.sort(np.repeat(values, counts))[::-1]
     j = data.draw(st.integers(1, total))
@@ -64,8 +65,23 @@ def test_step_costs_finsler_homogeneous_anf_not() -> None:
 @pytest.fixture(scope="module")
 def theory_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict, Path]:
     out = tmp_path_factory.mktemp("theory")
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "theory.py"), "--out", str(out), "--gamma",
-                           str(GAMMA), "--alpha", "0.2", "--seed", "3"], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "scripts" / "theory.py"),
+            "--out",
+            str(out),
+            "--gamma",
+            str(GAMMA),
+            "--alpha",
+            "0.2",
+            "--seed",
+            "3",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     return json.loads((out / "theory.json").read_text()), out
 
@@ -108,7 +124,8 @@ def test_png_written(theory_run: tuple[dict, Path]) -> None:
 )
 def test_bad_cli_input_one_line_exit_2(args: list[str], tmp_path: Path) -> None:
     out = [] if not args else ["--out", str(tmp_path)]
-    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "theory.py"), *out, *args],
-                          capture_output=True, text=True, timeout=60)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "scripts" / "theory.py"), *out, *args], capture_output=True, text=True, timeout=60
+    )
     assert proc.returncode == 2
     assert len(proc.stderr.strip().splitlines()) == 1 and proc.stderr.startswith("theory.py: ")

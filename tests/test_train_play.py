@@ -7,7 +7,6 @@ from pathlib import Path
 
 import pytest
 import torch
-
 from conftest import run_script
 
 pytestmark = pytest.mark.slow  # trainings and script runs: minutes on 2 cores
@@ -17,8 +16,17 @@ pytestmark = pytest.mark.slow  # trainings and script runs: minutes on 2 cores
 def trained_run(tmp_path_factory) -> Path:
     run_dir = tmp_path_factory.mktemp("runs") / "flat_ppo"
     proc = run_script(
-        "train.py", "--task", "flat", "--num-envs", "16", "--max-iterations", "2", "--device", "cpu",
-        "--run-dir", str(run_dir),
+        "train.py",
+        "--task",
+        "flat",
+        "--num-envs",
+        "16",
+        "--max-iterations",
+        "2",
+        "--device",
+        "cpu",
+        "--run-dir",
+        str(run_dir),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     return run_dir
@@ -39,8 +47,17 @@ def test_train_writes_checkpoint_events_config_and_exports(trained_run: Path):
 def test_resume_continues_the_iteration_count(trained_run: Path):
     # No --task / --algo: both come from the checkpoint.
     proc = run_script(
-        "train.py", "--num-envs", "16", "--max-iterations", "1", "--device", "cpu",
-        "--resume", str(trained_run / "model_1.pt"), "--run-dir", str(trained_run),
+        "train.py",
+        "--num-envs",
+        "16",
+        "--max-iterations",
+        "1",
+        "--device",
+        "cpu",
+        "--resume",
+        str(trained_run / "model_1.pt"),
+        "--run-dir",
+        str(trained_run),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     resumed = torch.load(trained_run / "model_2.pt", weights_only=True)
@@ -88,8 +105,17 @@ def _gl_available() -> bool:
 def test_play_video_writes_a_gif(trained_run: Path, tmp_path: Path):
     out = tmp_path / "video"
     proc = run_script(
-        "play.py", "--checkpoint", str(trained_run / "model_1.pt"), "--episodes", "2", "--num-envs", "2",
-        "--out", str(out), "--video", env={"MUJOCO_GL": "egl"},
+        "play.py",
+        "--checkpoint",
+        str(trained_run / "model_1.pt"),
+        "--episodes",
+        "2",
+        "--num-envs",
+        "2",
+        "--out",
+        str(out),
+        "--video",
+        env={"MUJOCO_GL": "egl"},
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     if not _gl_available():
@@ -115,10 +141,28 @@ def test_single_rank_torchrun_launch(tmp_path: Path):
     run_dir.mkdir()
     stale.write_bytes(b"half a checkpoint")
     proc = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=1", str(ROOT / "scripts" / "train.py"),
-         "--distributed", "--task", "flat", "--num-envs", "8", "--max-iterations", "1", "--device", "cpu",
-         "--run-dir", str(run_dir)],
-        capture_output=True, text=True, timeout=600, cwd=str(ROOT),
+        [
+            sys.executable,
+            "-m",
+            "torch.distributed.run",
+            "--nproc_per_node=1",
+            str(ROOT / "scripts" / "train.py"),
+            "--distributed",
+            "--task",
+            "flat",
+            "--num-envs",
+            "8",
+            "--max-iterations",
+            "1",
+            "--device",
+            "cpu",
+            "--run-dir",
+            str(run_dir),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        cwd=str(ROOT),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (run_dir / "model_0.pt").is_file()
@@ -130,7 +174,9 @@ def test_time_limit_ends_the_run_normally_after_the_iteration_that_crosses_it(tm
 
     run_dir = tmp_path / "timed"
     plan = plan_training(
-        TrainRequest(task="flat", num_envs=8, max_iterations=50, device="cpu", run_dir=str(run_dir), time_limit_min=1e-4)
+        TrainRequest(
+            task="flat", num_envs=8, max_iterations=50, device="cpu", run_dir=str(run_dir), time_limit_min=1e-4
+        )
     )
     assert plan.time_limit_s == pytest.approx(0.006)
     assert train(plan) == run_dir  # returns normally: no TrainingStopped escapes

@@ -8,6 +8,13 @@ from legged_firl.cost.step import TERM_NAMES, step_cost
 from legged_firl.cost.terms import beta
 
 __all__ = [
-    "COST_KINDS", "ENERGY_FORMS", "TERM_NAMES", "CostConfig", "CostInputs",
-    "anf_cost", "beta", "finsler_metric", "step_cost",
+    "COST_KINDS",
+    "ENERGY_FORMS",
+    "TERM_NAMES",
+    "CostConfig",
+    "CostInputs",
+    "anf_cost",
+    "beta",
+    "finsler_metric",
+    "step_cost",
 ]

@@ -82,8 +82,19 @@ class CostConfig:
                 f"cost.energy_form={self.energy_form!r} is not allowed; allowed: {', '.join(ENERGY_FORMS)}"
             )
         non_negative = (
-            "w_energy", "w_drift", "w_lateral", "w_impact", "w_curvature", "eta", "lam",
-            "support_threshold_m", "anf_w1", "anf_w2", "isotropic_w", "anf_min_slope_deg", "failure_cost",
+            "w_energy",
+            "w_drift",
+            "w_lateral",
+            "w_impact",
+            "w_curvature",
+            "eta",
+            "lam",
+            "support_threshold_m",
+            "anf_w1",
+            "anf_w2",
+            "isotropic_w",
+            "anf_min_slope_deg",
+            "failure_cost",
         )
         for name in non_negative:
             check_number(f"cost.{name}", getattr(self, name), lower=0.0, strict=False)

@@ -39,7 +39,10 @@ def step_cost(cfg: CostConfig, inp: CostInputs) -> tuple[Tensor, dict[str, Tenso
     else:  # "isotropic"; CostConfig.validate() has rejected anything else
         parts = {
             "energy": cfg.isotropic_w * terms.speed(v),
-            "drift": zero, "lateral": zero, "impact": impact, "curvature": zero,
+            "drift": zero,
+            "lateral": zero,
+            "impact": impact,
+            "curvature": zero,
         }
     total = parts["energy"] + parts["drift"] + parts["lateral"] + parts["impact"] + parts["curvature"]
     return total, parts

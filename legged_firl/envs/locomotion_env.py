@@ -22,7 +22,14 @@ from legged_firl.envs.task import TaskConfig
 from legged_firl.envs.terms import State
 from legged_firl.estimation import TerrainNormalEstimator, angular_error_deg
 from legged_firl.robots import FOOT_GEOM_FMT, build_robot_spec, load_robot_recipe
-from legged_firl.sim import BASE_SENSOR, FOOT_NORMAL_SENSOR_FMT, FOOT_SENSOR_FMT, THIGH_SENSOR_FMT, SimWorld, compose_model
+from legged_firl.sim import (
+    BASE_SENSOR,
+    FOOT_NORMAL_SENSOR_FMT,
+    FOOT_SENSOR_FMT,
+    THIGH_SENSOR_FMT,
+    SimWorld,
+    compose_model,
+)
 from legged_firl.terrain import GroundTruth, build_terrain
 
 __all__ = ["FALL_REASONS", "LocomotionEnv", "StepRecord"]
@@ -44,8 +51,21 @@ class LocomotionEnv(GoalReachingEnv):
     keeps_reward_terms = True
 
     EPISODE_STATE = (
-        "common_step_counter", "episode_length_buf", "actions", "_targets", "last_actions", "last_joint_vel", "rows",
-        "cols", "goal", "start_xy", "prev_goal_dist", "friction", "motor_strength", "wind_force", "_nan_resets",
+        "common_step_counter",
+        "episode_length_buf",
+        "actions",
+        "_targets",
+        "last_actions",
+        "last_joint_vel",
+        "rows",
+        "cols",
+        "goal",
+        "start_xy",
+        "prev_goal_dist",
+        "friction",
+        "motor_strength",
+        "wind_force",
+        "_nan_resets",
     )
     """Attributes :meth:`state_dict` saves besides the simulator, estimator, reward-term memory (feet air
     time, last contact), averages, observations and generator: timers, goals, randomisation draws,
@@ -107,7 +127,10 @@ class LocomotionEnv(GoalReachingEnv):
         self._foot_found_col = torch.tensor([s.start for s in foot_slices], device=dev)
         self._foot_force_cols = torch.tensor([[s.start + 1 + k for k in range(3)] for s in foot_slices], device=dev)
         self._foot_normal_cols = torch.tensor(
-            [[self.sim.sensor_slice(FOOT_NORMAL_SENSOR_FMT.format(leg=leg)).start + k for k in range(3)] for leg in self.recipe.legs],
+            [
+                [self.sim.sensor_slice(FOOT_NORMAL_SENSOR_FMT.format(leg=leg)).start + k for k in range(3)]
+                for leg in self.recipe.legs
+            ],
             device=dev,
         )
         self._base_found_col = self.sim.sensor_slice(BASE_SENSOR).start
@@ -217,7 +240,9 @@ class LocomotionEnv(GoalReachingEnv):
 
     def _true_cost_inputs(self, s: State, cost_inputs: CostInputs) -> CostInputs | None:
         """The cost inputs with the TRUE terrain normal (the yardstick's), not the estimator's."""
-        return replace(cost_inputs, normal=s["true_normal"], slope_rad=s["true_slope_rad"], uphill_dir=s["true_uphill_dir"])
+        return replace(
+            cost_inputs, normal=s["true_normal"], slope_rad=s["true_slope_rad"], uphill_dir=s["true_uphill_dir"]
+        )
 
     def _goal_distance(self, s: State) -> torch.Tensor:
         return torch.linalg.norm(self.goal[:, :2] - s["base_pos"][:, :2], dim=-1)
@@ -265,7 +290,9 @@ class LocomotionEnv(GoalReachingEnv):
 
         The demand ``strength·(kp·(target − q) − kd·q̇)`` is what the position actuators ask for
         before MuJoCo clips it at the effort limit; above 1 the joint is saturated."""
-        demand = self.motor_strength[:, None] * (self._kp * (self._targets - s["joint_pos"]) - self._kd * s["joint_vel"])
+        demand = self.motor_strength[:, None] * (
+            self._kp * (self._targets - s["joint_pos"]) - self._kd * s["joint_vel"]
+        )
         return torch.nan_to_num(demand.abs(), nan=0.0).amax(-1) / self._effort_limit
 
     # --------------------------------------------------------------------------------- resets

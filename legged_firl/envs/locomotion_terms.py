@@ -135,7 +135,9 @@ class FeetAirTime:
         for name in ("air_time_s", "last_contact"):
             mine = getattr(self, name)
             if tuple(state[name].shape) != tuple(mine.shape):
-                raise InputError(f"saved env state {name} has shape {tuple(state[name].shape)}, this env {tuple(mine.shape)}")
+                raise InputError(
+                    f"saved env state {name} has shape {tuple(state[name].shape)}, this env {tuple(mine.shape)}"
+                )
             setattr(self, name, state[name].to(device=mine.device, dtype=mine.dtype).clone())
 
     def reset(self, mask: Tensor) -> None:

@@ -26,8 +26,8 @@ import torch
 from legged_firl.cost import CostInputs
 from legged_firl.envs import planar_terms as terms
 from legged_firl.envs.base import CourseMap, GoalReachingEnv, StepOutcome
-from legged_firl.envs.randomization import uniform, uniform_in
 from legged_firl.envs.planar_task import PLANAR_MODELS, PlanarModel, PlanarTaskConfig
+from legged_firl.envs.randomization import uniform, uniform_in
 from legged_firl.envs.terms import State
 from legged_firl.errors import ConfigError
 from legged_firl.sim import SimWorld
@@ -93,8 +93,19 @@ class PlanarEnv(GoalReachingEnv):
     episode_values = ("success", "fall", "control_sq", "mech_power")
 
     EPISODE_STATE = (
-        "episode_length_buf", "actions", "goal", "start_xy", "prev_goal_dist", "rows", "friction_scale", "added_mass_kg",
-        "wind_active", "gust_left_s", "episode_control_sq", "episode_mech_energy_j", "_nan_resets",
+        "episode_length_buf",
+        "actions",
+        "goal",
+        "start_xy",
+        "prev_goal_dist",
+        "rows",
+        "friction_scale",
+        "added_mass_kg",
+        "wind_active",
+        "gust_left_s",
+        "episode_control_sq",
+        "episode_mech_energy_j",
+        "_nan_resets",
     )
     """Attributes :meth:`state_dict` saves besides the simulator, averages, observations and generator."""
 
@@ -113,7 +124,13 @@ class PlanarEnv(GoalReachingEnv):
 
         model = build_planar_model(task)
         self.sim = SimWorld(
-            model, self.num_envs, device, task.frame_skip, nconmax=self.info.nconmax, njmax=self.info.njmax, capture=capture
+            model,
+            self.num_envs,
+            device,
+            task.frame_skip,
+            nconmax=self.info.nconmax,
+            njmax=self.info.njmax,
+            capture=capture,
         )
         self.dt = self.sim.dt
         self.max_episode_length = task.episode_steps
@@ -155,7 +172,10 @@ class PlanarEnv(GoalReachingEnv):
             [self.sim.sensor_slice(foot_sensor_name(g)).start for g in self.info.foot_geoms], device=dev
         )  # [F]
         self._foot_force_cols = torch.tensor(
-            [[self.sim.sensor_slice(foot_sensor_name(g)).start + 1 + k for k in range(3)] for g in self.info.foot_geoms],
+            [
+                [self.sim.sensor_slice(foot_sensor_name(g)).start + 1 + k for k in range(3)]
+                for g in self.info.foot_geoms
+            ],
             device=dev,
         )  # [F, 3]
         self.total_mass_kg = float(sum(model.body_mass))
@@ -301,7 +321,11 @@ class PlanarEnv(GoalReachingEnv):
             self.gust_left_s = (self.gust_left_s - self.dt).clamp(min=0.0)
             start_p = min(1.0, self.dt / wind.gust_mean_interval_s)
             starts = torch.rand(self.num_envs, device=self.device, generator=self.generator) < start_p
-            self.gust_left_s = torch.where(starts & (self.gust_left_s <= 0.0), torch.full_like(self.gust_left_s, wind.gust_duration_s), self.gust_left_s)
+            self.gust_left_s = torch.where(
+                starts & (self.gust_left_s <= 0.0),
+                torch.full_like(self.gust_left_s, wind.gust_duration_s),
+                self.gust_left_s,
+            )
             self.wind_active = self.gust_left_s > 0.0
         else:
             self.wind_active = torch.ones_like(self.wind_active)
@@ -321,9 +345,13 @@ class PlanarEnv(GoalReachingEnv):
         self.sim.ctrl.masked_fill_(mask[:, None], 0.0)
 
         rc = task.randomization
-        self.friction_scale = torch.where(mask, uniform_in(rc.friction_range, (n,), self.generator, self.device), self.friction_scale)
+        self.friction_scale = torch.where(
+            mask, uniform_in(rc.friction_range, (n,), self.generator, self.device), self.friction_scale
+        )
         self.sim.geom_friction[:, :, 0] = self._friction0[None, :] * self.friction_scale[:, None]
-        self.added_mass_kg = torch.where(mask, uniform_in(rc.added_base_mass_kg, (n,), self.generator, self.device), self.added_mass_kg)
+        self.added_mass_kg = torch.where(
+            mask, uniform_in(rc.added_base_mass_kg, (n,), self.generator, self.device), self.added_mass_kg
+        )
         self.sim.body_mass[:, self.torso_body] = self.torso_mass0 + self.added_mass_kg
 
         # A constant wind blows from the first step; gusts start calm.
@@ -335,7 +363,9 @@ class PlanarEnv(GoalReachingEnv):
         self.prev_goal_dist = torch.where(mask, self.goal[:, 0] - x, self.prev_goal_dist)
         self.episode_length_buf = torch.where(mask, torch.zeros_like(self.episode_length_buf), self.episode_length_buf)
         self.episode_control_sq = torch.where(mask, torch.zeros_like(self.episode_control_sq), self.episode_control_sq)
-        self.episode_mech_energy_j = torch.where(mask, torch.zeros_like(self.episode_mech_energy_j), self.episode_mech_energy_j)
+        self.episode_mech_energy_j = torch.where(
+            mask, torch.zeros_like(self.episode_mech_energy_j), self.episode_mech_energy_j
+        )
         self.actions = torch.where(mask[:, None], torch.zeros_like(self.actions), self.actions)
 
     # ------------------------------------------------------------------------------- helpers

@@ -114,7 +114,14 @@ class PlanarRewardConfig:
 
     def validate(self) -> None:
         """Every weight is a magnitude; signs are fixed by the reward formula."""
-        for name in ("progress_weight", "healthy_reward", "ctrl_cost_weight", "success_bonus", "fall_penalty", "cost_weight"):
+        for name in (
+            "progress_weight",
+            "healthy_reward",
+            "ctrl_cost_weight",
+            "success_bonus",
+            "fall_penalty",
+            "cost_weight",
+        ):
             check_number(f"reward.{name}", getattr(self, name))
 
 
@@ -165,10 +172,18 @@ class PlanarRandomizationConfig:
         """Ranges ordered; friction factor positive."""
         check_interval("randomization.friction_range", self.friction_range, strict=False)
         check_interval("randomization.added_base_mass_kg", self.added_base_mass_kg, strict=False)
-        if not (math.isfinite(self.friction_range[0]) and self.friction_range[0] > 0 and math.isfinite(self.friction_range[1])):
-            raise ConfigError(f"randomization.friction_range={self.friction_range} is not allowed; factors must be finite and > 0")
+        if not (
+            math.isfinite(self.friction_range[0])
+            and self.friction_range[0] > 0
+            and math.isfinite(self.friction_range[1])
+        ):
+            raise ConfigError(
+                f"randomization.friction_range={self.friction_range} is not allowed; factors must be finite and > 0"
+            )
         if not all(math.isfinite(v) for v in self.added_base_mass_kg):
-            raise ConfigError(f"randomization.added_base_mass_kg={self.added_base_mass_kg} is not allowed; must be finite")
+            raise ConfigError(
+                f"randomization.added_base_mass_kg={self.added_base_mass_kg} is not allowed; must be finite"
+            )
 
 
 @dataclass(kw_only=True)

@@ -12,7 +12,9 @@ def uniform(low: float, high: float, shape: tuple[int, ...], generator: torch.Ge
     return low + (high - low) * torch.rand(shape, generator=generator, device=device)
 
 
-def uniform_in(low_high: Sequence[float], shape: tuple[int, ...], generator: torch.Generator, device: str) -> torch.Tensor:
+def uniform_in(
+    low_high: Sequence[float], shape: tuple[int, ...], generator: torch.Generator, device: str
+) -> torch.Tensor:
     """Draws from U[low, high) for a task file's ``[low, high]`` range."""
     return uniform(low_high[0], low_high[1], shape, generator, device)
 

@@ -19,8 +19,8 @@ from typing import Any
 from legged_firl.config import from_dict, load_toml, parse_value, set_path
 from legged_firl.cost import CostConfig
 from legged_firl.errors import ConfigError, LeggedFirlError
-from legged_firl.ranges import check_task_ranges
 from legged_firl.paths import data_dir
+from legged_firl.ranges import check_task_ranges
 from legged_firl.sim import PhysicsConfig
 from legged_firl.terrain import TerrainConfig
 from legged_firl.validation import check_number, check_range
@@ -236,7 +236,9 @@ def split_overrides(pairs: list[str]) -> list[tuple[str, Any]]:
         key, sep, text = pair.partition("=")
         key = key.strip()
         if not sep or not key or not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*", key):
-            raise ConfigError(f"--set {pair!r} is not allowed; expected key=value with a dotted key like reward.progress=2")
+            raise ConfigError(
+                f"--set {pair!r} is not allowed; expected key=value with a dotted key like reward.progress=2"
+            )
         out.append((key, parse_value(text.strip())))
     return out
 
@@ -269,7 +271,9 @@ def load_task(name: str, overrides: list[tuple[str, Any]] | None = None) -> Any:
     # The name is the task's identity in checkpoints and run folders (runs/NAME/...): it must be the
     # registry name, never a path a task file could smuggle in.
     if data.setdefault("name", name) != name:
-        raise ConfigError(f"task {name!r}: name = {data['name']!r} in {registry[name]} is not allowed; it must be {name!r}")
+        raise ConfigError(
+            f"task {name!r}: name = {data['name']!r} in {registry[name]} is not allowed; it must be {name!r}"
+        )
     check_no_cost_kind(data.get("cost", {}), f"task {name!r}")
     return task_from_data(name, data, overrides)
 

@@ -85,10 +85,14 @@ class RewardTerms:
         """Check every weight field exists in ``weights`` and instantiate class terms with ``env``."""
         for name, term in terms.items():
             if term.weight is not None and not hasattr(weights, term.weight):
-                raise ConfigError(f"reward term {name!r}: its weight {term.weight!r} is no field of {type(weights).__name__}")
+                raise ConfigError(
+                    f"reward term {name!r}: its weight {term.weight!r} is no field of {type(weights).__name__}"
+                )
         self.terms = terms
         self.weights = weights
-        self.funcs: dict[str, Any] = {k: (t.func(env) if isinstance(t.func, type) else t.func) for k, t in terms.items()}
+        self.funcs: dict[str, Any] = {
+            k: (t.func(env) if isinstance(t.func, type) else t.func) for k, t in terms.items()
+        }
 
     def compute(self, env: Any, state: State) -> tuple[Tensor, dict[str, Tensor]]:
         """Total reward [N] and each weighted term [N] (NaN and inf replaced by 0)."""

@@ -61,7 +61,11 @@ def smallest_eigenpair_sym3(cov: Tensor) -> tuple[Tensor, Tensor]:
 
     m = a - lam_min[:, None, None] * eye  # [N, 3, 3], rank <= 2
     crosses = torch.stack(
-        [torch.linalg.cross(m[:, 0], m[:, 1]), torch.linalg.cross(m[:, 0], m[:, 2]), torch.linalg.cross(m[:, 1], m[:, 2])],
+        [
+            torch.linalg.cross(m[:, 0], m[:, 1]),
+            torch.linalg.cross(m[:, 0], m[:, 2]),
+            torch.linalg.cross(m[:, 1], m[:, 2]),
+        ],
         dim=1,
     )  # [N, 3, 3]
     lengths = torch.linalg.vector_norm(crosses, dim=-1)  # [N, 3]

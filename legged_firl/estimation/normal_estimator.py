@@ -108,7 +108,9 @@ class TerrainNormalEstimator:
         for name in self._STATE:
             mine, saved = getattr(self, name), state[name.lstrip("_")]
             if tuple(saved.shape) != tuple(mine.shape):
-                raise InputError(f"saved estimator buffer {name.lstrip('_')} has shape {tuple(saved.shape)}, expected {tuple(mine.shape)}")
+                raise InputError(
+                    f"saved estimator buffer {name.lstrip('_')} has shape {tuple(saved.shape)}, expected {tuple(mine.shape)}"
+                )
             setattr(self, name, saved.to(device=mine.device, dtype=mine.dtype).clone())
 
     def reset(self, env_mask: Tensor) -> None:

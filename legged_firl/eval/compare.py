@@ -237,7 +237,9 @@ def _normalise(summary: dict[str, MetricStat], reference: dict[str, MetricStat])
     return result
 
 
-def _resolve_baseline(baseline: str, groups: dict[tuple[str, str, str], list[RunResult]]) -> dict[str, tuple[str, str, str]]:
+def _resolve_baseline(
+    baseline: str, groups: dict[tuple[str, str, str], list[RunResult]]
+) -> dict[str, tuple[str, str, str]]:
     """Map each task to the group key of its baseline (an algo name, or a label ``algo [variant]``)."""
     allowed = sorted({runs[0].label for runs in groups.values()} | {key[1] for key in groups})
     if baseline not in allowed:
@@ -274,7 +276,9 @@ def compare_runs(
     for run in runs:
         identity = (run.task, run.algo, run.variant, run.seed)
         if identity in seen:
-            raise InputError(f"{run.path}: same task/algo/variant/seed {identity} as {seen[identity]}; give each run once")
+            raise InputError(
+                f"{run.path}: same task/algo/variant/seed {identity} as {seen[identity]}; give each run once"
+            )
         seen[identity] = run.path
         groups.setdefault((run.task, run.algo, run.variant), []).append(run)
     available = sorted({key for run in runs for key in run.metrics})

@@ -58,7 +58,9 @@ def trot_targets(env: LocomotionEnv, t: float) -> torch.Tensor:
     return env.default_joint_pos + torch.tensor(offsets, device=env.device)
 
 
-def _on_one_plane(env: LocomotionEnv, base_xy: torch.Tensor, base: dict[str, torch.Tensor], foot_xy: torch.Tensor) -> torch.Tensor:
+def _on_one_plane(
+    env: LocomotionEnv, base_xy: torch.Tensor, base: dict[str, torch.Tensor], foot_xy: torch.Tensor
+) -> torch.Tensor:
     """[N] bool: the terrain under every foot lies on the true tangent plane under the base (normals
     within :data:`UNIFORM_TOLERANCE_DEG`, heights within :data:`UNIFORM_TOLERANCE_M` of the plane)."""
     n, feet = foot_xy.shape[:2]
@@ -82,8 +84,12 @@ def measure_estimator(
     """
     n, grid = env.num_envs, env.grid
     rows = torch.arange(n, device=env.device) % grid.num_rows
-    spots = torch.tensor(spots_local, dtype=torch.float32, device=env.device)[(torch.arange(n) // grid.num_rows) % len(spots_local)]
-    origins = torch.tensor([grid.tile_origin(int(r), 0) for r in range(grid.num_rows)], dtype=torch.float32, device=env.device)
+    spots = torch.tensor(spots_local, dtype=torch.float32, device=env.device)[
+        (torch.arange(n) // grid.num_rows) % len(spots_local)
+    ]
+    origins = torch.tensor(
+        [grid.tile_origin(int(r), 0) for r in range(grid.num_rows)], dtype=torch.float32, device=env.device
+    )
     xy = origins[rows] + spots  # [N, 2]
     qpos = env.sim.qpos0.expand(n, -1).clone()
     qpos[:, 0:2] = xy
@@ -145,11 +151,15 @@ def main() -> None:
     overrides = split_overrides(["terrain.num_cols=1", *sys.argv[3:]])
     env = LocomotionEnv(load_task(task, overrides), num_envs=worlds, device="cpu")
     spots = SPOTS[task]
-    print(f"{'task':>14} {'row':>4} {'difficulty':>10} {'mean_deg':>9} {'p95_deg':>8} {'samples':>8}"
-          f" {'1plane_mean':>11} {'1plane_p95':>10} {'1plane_n':>8}")
+    print(
+        f"{'task':>14} {'row':>4} {'difficulty':>10} {'mean_deg':>9} {'p95_deg':>8} {'samples':>8}"
+        f" {'1plane_mean':>11} {'1plane_p95':>10} {'1plane_n':>8}"
+    )
     for r in measure_estimator(env, spots):
-        print(f"{r.task:>14} {r.row:>4} {r.difficulty:>10.3f} {r.mean_deg:>9.2f} {r.p95_deg:>8.2f} {r.samples:>8}"
-              f" {r.uniform_mean_deg:>11.2f} {r.uniform_p95_deg:>10.2f} {r.uniform_samples:>8}")
+        print(
+            f"{r.task:>14} {r.row:>4} {r.difficulty:>10.3f} {r.mean_deg:>9.2f} {r.p95_deg:>8.2f} {r.samples:>8}"
+            f" {r.uniform_mean_deg:>11.2f} {r.uniform_p95_deg:>10.2f} {r.uniform_samples:>8}"
+        )
 
 
 SPOTS: dict[str, list[tuple[float, float]]] = {

@@ -191,7 +191,9 @@ class EpisodeRecord:
                 f"EpisodeRecord.fall_reason: {self.fall_reason!r} for a fall; allowed: {', '.join(FALL_REASONS)}"
             )
         if self.outcome != "fall" and self.fall_reason is not None:
-            raise InputError(f"EpisodeRecord.fall_reason: {self.fall_reason!r} given for outcome {self.outcome!r}; use None")
+            raise InputError(
+                f"EpisodeRecord.fall_reason: {self.fall_reason!r} given for outcome {self.outcome!r}; use None"
+            )
 
     @property
     def steps(self) -> int:
@@ -288,8 +290,10 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failur
     if not records:
         raise InputError("records: no episodes to aggregate; at least one is needed")
     tail_count(len(records), alpha)  # validates alpha before any work
-    if isinstance(failure_cost, bool) or not isinstance(failure_cost, (int, float)) or not (
-        math.isfinite(failure_cost) and failure_cost >= 0.0
+    if (
+        isinstance(failure_cost, bool)
+        or not isinstance(failure_cost, (int, float))
+        or not (math.isfinite(failure_cost) and failure_cost >= 0.0)
     ):
         raise InputError(f"failure_cost={failure_cost!r} is not allowed; must be a finite number >= 0")
     rows = [summarize_episode(rec) for rec in records]
@@ -305,11 +309,16 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failur
     outcomes = [rec.outcome for rec in records]
     all_error = np.concatenate([rec.estimator_error_deg for rec in records])
     speeds = np.concatenate([horizontal_speeds_mps(rec) for rec in records])
-    report_speed = {"mean": float(np.mean(speeds)), "p95": float(np.percentile(speeds, 95.0))} if speeds.size else {"mean": 0.0, "p95": 0.0}
+    report_speed = (
+        {"mean": float(np.mean(speeds)), "p95": float(np.percentile(speeds, 95.0))}
+        if speeds.size
+        else {"mean": 0.0, "p95": 0.0}
+    )
     extra: dict[str, Any] = {"speed_mps": report_speed}
     if all(rec.effort_limit_nm is not None for rec in records):
         saturated = sum(
-            int(np.sum(np.any(np.abs(rec.torque) >= (1.0 - SATURATION_TOL) * rec.effort_limit_nm, axis=1))) for rec in records
+            int(np.sum(np.any(np.abs(rec.torque) >= (1.0 - SATURATION_TOL) * rec.effort_limit_nm, axis=1)))
+            for rec in records
         )
         extra["torque_saturation"] = saturated / sum(rec.steps for rec in records)
     fell = np.array([outcome == "fall" for outcome in outcomes])  # [n]
@@ -322,7 +331,9 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failur
         "fall_rate": outcomes.count("fall") / n,
         "timeout_rate": outcomes.count("timeout") / n,
         "energy_per_m": float(energy.sum() / max(np.maximum(progress, 0.0).sum(), PROGRESS_EPS_M)),
-        "cost_of_transport": float(energy.sum() / max(float(np.sum(weight * distance)), weight.mean() * DISTANCE_EPS_M)),
+        "cost_of_transport": float(
+            energy.sum() / max(float(np.sum(weight * distance)), weight.mean() * DISTANCE_EPS_M)
+        ),
         "mean_cost": float(np.mean(cost)),
         "cvar_cost": upper_tail_cvar(cost, alpha),
         "failure_cost": float(failure_cost),

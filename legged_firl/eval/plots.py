@@ -63,7 +63,9 @@ def _check_extent(extent: Sequence[float] | None, name: str) -> Extent | None:
         return None
     values = tuple(float(v) for v in extent)
     if len(values) != 4 or not all(np.isfinite(values)) or values[0] >= values[1] or values[2] >= values[3]:
-        raise InputError(f"{name}: {tuple(extent)!r} is not allowed; allowed: finite (x0, x1, y0, y1) with x0<x1, y0<y1")
+        raise InputError(
+            f"{name}: {tuple(extent)!r} is not allowed; allowed: finite (x0, x1, y0, y1) with x0<x1, y0<y1"
+        )
     return values  # type: ignore[return-value]
 
 
@@ -99,9 +101,7 @@ def visitation_png(
     lateral = np.concatenate([rec.lateral for rec in usable])  # type: ignore[misc]
     progress = np.concatenate([rec.progress for rec in usable])  # type: ignore[misc]
     box = box or _data_extent(lateral, progress)
-    counts, x_edges, y_edges = np.histogram2d(
-        lateral, progress, bins=bins, range=((box[0], box[1]), (box[2], box[3]))
-    )
+    counts, x_edges, y_edges = np.histogram2d(lateral, progress, bins=bins, range=((box[0], box[1]), (box[2], box[3])))
     total = counts.sum()
     fraction = np.ma.masked_equal(counts / total if total > 0 else counts, 0.0)
     fig = _new_figure()

@@ -96,7 +96,9 @@ def main() -> None:
     for source in SOURCES:
         s = measure_demand(env, source)
         above = " ".join(f"{s.above[k]:>8.4f}" for k in THRESHOLDS)
-        print(f"{s.source:>13} {s.steps:>7} {s.p50:>6.2f} {s.p99:>6.2f} {s.p999:>6.2f} {s.max:>6.2f} {above} {s.falls:>6}")
+        print(
+            f"{s.source:>13} {s.steps:>7} {s.p50:>6.2f} {s.p99:>6.2f} {s.p999:>6.2f} {s.max:>6.2f} {above} {s.falls:>6}"
+        )
 
 
 if __name__ == "__main__":

@@ -19,11 +19,10 @@ such a policy takes the concatenation ``[actor obs, α]`` (α last, as the group
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict
-
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import HiddenState
 from rsl_rl.utils import resolve_obs_groups
+from tensordict import TensorDict
 
 from legged_firl.errors import ConfigError
 from legged_firl.rl.cvar import check_alpha

@@ -8,11 +8,10 @@ All of them log the episode yardstick-cost tails (:mod:`legged_firl.rl.tails`). 
 from __future__ import annotations
 
 import torch
-from tensordict import TensorDict
-
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
+from tensordict import TensorDict
 
 from legged_firl.errors import ConfigError
 from legged_firl.rl.cvar import DEFAULT_ALPHA, tail_count
@@ -42,7 +41,12 @@ class CVaRPPO(EpisodeCostTailsMixin, PPO):
     """Risk level of the cap (0.1, matched to FiRL)."""
 
     def __init__(
-        self, actor: MLPModel, critic: MLPModel, storage: RolloutStorage, alpha: float = DEFAULT_ALPHA, **ppo_kwargs: object
+        self,
+        actor: MLPModel,
+        critic: MLPModel,
+        storage: RolloutStorage,
+        alpha: float = DEFAULT_ALPHA,
+        **ppo_kwargs: object,
     ) -> None:
         """rsl-rl's PPO plus the cap level α."""
         super().__init__(actor, critic, storage, **ppo_kwargs)
@@ -68,7 +72,7 @@ class CVaRPPO(EpisodeCostTailsMixin, PPO):
 
 
 class RiemannianPPO(EpisodeCostTailsMixin, PPO):
-    """"Riemannian PPO" here is rsl-rl's PPO with each advantage multiplied by a per-transition weight.
+    """ "Riemannian PPO" here is rsl-rl's PPO with each advantage multiplied by a per-transition weight.
 
     Exactly: after rsl-rl's GAE, ``A_t ← A_t · w_t`` and the batch is renormalised, where
     ``w_t = extras["metric_scale"]`` ``[N]`` from the env (1 when absent, which is rsl-rl's PPO). The

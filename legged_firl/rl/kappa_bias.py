@@ -35,7 +35,9 @@ with κ/σ, so on returns spread over less than ~1 the κ = 1 bias would be wors
 SIGMA = 3.0
 
 
-def fit_atoms(kappa: float, num_quantiles: int = 50, steps: int = 3000, batch: int = 1024, seed: int = 0) -> torch.Tensor:
+def fit_atoms(
+    kappa: float, num_quantiles: int = 50, steps: int = 3000, batch: int = 1024, seed: int = 0
+) -> torch.Tensor:
     """Atoms ``[N]`` that minimise the quantile Huber loss against N(0, σ²) samples (Adam, lr 0.05 → 0)."""
     generator = torch.Generator().manual_seed(seed)
     taus = quantile_midpoints(num_quantiles)
@@ -59,7 +61,9 @@ def main() -> None:
     true_atoms = normal.icdf(quantile_midpoints(num_quantiles))
     true_low = float(true_atoms[0])
     true_cvar = float(true_atoms[:5].mean())
-    print(f"N(0, {SIGMA}^2), {num_quantiles} atoms: true tau=0.01 quantile {true_low:.3f}, CVaR_0.1 of true atoms {true_cvar:.3f}")
+    print(
+        f"N(0, {SIGMA}^2), {num_quantiles} atoms: true tau=0.01 quantile {true_low:.3f}, CVaR_0.1 of true atoms {true_cvar:.3f}"
+    )
     print(f"{'kappa':>6} {'atom tau=0.01':>14} {'bias':>7} {'CVaR_0.1':>9} {'bias':>7}")
     for kappa in (1.0, 0.3, 0.1, 0.03, 0.01):
         atoms = fit_atoms(kappa, num_quantiles)

@@ -190,12 +190,20 @@ _PPO_WITH_TAILS = "legged_firl.rl.baselines:PPOWithTails"
 REGISTRY: dict[str, Algorithm] = {
     "firl": Algorithm(_FIRL_AC, FiRLSettings, "finsler", "FiRL-AC: CVaR quantile critic + Finsler cost"),
     "ppo": Algorithm(_PPO_WITH_TAILS, PPOSettings, "isotropic", "PPO, isotropic cost"),
-    "cvar_ppo": Algorithm("legged_firl.rl.baselines:CVaRPPO", CVaRPPOSettings, "isotropic", "returns capped at the batch α-quantile"),
-    "qr_ac": Algorithm(_FIRL_AC, FiRLSettings, "isotropic", "quantile critic, CVaR, isotropic cost", {"kl_coef_start": 0.0}),
+    "cvar_ppo": Algorithm(
+        "legged_firl.rl.baselines:CVaRPPO", CVaRPPOSettings, "isotropic", "returns capped at the batch α-quantile"
+    ),
+    "qr_ac": Algorithm(
+        _FIRL_AC, FiRLSettings, "isotropic", "quantile critic, CVaR, isotropic cost", {"kl_coef_start": 0.0}
+    ),
     "ppo_finsler": Algorithm(_PPO_WITH_TAILS, PPOSettings, "finsler", "PPO, Finsler cost"),
     "anf": Algorithm(_FIRL_AC, FiRLSettings, "anf", "FiRL-AC with the ANF cost (eq. 9)"),
-    "riemannian_ppo": Algorithm("legged_firl.rl.baselines:RiemannianPPO", PPOSettings, "isotropic", "advantages scaled by M(x)"),
-    "qrl": Algorithm("legged_firl.rl.baselines:QRL", QRLSettings, "isotropic", "value loss + triangle-inequality penalty"),
+    "riemannian_ppo": Algorithm(
+        "legged_firl.rl.baselines:RiemannianPPO", PPOSettings, "isotropic", "advantages scaled by M(x)"
+    ),
+    "qrl": Algorithm(
+        "legged_firl.rl.baselines:QRL", QRLSettings, "isotropic", "value loss + triangle-inequality penalty"
+    ),
 }
 """Every algorithm ``--algo`` accepts, by name."""
 

@@ -12,10 +12,9 @@ from __future__ import annotations
 from typing import Literal
 
 import torch
-from tensordict import TensorDict
-
 from rsl_rl.models import MLPModel
 from rsl_rl.modules import HiddenState
+from tensordict import TensorDict
 
 from legged_firl.errors import ConfigError
 from legged_firl.rl.alpha import RISK_ALPHA_GROUP

@@ -225,7 +225,9 @@ class FirlRunner(OnPolicyRunner):
         atomic_torch_save(saved, path)
         self.logger.save_model(path, self.current_learning_iteration)
 
-    def load(self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None) -> dict:
+    def load(
+        self, path: str, load_cfg: dict | None = None, strict: bool = True, map_location: str | None = None
+    ) -> dict:
         """Load with ``weights_only=True``; training resumes at the iteration after the saved one."""
         loaded = safe_torch_load(path, map_location=map_location or self.device)
         check_compatible(loaded, self.run_info, path)

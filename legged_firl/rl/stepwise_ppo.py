@@ -18,7 +18,6 @@ from collections.abc import Iterator
 
 import torch
 import torch.nn as nn
-
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
@@ -38,9 +37,7 @@ class LossTerms:
     """Detached-or-not scalar terms, averaged over mini-batches and logged as ``Loss/<name>``."""
 
 
-def record_extra(
-    buffer: torch.Tensor, step: int, extras: dict[str, torch.Tensor], key: str, default: float
-) -> None:
+def record_extra(buffer: torch.Tensor, step: int, extras: dict[str, torch.Tensor], key: str, default: float) -> None:
     """Write ``extras[key]`` ``[N]`` into row ``step`` of a rollout buffer ``[T, N, 1]`` (``default`` if absent).
 
     In place and without a host sync, so it can run inside the rollout's inference mode.
@@ -94,7 +91,9 @@ class StepwisePPO(PPO):
     def plan_iterations(self, total_iterations: int) -> None:
         """Tell the KL schedule the run's length: iterations from 0 (a resumed run counts its past)."""
         st = self.storage
-        self.planned_env_steps = float(total_iterations * st.num_envs * st.num_transitions_per_env * self.gpu_world_size)
+        self.planned_env_steps = float(
+            total_iterations * st.num_envs * st.num_transitions_per_env * self.gpu_world_size
+        )
 
     def current_kl_coef(self) -> float:
         """β_KL for the coming update, from the env steps collected before this iteration's rollout."""

@@ -20,8 +20,21 @@ PER_WORLD_FIELDS = ("geom_friction", "body_mass", "actuator_gainprm", "actuator_
 """Model fields copied to one row per world so domain randomisation can differ between worlds."""
 
 STATE_FIELDS = (
-    "time", "qpos", "qvel", "act", "history", "plastic", "qacc_warmstart", "ctrl", "qfrc_applied", "xfrc_applied",
-    "eq_active", "mocap_pos", "mocap_quat", "userdata", "tree_asleep",
+    "time",
+    "qpos",
+    "qvel",
+    "act",
+    "history",
+    "plastic",
+    "qacc_warmstart",
+    "ctrl",
+    "qfrc_applied",
+    "xfrc_applied",
+    "eq_active",
+    "mocap_pos",
+    "mocap_quat",
+    "userdata",
+    "tree_asleep",
 )
 """``mjw.Data`` fields that carry over from one physics step to the next (MuJoCo's full integration
 state, mjSTATE_INTEGRATION, plus the sleep counters); everything else a step recomputes from them."""
@@ -263,7 +276,9 @@ class SimWorld:
             raise InputError(f"saved simulator state has fields {sorted(state)}, these worlds {sorted(mine)}")
         for name, value in state.items():
             if tuple(value.shape) != tuple(mine[name].shape):
-                raise InputError(f"saved simulator field {name} has shape {tuple(value.shape)}, these worlds {tuple(mine[name].shape)}")
+                raise InputError(
+                    f"saved simulator field {name} has shape {tuple(value.shape)}, these worlds {tuple(mine[name].shape)}"
+                )
         for source, names in ((self.data, STATE_FIELDS), (self.model, PER_WORLD_FIELDS)):
             for name in names:
                 if name in state:

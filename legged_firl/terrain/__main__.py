@@ -14,8 +14,8 @@ from typing import Any, NoReturn
 
 from legged_firl.config import load_toml, parse_value
 from legged_firl.errors import InputError, LeggedFirlError
-from legged_firl.ranges import check_seed
 from legged_firl.paths import data_dir
+from legged_firl.ranges import check_seed
 from legged_firl.terrain.config import RECIPES, terrain_config
 from legged_firl.terrain.export import MESH_FORMATS, export_grid
 from legged_firl.terrain.grid import build_terrain
@@ -35,8 +35,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--cols", type=int, help="variants per level")
     p.add_argument("--seed", type=int)
     p.add_argument("--resolution", type=float, help="cell size in m (0.01 to 0.05)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a recipe parameter (e.g. ramp_length_m=3.0, difficulty.hardest=20)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a recipe parameter (e.g. ramp_length_m=3.0, difficulty.hardest=20)",
+    )
     p.add_argument("--format", default="obj", help=f"mesh format: {', '.join(MESH_FORMATS)}")
     p.add_argument("--out", required=True, type=Path, help="output folder")
     return p
@@ -47,7 +52,9 @@ def _task_terrain(name: str) -> dict[str, Any]:
     path = tasks / f"{name}.toml"
     if not path.is_file():
         available = sorted(f.stem for f in tasks.glob("*.toml"))
-        raise InputError(f"--task: {name!r} has no file {path}; allowed: {', '.join(available) or '(no task files yet)'}")
+        raise InputError(
+            f"--task: {name!r} has no file {path}; allowed: {', '.join(available) or '(no task files yet)'}"
+        )
     table = load_toml(path).get("terrain")
     if not isinstance(table, dict):
         raise InputError(f"--task: {path} has no [terrain] table")
@@ -59,8 +66,13 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
         data = _task_terrain(args.task) if args.task else {}
-        for key, value in (("recipe", args.recipe), ("num_rows", args.rows), ("num_cols", args.cols),
-                           ("seed", args.seed), ("resolution_m", args.resolution)):
+        for key, value in (
+            ("recipe", args.recipe),
+            ("num_rows", args.rows),
+            ("num_cols", args.cols),
+            ("seed", args.seed),
+            ("resolution_m", args.resolution),
+        ):
             if value is not None:
                 data[key] = value
         if "recipe" not in data:
@@ -85,8 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: --out: cannot write {args.out} ({err.strerror})", file=sys.stderr)
         return 2
     ny, nx = grid.heights_m.shape
-    print(f"{cfg.recipe}: {cfg.num_rows}x{cfg.num_cols} tiles, heightfield {ny}x{nx} at {cfg.resolution_m} m; "
-          f"{grid.difficulty_name} per row: {', '.join(f'{v:g}' for v in grid.difficulty)}")
+    print(
+        f"{cfg.recipe}: {cfg.num_rows}x{cfg.num_cols} tiles, heightfield {ny}x{nx} at {cfg.resolution_m} m; "
+        f"{grid.difficulty_name} per row: {', '.join(f'{v:g}' for v in grid.difficulty)}"
+    )
     for path in written:
         print(path)
     return 0

@@ -79,8 +79,9 @@ class FlatParams:
     """Flat ground (sanity task). No parameters."""
 
 
-def build_flat(p: FlatParams, difficulty: float, tile_size_m: tuple[float, float], scale: float,
-               rng: np.random.Generator) -> Tile:
+def build_flat(
+    p: FlatParams, difficulty: float, tile_size_m: tuple[float, float], scale: float, rng: np.random.Generator
+) -> Tile:
     """A level tile at height 0; difficulty and jitter have no effect."""
     return Tile(mesh=ground(*tile_size_m), goal_z_m=0.0, start_z_m=0.0)
 
@@ -108,8 +109,9 @@ class RampParams:
         _check_positive(self)
 
 
-def build_ramp(p: RampParams, angle_deg: float, tile_size_m: tuple[float, float], scale: float,
-               rng: np.random.Generator) -> Tile:
+def build_ramp(
+    p: RampParams, angle_deg: float, tile_size_m: tuple[float, float], scale: float, rng: np.random.Generator
+) -> Tile:
     """Ramp at ``angle_deg``; ``ramp_length_m`` and ``ramp_width_m`` scale with ``scale``."""
     if not 0.0 < angle_deg < 60.0:
         raise ConfigError(f"ramp_angle_deg: {angle_deg!r} is not allowed; allowed: 0 < angle < 60")
@@ -147,8 +149,9 @@ class StaircaseParams:
         _check_positive(self)
 
 
-def build_staircase(p: StaircaseParams, step_height_m: float, tile_size_m: tuple[float, float], scale: float,
-                    rng: np.random.Generator) -> Tile:
+def build_staircase(
+    p: StaircaseParams, step_height_m: float, tile_size_m: tuple[float, float], scale: float, rng: np.random.Generator
+) -> Tile:
     """Staircase with ``step_height_m`` risers; ``step_depth_m`` and ``stair_width_m`` scale."""
     if not 0.0 < step_height_m <= 0.5:
         raise ConfigError(f"step_height_m: {step_height_m!r} is not allowed; allowed: 0 < h <= 0.5")
@@ -195,8 +198,9 @@ class PlatformBeamParams:
         _check_positive(self)
 
 
-def build_platform_beam(p: PlatformBeamParams, beam_width_m: float, tile_size_m: tuple[float, float],
-                        scale: float, rng: np.random.Generator) -> Tile:
+def build_platform_beam(
+    p: PlatformBeamParams, beam_width_m: float, tile_size_m: tuple[float, float], scale: float, rng: np.random.Generator
+) -> Tile:
     """Platforms, beam of ``beam_width_m`` and detour; ``gap_length_m`` and ``detour_width_m`` scale."""
     if not 0.0 < beam_width_m <= 2.0:
         raise ConfigError(f"beam_width_m: {beam_width_m!r} is not allowed; allowed: 0 < w <= 2")
@@ -250,8 +254,9 @@ class RoughParams:
             )
 
 
-def build_rough(p: RoughParams, bump_height_m: float, tile_size_m: tuple[float, float], scale: float,
-                rng: np.random.Generator) -> Tile:
+def build_rough(
+    p: RoughParams, bump_height_m: float, tile_size_m: tuple[float, float], scale: float, rng: np.random.Generator
+) -> Tile:
     """Bumpy surface whose maximum is ``bump_height_m``; bump radii scale with ``scale``."""
     if not 0.0 < bump_height_m <= 1.0:
         raise ConfigError(f"bump_height_m: {bump_height_m!r} is not allowed; allowed: 0 < h <= 1")

@@ -185,4 +185,3 @@ def difficulty_values(spec: DifficultySpec, num_rows: int) -> list[float]:
     if num_rows == 1:
         return [spec.easiest]
     return [spec.easiest + (spec.hardest - spec.easiest) * r / (num_rows - 1) for r in range(num_rows)]
-

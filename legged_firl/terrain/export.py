@@ -50,8 +50,12 @@ def write_heightmap_png(grid: TerrainGrid, path: Path) -> Path:
         starts = grid.starts.reshape(-1, 4)
         arrow = 0.6 * min(sx, sy) / 8.0
         for x, y, _, yaw in starts:
-            ax.annotate("", xy=(x + arrow * math.cos(yaw), y + arrow * math.sin(yaw)), xytext=(x, y),
-                        arrowprops={"arrowstyle": "-|>", "color": "tab:orange", "lw": 2.0})
+            ax.annotate(
+                "",
+                xy=(x + arrow * math.cos(yaw), y + arrow * math.sin(yaw)),
+                xytext=(x, y),
+                arrowprops={"arrowstyle": "-|>", "color": "tab:orange", "lw": 2.0},
+            )
         ax.plot(starts[:, 0], starts[:, 1], "o", color="tab:orange", mec="k", ms=6, label="start (arrow: yaw)")
         for x, y, _ in grid.goals.reshape(-1, 3):
             ax.add_patch(Circle((x, y), grid.goal_radius_m, fill=False, ec="red", lw=1.5))
@@ -61,7 +65,9 @@ def write_heightmap_png(grid: TerrainGrid, path: Path) -> Path:
         ax.set_ylabel(f"row difficulty: {grid.difficulty_name}")
         ax.set_xlabel("x (m)")
         ax.legend(loc="lower right", fontsize=7)
-    axes[0].set_title(f"{grid.recipe}: {grid.num_rows} rows x {grid.num_cols} cols, {grid.resolution_m * 100:g} cm cells")
+    axes[0].set_title(
+        f"{grid.recipe}: {grid.num_rows} rows x {grid.num_cols} cols, {grid.resolution_m * 100:g} cm cells"
+    )
     axes[1].set_title("support width (clamped)")
     fig.savefig(path, dpi=110)
     plt.close(fig)

@@ -104,7 +104,8 @@ def _bilinear(heights: np.ndarray, origin: tuple[float, float], res: float, x: f
     tx, ty = fx - ix, fy - iy
     h = heights.astype(np.float64)
     return float(
-        (1 - ty) * ((1 - tx) * h[iy, ix] + tx * h[iy, ix + 1]) + ty * ((1 - tx) * h[iy + 1, ix] + tx * h[iy + 1, ix + 1])
+        (1 - ty) * ((1 - tx) * h[iy, ix] + tx * h[iy, ix + 1])
+        + ty * ((1 - tx) * h[iy + 1, ix] + tx * h[iy + 1, ix + 1])
     )
 
 
@@ -136,8 +137,9 @@ def build_terrain(cfg: TerrainConfig, progress: bool = False) -> TerrainGrid:
     levels = difficulty_values(spec.difficulty, rows)
     meshes: list[trimesh.Trimesh] = []
     tiles = []
-    bar = tqdm(total=rows * cols, desc=f"terrain {cfg.recipe}", unit="tile",
-               disable=not (progress and sys.stderr.isatty()))
+    bar = tqdm(
+        total=rows * cols, desc=f"terrain {cfg.recipe}", unit="tile", disable=not (progress and sys.stderr.isatty())
+    )
     for r in range(rows):
         iy = np.nonzero(row_of_y == r)[0]
         for c in range(cols):
@@ -191,9 +193,17 @@ def build_terrain(cfg: TerrainConfig, progress: bool = False) -> TerrainGrid:
     )
 
 
-def _check_level(heights: np.ndarray, xs: np.ndarray, ys: np.ndarray, centre: tuple[float, float],
-                 radius: float, level: float | None, what: str, tile: tuple[int, int],
-                 tile_origin: tuple[float, float]) -> None:
+def _check_level(
+    heights: np.ndarray,
+    xs: np.ndarray,
+    ys: np.ndarray,
+    centre: tuple[float, float],
+    radius: float,
+    level: float | None,
+    what: str,
+    tile: tuple[int, int],
+    tile_origin: tuple[float, float],
+) -> None:
     """Raise ``ConfigError`` unless every sample within ``radius`` of ``centre`` is at ``level``."""
     if level is None:
         return

@@ -41,8 +41,9 @@ def central_gradients(heights: np.ndarray, res: float) -> tuple[np.ndarray, np.n
     return gx, gy
 
 
-def support_width_map(heights: np.ndarray, res: float, drop_m: float = DROP_M,
-                      max_support_m: float = MAX_SUPPORT_M) -> np.ndarray:
+def support_width_map(
+    heights: np.ndarray, res: float, drop_m: float = DROP_M, max_support_m: float = MAX_SUPPORT_M
+) -> np.ndarray:
     """[ny, nx] distance (m) from each sample to the nearest drop edge, clamped to ``max_support_m``."""
     h = heights.astype(np.float64)
     edge = np.zeros(h.shape, dtype=bool)  # [ny, nx] high side of a drop
@@ -59,8 +60,15 @@ def support_width_map(heights: np.ndarray, res: float, drop_m: float = DROP_M,
 class GroundTruth:
     """Batched ground-truth queries on a ``TerrainGrid``'s heightfield (see module docstring)."""
 
-    def __init__(self, grid: TerrainGrid, device: str | torch.device = "cpu", *, drop_m: float = DROP_M,
-                 max_support_m: float = MAX_SUPPORT_M, flat_tol: float = FLAT_TOL) -> None:
+    def __init__(
+        self,
+        grid: TerrainGrid,
+        device: str | torch.device = "cpu",
+        *,
+        drop_m: float = DROP_M,
+        max_support_m: float = MAX_SUPPORT_M,
+        flat_tol: float = FLAT_TOL,
+    ) -> None:
         """Precompute the height, gradient and support-width maps on ``device`` (float32)."""
         self.device = torch.device(device)
         self.resolution_m = float(grid.resolution_m)

@@ -8,8 +8,9 @@ from legged_firl.theory.cvar import discrete_cvar
 from legged_firl.theory.mdp import GridMDP
 
 
-def bellman(mdp: GridMDP, cost: np.ndarray, values: np.ndarray, terminal: np.ndarray, alpha: float,
-            gamma: float) -> np.ndarray:
+def bellman(
+    mdp: GridMDP, cost: np.ndarray, values: np.ndarray, terminal: np.ndarray, alpha: float, gamma: float
+) -> np.ndarray:
     """(T V)(x) = min_a CVaR_alpha(c(x, a, X') + gamma V(X')) for a batch of V [B, S] -> [B, S].
 
     ``terminal`` [B, S] bool marks absorbing zero-cost states (goal, fall) of each batch row: there
@@ -22,9 +23,16 @@ def bellman(mdp: GridMDP, cost: np.ndarray, values: np.ndarray, terminal: np.nda
     return np.where(terminal, gamma * values, q.min(axis=-1))
 
 
-def value_iteration(mdp: GridMDP, cost: np.ndarray, terminal: np.ndarray, alpha: float, gamma: float,
-                    start: np.ndarray | None = None, tol: float = 1e-10, max_iter: int = 100_000
-                    ) -> tuple[np.ndarray, int, float]:
+def value_iteration(
+    mdp: GridMDP,
+    cost: np.ndarray,
+    terminal: np.ndarray,
+    alpha: float,
+    gamma: float,
+    start: np.ndarray | None = None,
+    tol: float = 1e-10,
+    max_iter: int = 100_000,
+) -> tuple[np.ndarray, int, float]:
     """Iterate T from ``start`` (zeros) until the sup-norm change is below ``tol``; (V [B, S], iterations, last change).
 
     With gamma = 1 (stochastic shortest path) terminal states are pinned to 0 and the iteration

@@ -10,10 +10,17 @@ import torch
 
 from legged_firl.cost import CostConfig
 from legged_firl.theory.bellman import bellman, value_iteration
-from legged_firl.theory.params import validate_run_args
 from legged_firl.theory.mdp import (
-    MOVES, GridConfig, GridMDP, StepCostFn, anf_per_move_cost, anf_step_cost, build_grid, finsler_step_cost,
+    MOVES,
+    GridConfig,
+    GridMDP,
+    StepCostFn,
+    anf_per_move_cost,
+    anf_step_cost,
+    build_grid,
+    finsler_step_cost,
 )
+from legged_firl.theory.params import validate_run_args
 
 ALPHA_GRID = (0.02, 0.05, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0)
 ANF_W2_SWEEP = (0.5, 1.0, 2.0, 4.0, 8.0)
@@ -29,8 +36,9 @@ def goal_terminal(mdp: GridMDP, goals: np.ndarray) -> np.ndarray:
     return term
 
 
-def contraction_ratio_max(mdp: GridMDP, cost: np.ndarray, goal: int, alpha: float, gamma: float,
-                          rng: np.random.Generator, pairs: int = 1200) -> float:
+def contraction_ratio_max(
+    mdp: GridMDP, cost: np.ndarray, goal: int, alpha: float, gamma: float, rng: np.random.Generator, pairs: int = 1200
+) -> float:
     """max ||T V1 - T V2||_inf / ||V1 - V2||_inf over random pairs: independent draws over many
     scales, small perturbations, and constant shifts (which attain gamma exactly)."""
     s = mdp.fail + 1
@@ -39,16 +47,17 @@ def contraction_ratio_max(mdp: GridMDP, cost: np.ndarray, goal: int, alpha: floa
     v1 = rng.uniform(-1, 1, size=(pairs, s)) * scale
     v2 = np.empty_like(v1)
     v2[:third] = rng.uniform(-1, 1, size=(third, s)) * scale[:third]
-    v2[third: 2 * third] = v1[third: 2 * third] + 1e-3 * rng.standard_normal((third, s)) * scale[third: 2 * third]
-    v2[2 * third:] = v1[2 * third:] + rng.uniform(-10, 10, size=(pairs - 2 * third, 1))
+    v2[third : 2 * third] = v1[third : 2 * third] + 1e-3 * rng.standard_normal((third, s)) * scale[third : 2 * third]
+    v2[2 * third :] = v1[2 * third :] + rng.uniform(-10, 10, size=(pairs - 2 * third, 1))
     term = goal_terminal(mdp, np.full(pairs, goal))
     num = np.abs(bellman(mdp, cost, v1, term, alpha, gamma) - bellman(mdp, cost, v2, term, alpha, gamma)).max(axis=1)
     den = np.abs(v1 - v2).max(axis=1)
     return float((num / den).max())
 
 
-def fixed_point_spread(mdp: GridMDP, cost: np.ndarray, goal: int, alpha: float, gamma: float,
-                       rng: np.random.Generator) -> float:
+def fixed_point_spread(
+    mdp: GridMDP, cost: np.ndarray, goal: int, alpha: float, gamma: float, rng: np.random.Generator
+) -> float:
     """Largest sup-norm distance between the limits of value iteration from very different starts."""
     s = mdp.fail + 1
     starts = np.stack([np.zeros(s), np.full(s, 1e3), np.full(s, -1e3), *rng.uniform(-1e3, 1e3, size=(3, s))])
@@ -79,11 +88,17 @@ def triangle_violations(d: np.ndarray, tol: float = TRIANGLE_TOL) -> tuple[int, 
 def step_violations(mdp: GridMDP, step_cost: StepCostFn, tol: float = 1e-9) -> tuple[int, int]:
     """(moves whose direct cost exceeds some two-move detour through a neighbour, moves checked); no slips."""
     rows, cols = mdp.cfg.rows, mdp.cfg.cols
-    legs = [(r, c, dr, dc) for r in range(rows) for c in range(cols) for dr, dc in MOVES
-            if 0 <= r + dr < rows and 0 <= c + dc < cols]
+    legs = [
+        (r, c, dr, dc)
+        for r in range(rows)
+        for c in range(cols)
+        for dr, dc in MOVES
+        if 0 <= r + dr < rows and 0 <= c + dc < cols
+    ]
     starts = np.array([mdp.cell(r, c) for r, c, _, _ in legs])
-    disp = np.array([(dc * mdp.cfg.cell_m, dr * mdp.cfg.cell_m, mdp.heights_m[r + dr] - mdp.heights_m[r])
-                     for r, _, dr, dc in legs])
+    disp = np.array(
+        [(dc * mdp.cfg.cell_m, dr * mdp.cfg.cell_m, mdp.heights_m[r + dr] - mdp.heights_m[r]) for r, _, dr, dc in legs]
+    )
     values = step_cost(mdp.terrain(starts), torch.as_tensor(disp, dtype=torch.float64)).numpy()
     cost = {(r, c, dr, dc): float(v) for (r, c, dr, dc), v in zip(legs, values)}
     violations = 0
@@ -99,8 +114,9 @@ def step_violations(mdp: GridMDP, step_cost: StepCostFn, tol: float = 1e-9) -> t
     return violations, len(cost)
 
 
-def check_variant(grid: GridConfig, cost_cfg: CostConfig, alpha: float, gamma: float, seed: int,
-                  discounted_triangle: bool = True) -> dict:
+def check_variant(
+    grid: GridConfig, cost_cfg: CostConfig, alpha: float, gamma: float, seed: int, discounted_triangle: bool = True
+) -> dict:
     """All checks on one slope profile; keys as in theory.json.
 
     The discounted triangle check is optional because it doubles the run time.
@@ -127,10 +143,12 @@ def check_variant(grid: GridConfig, cost_cfg: CostConfig, alpha: float, gamma: f
     step_a, _ = step_violations(mdp, anf_step_cost(cost_cfg, speed))
     step_a_move, _ = step_violations(mdp, anf_per_move_cost(cost_cfg))
     # how the answer depends on the weights, so a zero is not mistaken for a property of one setting
-    by_w2 = {str(w2): step_violations(mdp, anf_step_cost(replace(cost_cfg, anf_w2=w2), speed))[0]
-             for w2 in ANF_W2_SWEEP}
-    by_eta = {str(eta): step_violations(mdp, finsler_step_cost(replace(cost_cfg, eta=eta), speed))[0]
-              for eta in ETA_SWEEP}
+    by_w2 = {
+        str(w2): step_violations(mdp, anf_step_cost(replace(cost_cfg, anf_w2=w2), speed))[0] for w2 in ANF_W2_SWEEP
+    }
+    by_eta = {
+        str(eta): step_violations(mdp, finsler_step_cost(replace(cost_cfg, eta=eta), speed))[0] for eta in ETA_SWEEP
+    }
     value_top_goal = v_alpha[alphas.index(alpha)][: mdp.num_cells].reshape(grid.rows, grid.cols)
     value_top_goal_anf = alpha_values(mdp, anf, top, [alpha], gamma)[0][: mdp.num_cells].reshape(grid.rows, grid.cols)
     return {
@@ -200,12 +218,24 @@ def run_theory(gamma: float = 0.95, alpha: float = 0.1, seed: int = 0) -> tuple[
         "gamma": gamma,
         "alpha": alpha,
         "seed": seed,
-        "grid": {"rows": uniform.rows, "cols": uniform.cols, "cell_m": uniform.cell_m,
-                 "uniform_slope_deg": uniform.slope_deg, "varying_slope_deg": [0.0, uniform.max_slope_deg],
-                 "slip_prob": uniform.slip_prob, "failure_penalty": uniform.failure_penalty,
-                 "nominal_speed_mps": uniform.nominal_speed_mps},
-        "cost": {"energy_form": cost_cfg.energy_form, "metric_diag": cost_cfg.metric_diag, "eta": cost_cfg.eta,
-                 "lam": cost_cfg.lam, "anf_w1": cost_cfg.anf_w1, "anf_w2": cost_cfg.anf_w2},
+        "grid": {
+            "rows": uniform.rows,
+            "cols": uniform.cols,
+            "cell_m": uniform.cell_m,
+            "uniform_slope_deg": uniform.slope_deg,
+            "varying_slope_deg": [0.0, uniform.max_slope_deg],
+            "slip_prob": uniform.slip_prob,
+            "failure_penalty": uniform.failure_penalty,
+            "nominal_speed_mps": uniform.nominal_speed_mps,
+        },
+        "cost": {
+            "energy_form": cost_cfg.energy_form,
+            "metric_diag": cost_cfg.metric_diag,
+            "eta": cost_cfg.eta,
+            "lam": cost_cfg.lam,
+            "anf_w1": cost_cfg.anf_w1,
+            "anf_w2": cost_cfg.anf_w2,
+        },
         **result_u,
         "fixed_point_unique": result_u["fixed_point_max_spread"] < 1e-6,
         "triangle_violations_value": result_u["triangle_violations_value_finsler"],

@@ -97,9 +97,15 @@ class GridMDP:
         normal = torch.stack([zero, -torch.sin(theta), torch.cos(theta)], dim=-1)  # [N, 3]
         flat = (theta == 0.0)[:, None]
         return CostInputs(
-            v_world=torch.zeros_like(uphill), heading_world=uphill.clone(), normal=normal, slope_rad=theta,
-            uphill_dir=torch.where(flat, torch.zeros_like(uphill), uphill), friction=one,
-            support_width_m=10.0 * one, impact_n=zero, yaw_rate=zero,
+            v_world=torch.zeros_like(uphill),
+            heading_world=uphill.clone(),
+            normal=normal,
+            slope_rad=theta,
+            uphill_dir=torch.where(flat, torch.zeros_like(uphill), uphill),
+            friction=one,
+            support_width_m=10.0 * one,
+            impact_n=zero,
+            yaw_rate=zero,
         )
 
     def costs(self, step_cost: StepCostFn) -> np.ndarray:
@@ -153,8 +159,16 @@ def build_grid(cfg: GridConfig) -> GridMDP:
     nxt[fail] = fail
     prob[fail, :, 0] = 1.0
     valid[fail, 0] = True
-    return GridMDP(cfg=cfg, slopes_rad=slopes, heights_m=heights, next_state=nxt, prob=prob, valid=valid,
-                   displacement_m=disp, falls=falls)
+    return GridMDP(
+        cfg=cfg,
+        slopes_rad=slopes,
+        heights_m=heights,
+        next_state=nxt,
+        prob=prob,
+        valid=valid,
+        displacement_m=disp,
+        falls=falls,
+    )
 
 
 def walked(rate: Callable[[CostInputs, torch.Tensor], torch.Tensor], speed_mps: float) -> StepCostFn:

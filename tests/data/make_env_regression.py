@@ -83,7 +83,9 @@ def make_env(name: str):
     from legged_firl.envs.kinds import make_env as make
     from legged_firl.envs.task import load_task
 
-    return make(load_task(name, CASES[name]["overrides"]), num_envs=NUM_WORLDS, device="cpu", seed=0, cost_kind="finsler")
+    return make(
+        load_task(name, CASES[name]["overrides"]), num_envs=NUM_WORLDS, device="cpu", seed=0, cost_kind="finsler"
+    )
 
 
 def _step_digests(obs, reward, done, extras, record) -> dict[str, dict[str, str]]:
