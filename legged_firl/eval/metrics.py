@@ -317,7 +317,7 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failur
     extra: dict[str, Any] = {"speed_mps": report_speed}
     if all(rec.effort_limit_nm is not None for rec in records):
         saturated = sum(
-            int(np.sum(np.any(np.abs(rec.torque) >= (1.0 - SATURATION_TOL) * rec.effort_limit_nm, axis=1)))
+            int(np.sum(np.any(np.abs(rec.torque) >= (1.0 - SATURATION_TOL) * float(rec.effort_limit_nm), axis=1)))  # type: ignore[arg-type, misc]
             for rec in records
         )
         extra["torque_saturation"] = saturated / sum(rec.steps for rec in records)
