@@ -291,7 +291,7 @@ def task_from_data(name: str, data: dict[str, Any], overrides: list[tuple[str, A
     from legged_firl.envs.kinds import check_kind, config_class
 
     try:
-        task = from_dict(config_class(check_kind(data.get("env", "locomotion"))), data, "")
+        task: Any = from_dict(config_class(check_kind(data.get("env", "locomotion"))), data, "")
         check_task_ranges(task)
         return task
     except LeggedFirlError as err:
