@@ -351,8 +351,9 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failur
         "duration_s_mean": float(np.mean(column("duration_s"))),
         **extra,
     }
-    if all(rec.cost_estimated_normal is not None for rec in records):
-        estimated = np.array([float(np.sum(rec.cost_estimated_normal)) for rec in records])  # [n]
+    estimates = [rec.cost_estimated_normal for rec in records if rec.cost_estimated_normal is not None]
+    if len(estimates) == len(records):
+        estimated = np.array([float(np.sum(e)) for e in estimates])  # [n]
         metrics["mean_cost_estimated_normal"] = float(np.mean(estimated))
         metrics["cvar_cost_estimated_normal"] = upper_tail_cvar(estimated, alpha)
     return metrics

@@ -54,6 +54,7 @@ def value_at_risk_from_quantiles(quantiles: torch.Tensor, alpha: Alpha) -> torch
     if not isinstance(alpha, torch.Tensor):
         return atoms[:, tail_count(alpha, num_atoms) - 1]
     counts = tail_count(alpha.reshape(-1).to(quantiles).expand(num_rows), num_atoms)  # [N]
+    assert isinstance(counts, torch.Tensor)  # a tensor α gives a tensor of counts
     return atoms.gather(-1, (counts - 1)[:, None])[:, 0]
 
 

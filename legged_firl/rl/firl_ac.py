@@ -68,7 +68,7 @@ RiskMode = Literal["episode_cvar", "distorted_gae"]
 
 RISK_MODES: tuple[str, ...] = ("episode_cvar", "distorted_gae")
 
-DEFAULT_RISK_MODE = "episode_cvar"
+DEFAULT_RISK_MODE: RiskMode = "episode_cvar"
 """FiRL's default: the mode that passes the risky-vs-safe test (tests/test_risky_vs_safe.py)."""
 
 DEFAULT_NUM_QUANTILES = 50
@@ -236,8 +236,9 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
         st = self.storage
         num_steps, num_envs, num_atoms = atoms.shape
         if RISK_ALPHA_GROUP in st.observations.keys():
-            alpha: float | torch.Tensor = st.observations[RISK_ALPHA_GROUP].reshape(-1)  # [T * N]
-            risk_neutral: torch.Tensor | bool = (alpha >= 1.0).reshape(num_steps, num_envs, 1)
+            alpha_per_step = st.observations[RISK_ALPHA_GROUP].reshape(-1)  # [T * N]
+            alpha: float | torch.Tensor = alpha_per_step
+            risk_neutral: torch.Tensor | bool = (alpha_per_step >= 1.0).reshape(num_steps, num_envs, 1)
         else:
             alpha, risk_neutral = self.alpha, self.alpha >= 1.0
         if self.cvar_estimator == "rockafellar_uryasev":
