@@ -46,7 +46,12 @@ def test_step_reward_is_the_sum_of_the_logged_terms(fresh_flat_env: LocomotionEn
         0.3 * torch.randn(env.num_envs, env.num_actions, generator=torch.Generator().manual_seed(0))
     )
     assert not done.any()
-    logged = {k.removeprefix("Reward/"): v for k, v in extras["log"].items() if k.startswith("Reward/")}
+    # Reward/cost_share (issue 13) is a ratio of two terms, not a term.
+    log = extras["log"]
+    assert "Reward/cost_share" in log
+    logged = {
+        k.removeprefix("Reward/"): v for k, v in log.items() if k.startswith("Reward/") and k != "Reward/cost_share"
+    }
     assert list(logged) == list(env.reward_terms)
     assert float(sum(logged.values())) == pytest.approx(float(reward.mean()), abs=1e-5)
     assert isinstance(env, EvalEnv)
