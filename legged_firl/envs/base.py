@@ -13,6 +13,7 @@ host: no ``.item()``, ``.cpu()`` or Python loop over worlds; finished worlds are
 
 from __future__ import annotations
 
+from abc import abstractmethod
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
@@ -352,36 +353,40 @@ class GoalReachingEnv(VecEnv):
     def _choose_rows(self) -> None:
         """Draw difficulty rows before a full reset (one-row courses keep row 0)."""
 
+    @abstractmethod
     def _apply_actions(self, actions: torch.Tensor) -> None:
-        raise NotImplementedError
+        """Implemented by each env."""
 
     def _before_physics(self) -> None:
         """Forces and kicks applied before this interval's physics (pushes, wind)."""
 
+    @abstractmethod
     def _read_state(self) -> State:
-        raise NotImplementedError
+        """Implemented by each env."""
 
+    @abstractmethod
     def _sense(self, s: State) -> CostInputs:
         """Add what the cost and terms need beyond the raw state to ``s``; return the cost inputs."""
-        raise NotImplementedError
 
     def _true_cost_inputs(self, s: State, cost_inputs: CostInputs) -> CostInputs | None:
         """The cost inputs with the true terrain normal for the yardstick; None where ``cost_inputs``
         already have it (the yardstick then has no estimated-normal twin)."""
         return None
 
+    @abstractmethod
     def _goal_distance(self, s: State) -> torch.Tensor:
-        raise NotImplementedError
+        """Implemented by each env."""
 
+    @abstractmethod
     def _reached(self, goal_dist: torch.Tensor) -> torch.Tensor:
-        raise NotImplementedError
+        """Implemented by each env."""
 
     def _after_reward(self, s: State) -> None:
         """Bookkeeping between the reward and the record (e.g. per-episode integrals)."""
 
+    @abstractmethod
     def _record_kinematics(self, s: State, out: StepOutcome) -> dict[str, torch.Tensor]:
         """The StepRecord fields besides the outcomes (NaN replaced by the caller)."""
-        raise NotImplementedError
 
     def _end_step(self, s: State, out: StepOutcome) -> None:
         """Bookkeeping before the reset (last actions, curriculum rows)."""
@@ -389,11 +394,13 @@ class GoalReachingEnv(VecEnv):
     def _extra_log(self, s: State, episodes: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         return {}
 
+    @abstractmethod
     def _metric_scale(self, cost_inputs: CostInputs) -> torch.Tensor:
-        raise NotImplementedError
+        """Implemented by each env."""
 
     def _noise_level(self) -> float:
         return 1.0
 
+    @abstractmethod
     def _reset_worlds(self, mask: torch.Tensor) -> None:
-        raise NotImplementedError
+        """Implemented by each env."""
