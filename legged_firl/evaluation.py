@@ -182,6 +182,7 @@ def _rollout(env: EvalEnv, policy, episodes: int, action_noise: float, recorder=
     per_world_control: list[list[float]] = [[] for _ in range(n)]  # ∫‖u‖² dt per episode, where defined
     buffers: list[dict[str, list]] = [_empty_buffer() for _ in range(n)]
     start_dist = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1).cpu().numpy()
+    env.records_estimator_support = True
     obs = env.get_observations()
     effort_limit = env.effort_limit_nm  # None for the planar models' motors
 
@@ -219,6 +220,9 @@ def _rollout(env: EvalEnv, policy, episodes: int, action_noise: float, recorder=
         }
         if rec.control_sq is not None:
             arrays["control_sq"] = rec.control_sq.cpu().numpy()
+        if rec.estimator_one_plane is not None and rec.true_slope_deg is not None:
+            arrays["one_plane"] = rec.estimator_one_plane.cpu().numpy()
+            arrays["slope_deg"] = rec.true_slope_deg.cpu().numpy()
         dist = rec.goal_distance.cpu().numpy()
         success, fall, reason = rec.success.cpu().numpy(), rec.fall.cpu().numpy(), rec.fall_reason.cpu().numpy()
         done_np = done.cpu().numpy()
@@ -255,6 +259,8 @@ def _rollout(env: EvalEnv, policy, episodes: int, action_noise: float, recorder=
                         lateral=np.asarray(buf["lateral"]),
                         progress=np.asarray(buf["progress"]),
                         cost_estimated_normal=np.asarray(buf["cost_est"]) if buf["cost_est"] else None,
+                        estimator_one_plane=np.asarray(buf["one_plane"], dtype=bool) if buf["one_plane"] else None,
+                        true_slope_deg=np.asarray(buf["slope_deg"]) if buf["slope_deg"] else None,
                     )
                 )
                 if buf["control_sq"]:
@@ -290,6 +296,8 @@ def _empty_buffer() -> dict[str, list]:
         "progress",
         "lateral",
         "control_sq",
+        "one_plane",
+        "slope_deg",
     )
     return {k: [] for k in keys}
 

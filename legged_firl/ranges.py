@@ -72,6 +72,8 @@ TASK_RANGES: dict[str, tuple] = {
     "terrain.seed": (0, SEED_MAX),
     "reward.shaping_anneal_steps": (1, 10**15),
     "estimator.history": (3, 1000),
+    "estimator.recent": (3, 1000),
+    "estimator.plane_tol_m": (0.0, 1e3, True),
     "curriculum.initial_max_row": (0, 10**6),
     "curriculum.eval_row": (-1, 10**6),
 }

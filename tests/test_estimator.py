@@ -189,3 +189,40 @@ def test_closed_form_eigenpair_matches_eigh(points, flatten):
         assert alignment > 1.0 - 1e-6
     assert torch.allclose(torch.linalg.vector_norm(vec, dim=-1), torch.ones(1, dtype=vec.dtype))
     assert torch.allclose(cov[0] @ vec[0], evals[0, 0] * vec[0], atol=1e-7 * scale + 1e-12)
+
+
+def _ramp_after_flat_touchdowns(est: TerrainNormalEstimator, ramp_touchdowns: int) -> torch.Tensor:
+    """Trot-like touchdowns: 8 on flat ground, then ``ramp_touchdowns`` on a 15° ramp (one foot each)."""
+    slope = math.tan(math.radians(SLOPE_DEG))
+    feet = torch.tensor([[0.4, 0.15], [0.4, -0.15], [-0.4, 0.15], [-0.4, -0.15]])  # [F, 2]
+    order = [0, 3, 1, 2]  # a trot's diagonal pairs, one touchdown per update
+    out = None
+    for k in range(8 + ramp_touchdowns):
+        foot = order[k % 4]
+        xy = feet.clone()
+        xy[:, 0] += 0.1 * (k // 4) + (1.5 if k >= 8 else 0.0)  # onto the ramp, which starts at x = 1.0
+        z = torch.where(xy[:, 0] > 1.0, (xy[:, 0] - 1.0) * slope, torch.zeros(4))
+        pos = torch.cat([xy, z[:, None]], dim=1)[None]  # [1, F, 3]
+        contact = torch.zeros(1, 4, dtype=torch.bool)
+        contact[0, foot] = True
+        est.update(pos, torch.zeros(1, 4, dtype=torch.bool))  # lift-off, so the next contact is a touchdown
+        out = est.update(pos, contact)
+    assert out is not None
+    return out.normal
+
+
+def test_kink_switches_to_the_recent_footholds() -> None:
+    """Onto a ramp from flat ground: after four ramp touchdowns the stored footholds straddle the
+    kink; the recent fit has the ramp's normal, a single fit over all eight lags between the planes."""
+    ramp_normal = torch.tensor([[-math.sin(math.radians(SLOPE_DEG)), 0.0, math.cos(math.radians(SLOPE_DEG))]])
+    adaptive = _ramp_after_flat_touchdowns(TerrainNormalEstimator(1, 4, "cpu", smoothing=0.0), 4)
+    single = _ramp_after_flat_touchdowns(TerrainNormalEstimator(1, 4, "cpu", smoothing=0.0, plane_tol_m=1.0), 4)
+    assert float(angular_error_deg(adaptive, ramp_normal)) < 0.1
+    assert float(angular_error_deg(single, ramp_normal)) > 3.0
+
+
+def test_recent_and_plane_tolerance_are_checked() -> None:
+    with pytest.raises(ConfigError, match="estimator.recent=9"):
+        TerrainNormalEstimator(4, 4, "cpu", recent=9)
+    with pytest.raises(ConfigError, match="estimator.plane_tol_m=0"):
+        TerrainNormalEstimator(4, 4, "cpu", plane_tol_m=0)

@@ -65,6 +65,11 @@ class StepRecord:
     yardstick_cost_estimated_normal: torch.Tensor | None = None
     """[N] the yardstick with the estimator's normal instead of the true one (``yardstick_cost``);
     None where the cost sees the true slope anyway (planar tasks)."""
+    estimator_one_plane: torch.Tensor | None = None
+    """[N] bool: the terrain under all feet and the base is one plane (the estimator's error there is
+    the fit's own, not a foothold straddling a kink); only while ``records_estimator_support``."""
+    true_slope_deg: torch.Tensor | None = None
+    """[N] the terrain's true slope under the base (deg); only while ``records_estimator_support``."""
 
 
 @dataclass
@@ -106,6 +111,7 @@ class EvalEnv(Protocol):
     goal: torch.Tensor  # [N, 3]
     start_xy: torch.Tensor  # [N, 2]
     last_record: StepRecord | None
+    records_estimator_support: bool
     num_rows: int
     default_eval_row: int
     effort_limit_nm: float | None
@@ -177,6 +183,8 @@ class GoalReachingEnv(VecEnv):
         self._episode_avg = EpisodeAverages(self.episode_values, dev)
         self._noise_widths: torch.Tensor | None = None
         self.last_record: StepRecord | None = None
+        self.records_estimator_support = False
+        """Evaluation sets this: records then also say where the estimator's footholds lie on one plane."""
         if self.keeps_reward_terms:
             self.last_reward_terms: dict[str, torch.Tensor] = {}
             """Each reward term of the last step per world [N] (after the weights)."""

@@ -102,6 +102,8 @@ class LocomotionEnv(GoalReachingEnv):
             mode=task.estimator.mode,
             history=task.estimator.history,
             smoothing=task.estimator.smoothing,
+            recent=task.estimator.recent,
+            plane_tol_m=task.estimator.plane_tol_m,
         )
         self.num_rows = self.grid.num_rows
         row = task.curriculum.eval_row
@@ -259,6 +261,18 @@ class LocomotionEnv(GoalReachingEnv):
             "foot_force": s["foot_force"],
             "estimator_error_deg": s["est_error_deg"],
             "goal_distance": out.goal_dist,
+            **self._estimator_support(s),
+        }
+
+    def _estimator_support(self, s: State) -> dict[str, torch.Tensor]:
+        """Where the estimator's error is the plane fit's own (evaluation only: four extra terrain queries)."""
+        if not self.records_estimator_support:
+            return {}
+        base_xy = s["base_pos"][:, :2]
+        base = {"normal": s["true_normal"], "height": s["ground_height"]}
+        return {
+            "estimator_one_plane": self.ground.on_one_plane(base_xy, base, s["foot_pos"][:, :, :2]),
+            "true_slope_deg": torch.rad2deg(s["true_slope_rad"]),
         }
 
     def _end_step(self, s: State, out: StepOutcome) -> None:

@@ -115,7 +115,19 @@ class EstimatorConfig:
     use_ground_truth: bool = False
     """Ablation: feed the cost the terrain's true normal instead of the estimate."""
     history: int = 8
-    smoothing: float = 0.5
+    """Touchdowns stored for the plane fit (recency-weighted)."""
+    recent: int = 4
+    """Touchdowns of the fallback fit used where the footholds straddle a kink (about one per foot)."""
+    plane_tol_m: float = 0.015
+    """RMS distance of the stored footholds from their plane above which they straddle a kink.
+    Chosen with ``smoothing`` by replaying the footholds of a trained PPO ramp_climb gait (0.95 m/s;
+    15° and 20° rows, 32 worlds × 500 steps) through the estimator: p95 error on the ramp's face
+    (one plane under all feet and the base) 1.9° / 1.9°, against 6.5° / 7.7° for the single fit
+    over 8 footholds with smoothing 0.5 (the lag of the flat footholds left from before the ramp's
+    foot) and 1.8° / 1.9° for a single fit over 4 — which fails tests/test_estimator.py's 1 cm
+    foothold noise (p99 3.4°; this one 2.7°)."""
+    smoothing: float = 0.25
+    """Weight of the previous estimate in the exponential filter (0.5: 3.2° / 3.4° p95 in that replay)."""
 
     def validate(self) -> None:
         """Mode and filter settings."""
@@ -125,6 +137,10 @@ class EstimatorConfig:
             raise ConfigError(f"estimator.smoothing={self.smoothing} is not allowed; must be in [0, 1)")
         if self.history < 3:
             raise ConfigError(f"estimator.history={self.history} is not allowed; must be >= 3")
+        if not 3 <= self.recent <= self.history:
+            raise ConfigError(f"estimator.recent={self.recent} is not allowed; must be in [3, history={self.history}]")
+        if not self.plane_tol_m > 0.0:
+            raise ConfigError(f"estimator.plane_tol_m={self.plane_tol_m} is not allowed; must be > 0")
 
 
 @dataclass(kw_only=True)

@@ -42,7 +42,9 @@ class TerrainNormalEstimator:
     re-recording a standing foot would fill the buffer with copies of two or three points and make
     the plane degenerate. The fit is rejected, and the previous estimate held, when fewer than
     ``min_footholds`` are stored or when they are nearly collinear (second principal spread below
-    ``min_spread_m``), e.g. feet in a line on a beam.
+    ``min_spread_m``), e.g. feet in a line on a beam. Where the stored footholds lie farther than
+    ``plane_tol_m`` (RMS) from their plane, they straddle a kink and only the newest ``recent`` are
+    fitted (see :meth:`_fit_plane`): the estimate then follows a new slope within about one stride.
     ``mode="contact_normal"``: the mean of the simulator's contact normals of the feet in contact.
     Either way the estimate is held while airborne and smoothed by an exponential filter
     (``smoothing`` = weight of the previous estimate). After a reset a world's estimate is flat
@@ -57,10 +59,12 @@ class TerrainNormalEstimator:
         device: torch.device | str,
         mode: str = "footholds",
         history: int = 8,
-        smoothing: float = 0.5,
+        smoothing: float = 0.25,
         min_footholds: int = 3,
         recency_decay: float = 0.85,
         min_spread_m: float = 0.03,
+        recent: int = 4,
+        plane_tol_m: float = 0.015,
     ) -> None:
         """Allocate per-world buffers. ``recency_decay`` weighs each older foothold by this factor per touchdown."""
         if mode not in ESTIMATOR_MODES:
@@ -75,11 +79,18 @@ class TerrainNormalEstimator:
             raise ConfigError(f"estimator.smoothing={smoothing!r} is not allowed; must be in [0, 1)")
         if not 0.0 < recency_decay <= 1.0:
             raise ConfigError(f"estimator.recency_decay={recency_decay!r} is not allowed; must be in (0, 1]")
+        if not min_footholds <= recent <= history:
+            raise ConfigError(
+                f"estimator.recent={recent} is not allowed; need min_footholds={min_footholds} <= recent <= history={history}"
+            )
+        if not plane_tol_m > 0.0:
+            raise ConfigError(f"estimator.plane_tol_m={plane_tol_m!r} is not allowed; must be > 0")
         if not min_spread_m > 0.0:
             raise ConfigError(f"estimator.min_spread_m={min_spread_m!r} is not allowed; must be > 0")
         self.num_envs, self.num_feet, self.device, self.mode = num_envs, num_feet, torch.device(device), mode
         self.history, self.smoothing, self.min_footholds = history, smoothing, min_footholds
         self.min_spread_m = min_spread_m
+        self.recent, self.plane_tol_m = recent, plane_tol_m
         n, k = num_envs, history
         self._footholds = torch.zeros(n, k, 3, device=self.device)  # [N, K, 3] ring buffer (world frame)
         self._valid = torch.zeros(n, k, dtype=torch.bool, device=self.device)  # [N, K]
@@ -173,11 +184,30 @@ class TerrainNormalEstimator:
         return touchdown.any(dim=1)
 
     def _fit_plane(self) -> tuple[Tensor, Tensor]:
-        """Weighted total-least-squares plane normal [N, 3] and whether it is trustworthy [N] bool."""
+        """Plane normal [N, 3] and whether it is trustworthy [N] bool.
+
+        Two weighted total-least-squares fits: all stored footholds (recency-weighted) and the newest
+        ``recent`` alone. The long fit is used where its RMS distance of the footholds from the plane
+        is at most ``plane_tol_m``; where it is larger the footholds straddle a kink (the ramp's foot,
+        a stair nosing) and the recent fit follows the new plane without waiting for the old
+        footholds to age out.
+        """
         k = self.history
         slots = torch.arange(k, device=self.device)  # [K]
         age = (self._next[:, None] - 1 - slots[None, :]) % k  # [N, K] touchdowns since each slot was written
         weight = self._decay_by_age[age] * self._valid  # [N, K]
+        long_normal, long_evals = self._weighted_plane(weight)
+        short_normal, short_evals = self._weighted_plane(weight * (age < self.recent))
+        straddles = long_evals[:, 0] > self.plane_tol_m**2  # [N] mean squared residual of the long fit
+        normal = torch.where(straddles[:, None], short_normal, long_normal)
+        evals = torch.where(straddles[:, None], short_evals, long_evals)
+        enough = self._valid.sum(dim=1) >= self.min_footholds  # [N]
+        spread_ok = evals[:, 1] >= self.min_spread_m**2  # [N]
+        return normal, enough & spread_ok
+
+    def _weighted_plane(self, weight: Tensor) -> tuple[Tensor, Tensor]:
+        """Up-oriented least-spread direction [N, 3] and ascending eigenvalues [N, 3] of the
+        ``weight`` [N, K]-weighted foothold covariance."""
         total = weight.sum(dim=1).clamp(min=1e-12)  # [N]
         centroid = (weight[..., None] * self._footholds).sum(dim=1) / total[:, None]  # [N, 3]
         offsets = self._footholds - centroid[:, None, :]  # [N, K, 3]
@@ -189,10 +219,7 @@ class TerrainNormalEstimator:
         else:
             evals, evecs = torch.linalg.eigh(cov)  # [N, 3] ascending, [N, 3, 3] columns
             normal = evecs[..., 0]  # [N, 3] direction of least spread
-        normal = torch.where(normal[:, 2:3] < 0.0, -normal, normal)
-        enough = self._valid.sum(dim=1) >= self.min_footholds  # [N]
-        spread_ok = evals[:, 1] >= self.min_spread_m**2  # [N]
-        return normal, enough & spread_ok
+        return torch.where(normal[:, 2:3] < 0.0, -normal, normal), evals
 
     def _mean_contact_normal(self, normals: Tensor, contact: Tensor) -> tuple[Tensor, Tensor]:
         """Mean up-oriented contact normal of the feet in contact [N, 3] and whether any foot is [N] bool."""

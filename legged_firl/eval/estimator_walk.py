@@ -20,11 +20,6 @@ from legged_firl.estimation import angular_error_deg
 
 TROT_HZ = 1.6
 """Gait frequency of the scripted trot (steps per second per leg pair)."""
-UNIFORM_TOLERANCE_DEG = 1.0
-"""Largest angle between the true normals under the feet and under the base for a "one plane" sample."""
-UNIFORM_TOLERANCE_M = 0.02
-"""Largest height gap between the terrain under a foot and the base's tangent plane (so two stair
-treads, level but 5 cm apart, are not one plane)."""
 
 
 @dataclass
@@ -39,7 +34,7 @@ class EstimatorWalkResult:
     samples: int
     uniform_mean_deg: float
     """The same over the samples where the terrain under all feet and the base is one plane
-    (:func:`_on_one_plane`): the error of the fit itself, without the ambiguity of
+    (:meth:`GroundTruth.on_one_plane`): the error of the fit itself, without the ambiguity of
     footholds that straddle a kink (ramp foot, stair nosing, beam edge)."""
     uniform_p95_deg: float
     uniform_samples: int
@@ -56,22 +51,6 @@ def trot_targets(env: LocomotionEnv, t: float) -> torch.Tensor:
         sign = 1.0 if leg.endswith("F") else -1.0
         offsets += [0.0, sign * 0.35 * lift, -sign * 0.7 * lift]
     return env.default_joint_pos + torch.tensor(offsets, device=env.device)
-
-
-def _on_one_plane(
-    env: LocomotionEnv, base_xy: torch.Tensor, base: dict[str, torch.Tensor], foot_xy: torch.Tensor
-) -> torch.Tensor:
-    """[N] bool: the terrain under every foot lies on the true tangent plane under the base (normals
-    within :data:`UNIFORM_TOLERANCE_DEG`, heights within :data:`UNIFORM_TOLERANCE_M` of the plane)."""
-    n, feet = foot_xy.shape[:2]
-    under = env.ground.query(foot_xy.reshape(-1, 2))
-    normals = under["normal"].reshape(n, feet, 3)
-    normal = base["normal"][:, None, :]  # [N, 1, 3]
-    angle_ok = angular_error_deg(normals, normal.expand_as(normals)) <= UNIFORM_TOLERANCE_DEG  # [N, F]
-    d = foot_xy - base_xy[:, None, :]  # [N, F, 2]
-    plane_h = base["height"][:, None] - (normal[..., 0] * d[..., 0] + normal[..., 1] * d[..., 1]) / normal[..., 2]
-    height_ok = (under["height"].reshape(n, feet) - plane_h).abs() <= UNIFORM_TOLERANCE_M  # [N, F]
-    return (angle_ok & height_ok).all(dim=1)
 
 
 def measure_estimator(
@@ -112,7 +91,7 @@ def measure_estimator(
             truth = base["normal"]
             errors.append(angular_error_deg(est.normal, truth))
             upright.append((state["gravity_b"][:, 2] < -0.8) & state["finite"])
-            uniform.append(_on_one_plane(env, state["base_pos"][:, :2], base, state["foot_pos"][:, :, :2]))
+            uniform.append(env.ground.on_one_plane(state["base_pos"][:, :2], base, state["foot_pos"][:, :, :2]))
     err = torch.stack(errors).cpu().numpy()  # [T, N]
     ok = torch.stack(upright).cpu().numpy()
     flat_support = torch.stack(uniform).cpu().numpy()

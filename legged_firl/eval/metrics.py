@@ -42,7 +42,11 @@ Over a set of ``n`` episodes (:func:`aggregate`):
 - ``torque_p95``: 95th percentile (linear interpolation) of ``|τ|`` over all steps, joints and
   episodes (N·m).
 - ``estimator_error_deg``: ``{"mean", "p95"}`` of the terrain-normal estimator's angular error
-  over all steps of all episodes.
+  over all steps of all episodes; where the records say where the terrain under all feet and the
+  base was one plane, also ``one_plane`` and ``one_plane_sloped`` (one plane with a true slope of
+  at least :data:`SLOPED_DEG`, e.g. on the ramp's face): ``{"mean", "p95", "share"}`` over those
+  steps (``share``: their fraction of all steps; mean and p95 ``null`` if there are none). The
+  all-step figure includes the lag while the feet straddle a kink, which no foothold plane avoids.
 - ``speed_mps``: ``{"mean", "p95"}`` of the base's horizontal speed ``‖xy_{t+1} − xy_t‖ / dt`` over
   all steps of all episodes (an episode ends on reaching the goal, so no step is spent standing at it).
 - ``torque_saturation``: share of control steps, over all episodes, in which any joint's ``|τ|``
@@ -154,6 +158,10 @@ class EpisodeRecord:
     """``[T]`` coordinate along the tile's start→goal axis (m), for the visitation heatmap."""
     cost_estimated_normal: np.ndarray | None = None
     """``[T]`` like ``cost`` but with the estimator's terrain normal; None where not recorded."""
+    estimator_one_plane: np.ndarray | None = None
+    """``[T]`` bool: the terrain under all feet and the base was one plane; None where not recorded."""
+    true_slope_deg: np.ndarray | None = None
+    """``[T]`` the terrain's true slope under the base (deg); given with ``estimator_one_plane``."""
 
     def __post_init__(self) -> None:
         for name in ("dt", "start_goal_distance_m", "final_goal_distance_m", "mass_kg", "gravity"):
@@ -179,6 +187,11 @@ class EpisodeRecord:
         self.estimator_error_deg = _array(self.estimator_error_deg, "estimator_error_deg", 1, (steps,))
         if self.cost_estimated_normal is not None:
             self.cost_estimated_normal = _array(self.cost_estimated_normal, "cost_estimated_normal", 1, (steps,))
+        if (self.estimator_one_plane is None) != (self.true_slope_deg is None):
+            raise InputError("EpisodeRecord.estimator_one_plane and .true_slope_deg: give both or neither")
+        if self.estimator_one_plane is not None:
+            self.estimator_one_plane = _array(self.estimator_one_plane, "estimator_one_plane", 1, (steps,)).astype(bool)
+            self.true_slope_deg = _array(self.true_slope_deg, "true_slope_deg", 1, (steps,))
         if (self.lateral is None) != (self.progress is None):
             raise InputError("EpisodeRecord.lateral and .progress: give both (tile-frame coordinates) or neither")
         if self.lateral is not None:
@@ -343,7 +356,11 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failur
         "torque_p95": float(np.percentile(np.concatenate([np.abs(rec.torque).ravel() for rec in records]), 95.0)),
         "cvar_max_pitch": upper_tail_cvar(column("max_abs_pitch_deg"), alpha),
         "cvar_max_roll": upper_tail_cvar(column("max_abs_roll_deg"), alpha),
-        "estimator_error_deg": {"mean": float(np.mean(all_error)), "p95": float(np.percentile(all_error, 95.0))},
+        "estimator_error_deg": {
+            "mean": float(np.mean(all_error)),
+            "p95": float(np.percentile(all_error, 95.0)),
+            **_estimator_support_errors(records),
+        },
         "failures": {reason: sum(rec.fall_reason == reason for rec in records) for reason in FALL_REASONS},
         "energy_j_mean": float(energy.mean()),
         "distance_m_mean": float(distance.mean()),
@@ -357,6 +374,27 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failur
         metrics["mean_cost_estimated_normal"] = float(np.mean(estimated))
         metrics["cvar_cost_estimated_normal"] = upper_tail_cvar(estimated, alpha)
     return metrics
+
+
+SLOPED_DEG = 2.0
+"""Smallest true slope (deg) of a ``one_plane_sloped`` estimator sample (the cost's ``anf_min_slope_deg``)."""
+
+
+def _estimator_support_errors(records: list[EpisodeRecord]) -> dict[str, dict[str, float | None]]:
+    """``one_plane`` and ``one_plane_sloped`` error summaries, or nothing if a record lacks the flags."""
+    if not records or any(rec.estimator_one_plane is None for rec in records):
+        return {}
+    error = np.concatenate([rec.estimator_error_deg for rec in records])
+    one_plane = np.concatenate([rec.estimator_one_plane for rec in records])  # type: ignore[misc]
+    sloped = one_plane & (np.concatenate([rec.true_slope_deg for rec in records]) >= SLOPED_DEG)  # type: ignore[misc]
+
+    def summary(mask: np.ndarray) -> dict[str, float | None]:
+        if not mask.any():
+            return {"mean": None, "p95": None, "share": 0.0}
+        chosen = error[mask]
+        return {"mean": float(chosen.mean()), "p95": float(np.percentile(chosen, 95.0)), "share": float(mask.mean())}
+
+    return {"one_plane": summary(one_plane), "one_plane_sloped": summary(sloped)}
 
 
 def horizontal_speeds_mps(rec: EpisodeRecord) -> np.ndarray:

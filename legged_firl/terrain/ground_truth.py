@@ -27,6 +27,11 @@ from scipy import ndimage
 
 from legged_firl.terrain.grid import TerrainGrid
 
+ONE_PLANE_TOLERANCE_DEG = 1.0
+"""Largest angle between the true normals under a foot and under the base for "one plane"."""
+ONE_PLANE_TOLERANCE_M = 0.02
+"""Largest height gap between the terrain under a foot and the base's tangent plane (so two stair
+treads, level but 5 cm apart, are not one plane)."""
 DROP_M = 0.3
 """Height fall over one cell that counts as a drop edge (m)."""
 MAX_SUPPORT_M = 2.0
@@ -120,6 +125,22 @@ class GroundTruth:
             "uphill_dir": uphill,
             "support_width_m": support,
         }
+
+    def on_one_plane(self, base_xy: torch.Tensor, base: dict[str, torch.Tensor], foot_xy: torch.Tensor) -> torch.Tensor:
+        """[N] bool: the terrain under every foot ``foot_xy`` [N, F, 2] lies on the true tangent plane
+        under the base at ``base_xy`` [N, 2] (``base`` is :meth:`query` there): normals within
+        :data:`ONE_PLANE_TOLERANCE_DEG`, heights within :data:`ONE_PLANE_TOLERANCE_M` of the plane.
+        False where the feet straddle a kink (ramp foot, stair nosing, beam edge)."""
+        n, feet = foot_xy.shape[:2]
+        under = self.query(foot_xy.reshape(-1, 2))
+        normals = under["normal"].reshape(n, feet, 3)  # [N, F, 3]
+        normal = base["normal"][:, None, :]  # [N, 1, 3]
+        cos_tol = float(np.cos(np.deg2rad(ONE_PLANE_TOLERANCE_DEG)))
+        angle_ok = (normals * normal).sum(dim=-1) >= cos_tol  # [N, F]; both are unit normals
+        d = foot_xy - base_xy[:, None, :]  # [N, F, 2]
+        plane_h = base["height"][:, None] - (normal[..., 0] * d[..., 0] + normal[..., 1] * d[..., 1]) / normal[..., 2]
+        height_ok = (under["height"].reshape(n, feet) - plane_h).abs() <= ONE_PLANE_TOLERANCE_M  # [N, F]
+        return (angle_ok & height_ok).all(dim=1)
 
     def height(self, xy: torch.Tensor) -> torch.Tensor:
         """Terrain height (m) at ``xy`` [N, 2] -> [N]."""
