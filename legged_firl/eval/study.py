@@ -1,0 +1,308 @@
+"""The reproduction study (issue 16): methods × tasks × seeds at a fixed env-step budget, evaluated
+under fixed conditions, each finished run leaving a small result folder in the repository.
+
+A run is ``train.py --task T --algo M --seed S --num-envs N --max-iterations K`` in a work folder
+(checkpoints stay out of git), then ``play.py`` once per :data:`CONDITIONS` entry with the same
+evaluation seed for every method. What is kept, under ``RESULTS/<task>/<method>/seed<S>/``:
+
+- ``<condition>/metrics.json``: play.py's report (so :mod:`legged_firl.eval.compare` reads it);
+- ``config.json``: the resolved task and training configuration train.py wrote;
+- ``scalars.csv``: the tensorboard scalars of :data:`CURVE_TAGS` per iteration;
+- ``run.json``, written last: task, method, seed, worlds, iterations, env steps, wall times,
+  device and versions. A run with ``run.json`` is done and skipped, so an interrupted study
+  resumes where it stopped; a run without one starts again from scratch.
+
+``K = ceil(env_steps / (N · steps_per_env))``, so every method trains on the same env steps.
+Runs go ``parallel`` at a time as separate processes: the GPU env step is launch-bound (issue 12:
+~1000 small kernels per step), so processes side by side fill the card better than one alone.
+"""
+
+from __future__ import annotations
+
+import csv
+import glob
+import io
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from legged_firl import ranges
+from legged_firl.errors import InputError
+from legged_firl.eval._atomic import write_text_atomic
+from legged_firl.eval.sweep import last_checkpoint
+
+CONDITIONS: dict[str, tuple[str, ...]] = {
+    "eval": (),
+    "harder": ("eval.row=+1",),
+    "perturbed": ("eval.action_noise=0.1", "eval.friction_scale=0.6", "eval.added_mass_kg=5.0"),
+}
+"""Evaluation conditions: play.py ``--set`` overrides. ``eval.row=+1`` stands for the task's eval row + 1
+(its last row where the eval row is the last)."""
+CURVE_TAGS: tuple[str, ...] = (
+    "Episode/success_rate",
+    "Episode/fall_rate",
+    "Train/mean_reward",
+    "Cost/yardstick",
+    "Loss/episode_cost_mean",
+    "Loss/episode_cost_cvar10",
+    "Curriculum/mean_row",
+    "Estimator/error_deg",
+    "Perf/total_fps",
+)
+"""Tensorboard scalars kept per run for the training curves (those a run logs)."""
+DONE_FILE = "run.json"
+STEPS_PER_ENV = 24
+"""rsl-rl's ``num_steps_per_env`` in every preset (the budget's iteration count uses it)."""
+
+
+@dataclass(frozen=True)
+class StudyRun:
+    """One (task, method, seed) of the study."""
+
+    task: str
+    method: str
+    seed: int
+    num_envs: int
+    iterations: int
+    work_dir: Path
+    result_dir: Path
+    device: str
+    episodes: int
+    extra_sets: tuple[str, ...] = field(default=())
+
+    @property
+    def env_steps(self) -> int:
+        """Env steps the run trains on."""
+        return self.iterations * self.num_envs * STEPS_PER_ENV
+
+    @property
+    def name(self) -> str:
+        """``task/method/seedS``."""
+        return f"{self.task}/{self.method}/seed{self.seed}"
+
+
+@dataclass(frozen=True)
+class StudyOutcome:
+    """How one run ended: ``ok``, ``skipped`` (done before) or ``failed``."""
+
+    run: StudyRun
+    status: str
+    message: str
+
+
+def iterations_for(env_steps: int, num_envs: int) -> int:
+    """Learning iterations that cover ``env_steps`` with ``num_envs`` worlds (rounded up)."""
+    return math.ceil(env_steps / (num_envs * STEPS_PER_ENV))
+
+
+def plan_study(
+    *,
+    tasks: Sequence[str],
+    methods: Sequence[str],
+    seeds: Sequence[int],
+    env_steps: int,
+    num_envs: int,
+    work_root: str | os.PathLike[str],
+    results_root: str | os.PathLike[str],
+    device: str,
+    episodes: int,
+    extra_sets: Sequence[str] = (),
+) -> list[StudyRun]:
+    """Every (task, method, seed), task-major then seed then method (so a cut-short study has whole seeds)."""
+    from legged_firl.envs.task import list_tasks
+    from legged_firl.rl.presets import ALGORITHMS
+
+    ranges.check_int("--env-steps", env_steps, 1, 10**13)
+    ranges.check_int("--num-envs", num_envs, 1, ranges.MAX_WORLDS)
+    ranges.check_int("--episodes", episodes, 1, ranges.MAX_EPISODES)
+    known_tasks = list_tasks()
+    for task in tasks:
+        if task not in known_tasks:
+            raise InputError(f"--tasks: {task!r} is not a task; allowed: {', '.join(known_tasks)}")
+    for method in methods:
+        if method not in ALGORITHMS:
+            raise InputError(f"--methods: {method!r} is not an algorithm; allowed: {', '.join(ALGORITHMS)}")
+    if not tasks or not methods or not seeds:
+        raise InputError("--tasks, --methods and --seeds each need at least one value")
+    iterations = iterations_for(env_steps, num_envs)
+    ranges.check_int("--env-steps / (--num-envs · 24)", iterations, 1, ranges.MAX_ITERATIONS)
+    return [
+        StudyRun(
+            task=task,
+            method=method,
+            seed=seed,
+            num_envs=num_envs,
+            iterations=iterations,
+            work_dir=Path(work_root) / task / method / f"seed{seed}",
+            result_dir=Path(results_root) / task / method / f"seed{seed}",
+            device=device,
+            episodes=episodes,
+            extra_sets=tuple(extra_sets),
+        )
+        for task in tasks
+        for seed in seeds
+        for method in methods
+    ]
+
+
+def train_argv(run: StudyRun, scripts_dir: Path, python: str = sys.executable) -> list[str]:
+    """train.py's command line for ``run``."""
+    argv = [
+        python, str(scripts_dir / "train.py"),
+        "--task", run.task, "--algo", run.method, "--seed", str(run.seed),
+        "--num-envs", str(run.num_envs), "--max-iterations", str(run.iterations),
+        "--device", run.device, "--run-dir", str(run.work_dir),
+    ]  # fmt: skip
+    for spec in run.extra_sets:
+        argv += ["--set", spec]
+    return argv
+
+
+def play_argv(
+    run: StudyRun, checkpoint: Path, condition: str, rows: tuple[int, int], scripts_dir: Path, python: str = sys.executable
+) -> list[str]:
+    """play.py's command line for ``condition`` (the same evaluation seed, 1, for every method)."""
+    argv = [
+        python, str(scripts_dir / "play.py"), "--checkpoint", str(checkpoint),
+        "--episodes", str(run.episodes), "--num-envs", str(min(run.episodes, 256)),
+        "--device", run.device, "--seed", "1", "--out", str(run.work_dir / "eval" / condition),
+    ]  # fmt: skip
+    for spec in CONDITIONS[condition]:
+        if spec == "eval.row=+1":
+            spec = f"eval.row={min(rows[0] + 1, rows[1])}"
+        argv += ["--set", spec]
+    return argv
+
+
+def curve_csv(run_dir: Path, tags: Sequence[str] = CURVE_TAGS) -> str:
+    """``iteration,<tag>...`` rows of the run's tensorboard scalars (empty cells where a tag is missing)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    series: dict[str, dict[int, float]] = {}
+    for path in sorted(glob.glob(str(run_dir / "events.out.tfevents.*"))):
+        events = EventAccumulator(path, size_guidance={"scalars": 0})
+        events.Reload()
+        for tag in tags:
+            if tag in events.Tags()["scalars"]:
+                series.setdefault(tag, {}).update({e.step: e.value for e in events.Scalars(tag)})
+    kept = [tag for tag in tags if tag in series]
+    steps = sorted({step for tag in kept for step in series[tag]})
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(["iteration", *kept])
+    for step in steps:
+        writer.writerow([step, *(series[tag].get(step, "") for tag in kept)])
+    return buffer.getvalue()
+
+
+def _run_logged(argv: Sequence[str], log_path: Path) -> int:
+    with open(log_path, "w", encoding="utf-8") as log:
+        return subprocess.run(list(argv), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL).returncode
+
+
+def _eval_rows(config_path: Path) -> tuple[int, int]:
+    """The task's eval row and the last row, from train.py's config.json ((0, 0) for a task without rows)."""
+    task = json.loads(config_path.read_text(encoding="utf-8"))["task"]
+    if "curriculum" not in task or "num_rows" not in task.get("terrain", {}):
+        return 0, 0
+    last = int(task["terrain"]["num_rows"]) - 1
+    row = int(task["curriculum"]["eval_row"])
+    return (last if row < 0 else row), last
+
+
+def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -> StudyOutcome:
+    """Train, evaluate under every condition, and write the result folder (``run.json`` last)."""
+    if (run.result_dir / DONE_FILE).is_file():
+        return StudyOutcome(run, "skipped", f"done before: {run.result_dir / DONE_FILE}")
+    if run.work_dir.exists():
+        shutil.rmtree(run.work_dir)  # an unfinished run starts again: its steps would not be the budget's
+    run.work_dir.mkdir(parents=True)
+    start = time.monotonic()
+    if (code := _run_logged(train_argv(run, scripts_dir), run.work_dir / "train.log")) != 0:
+        return StudyOutcome(run, "failed", f"train.py exited with {code}; see {run.work_dir / 'train.log'}")
+    checkpoint = last_checkpoint(run.work_dir)
+    if checkpoint is None:
+        return StudyOutcome(run, "failed", f"train.py wrote no model_*.pt in {run.work_dir}")
+    trained_s = time.monotonic() - start
+    rows = _eval_rows(run.work_dir / "config.json")
+    for condition in CONDITIONS:
+        argv = play_argv(run, checkpoint, condition, rows, scripts_dir)
+        if (code := _run_logged(argv, run.work_dir / f"play_{condition}.log")) != 0:
+            return StudyOutcome(run, "failed", f"play.py ({condition}) exited with {code}; see {run.work_dir}")
+    if run.result_dir.exists():
+        shutil.rmtree(run.result_dir)
+    for condition in CONDITIONS:
+        write_text_atomic(
+            run.result_dir / condition / "metrics.json",
+            (run.work_dir / "eval" / condition / "metrics.json").read_text(encoding="utf-8"),
+        )
+    shutil.copyfile(run.work_dir / "config.json", run.result_dir / "config.json")
+    write_text_atomic(run.result_dir / "scalars.csv", curve_csv(run.work_dir))
+    done = {
+        "task": run.task,
+        "method": run.method,
+        "seed": run.seed,
+        "num_envs": run.num_envs,
+        "iterations": run.iterations,
+        "env_steps": run.env_steps,
+        "extra_sets": list(run.extra_sets),
+        "checkpoint": checkpoint.name,
+        "train_wall_s": round(trained_s, 1),
+        "total_wall_s": round(time.monotonic() - start, 1),
+        "device": run.device,
+        "card": environment.get("card", ""),
+        "versions": environment.get("versions", ""),
+        "commit": environment.get("commit", ""),
+        "conditions": {name: list(specs) for name, specs in CONDITIONS.items()},
+    }
+    write_text_atomic(run.result_dir / DONE_FILE, json.dumps(done, indent=2) + "\n")
+    return StudyOutcome(run, "ok", str(run.result_dir))
+
+
+def describe_environment(device: str) -> dict[str, str]:
+    """Card name, package versions and the git commit, for every run.json."""
+    import importlib.metadata as metadata
+
+    import torch
+
+    card = torch.cuda.get_device_name(0) if device.startswith("cuda") and torch.cuda.is_available() else "cpu"
+    names = ("torch", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib")
+    versions = []
+    for name in names:
+        try:
+            versions.append(f"{name} {metadata.version(name)}")
+        except metadata.PackageNotFoundError:
+            versions.append(f"{name} ?")
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+    except OSError:
+        commit = ""
+    return {"card": card, "versions": ", ".join(versions), "commit": commit}
+
+
+def execute_study(runs: Sequence[StudyRun], scripts_dir: Path, parallel: int = 1) -> list[StudyOutcome]:
+    """Every run, ``parallel`` at a time; a failure is reported on stderr as it happens and the rest go on."""
+    if parallel < 1:
+        raise InputError(f"--parallel {parallel}: allowed: an integer ≥ 1")
+    environment = describe_environment(runs[0].device) if runs else {}
+    outcomes: dict[str, StudyOutcome] = {}
+    with ThreadPoolExecutor(max_workers=parallel) as pool:
+        futures = [pool.submit(execute_run, run, scripts_dir, environment) for run in runs]
+        for future in as_completed(futures):
+            outcome = future.result()
+            outcomes[outcome.run.name] = outcome
+            print(f"study: {outcome.run.name}: {outcome.status} ({outcome.message})", file=sys.stderr, flush=True)
+    return [outcomes[run.name] for run in runs]
+
+
+def finished_runs(results_root: str | os.PathLike[str]) -> list[Path]:
+    """Result folders with a ``run.json``, sorted."""
+    return sorted(path.parent for path in Path(results_root).glob(f"*/*/seed*/{DONE_FILE}"))

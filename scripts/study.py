@@ -1,0 +1,96 @@
+#!/usr/bin/env python
+"""The reproduction study: train and evaluate methods × tasks × seeds, or tabulate what is done.
+
+    python scripts/study.py run --tasks ramp_climb,staircase,platform_beam
+        --methods ppo,ppo_finsler,qr_ac,firl,cvar_ppo --seeds 3 --env-steps 16000000
+        [--num-envs 4096] [--device cuda] [--parallel 6] [--episodes 200]
+        [--results results] [--work runs/study] [--set k=v ...] [--dry-run]
+    python scripts/study.py report [--results results] [--out docs/results]
+
+``run`` skips every run whose ``RESULTS/<task>/<method>/seed<S>/run.json`` exists and continues
+with the rest (see legged_firl.eval.study). ``report`` writes, per task and evaluation condition,
+compare.md / compare.csv / pareto.png normalised to PPO, and the training curves per task.
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from legged_firl.eval.cli import OneLineArgumentParser, run_cli  # noqa: E402
+
+SCRIPTS_DIR = Path(__file__).resolve().parent
+
+
+def build_parser() -> OneLineArgumentParser:
+    """The command line of this script."""
+    parser = OneLineArgumentParser(prog="study.py", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="train and evaluate what is not done yet")
+    run.add_argument("--tasks", required=True, help="comma-separated task names")
+    run.add_argument("--methods", required=True, help="comma-separated algorithms (train.py --algo)")
+    run.add_argument("--seeds", default="3", help="a count N (seeds 0..N-1) or a list 0,4,7 (default 3)")
+    run.add_argument("--env-steps", type=int, required=True, help="env steps per run (the same for every method)")
+    run.add_argument("--num-envs", type=int, default=4096)
+    run.add_argument("--device", default="cuda", help="cpu | cuda | cuda:I")
+    run.add_argument("--parallel", type=int, default=1, help="runs at once (default 1)")
+    run.add_argument("--episodes", type=int, default=200, help="play.py episodes per condition")
+    run.add_argument("--results", default="results", help="result folders (default results/)")
+    run.add_argument("--work", default="runs/study", help="checkpoints and logs (default runs/study/)")
+    run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="train.py --set for every run")
+    run.add_argument("--dry-run", action="store_true", help="print the train.py command lines and exit")
+    report = sub.add_parser("report", help="tables and figures of the finished runs")
+    report.add_argument("--results", default="results")
+    report.add_argument("--out", default="docs/results")
+    return parser
+
+
+def _split(text: str) -> list[str]:
+    return [part.strip() for part in text.split(",") if part.strip()]
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run or report; returns the exit status (1 if a run failed or nothing is finished)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    from legged_firl.eval import study
+    from legged_firl.eval.sweep import parse_seeds
+
+    if args.command == "report":
+        from legged_firl.eval.study_report import write_report
+
+        print(write_report(args.results, args.out), end="")
+        return 0
+    if not 1 <= args.parallel <= 64:
+        parser.error(f"--parallel {args.parallel} is not allowed; allowed: an integer in [1, 64]")
+    runs = study.plan_study(
+        tasks=_split(args.tasks),
+        methods=_split(args.methods),
+        seeds=parse_seeds(args.seeds),
+        env_steps=args.env_steps,
+        num_envs=args.num_envs,
+        work_root=args.work,
+        results_root=args.results,
+        device=args.device,
+        episodes=args.episodes,
+        extra_sets=args.set,
+    )
+    if args.dry_run:
+        for run in runs:
+            state = "done" if (run.result_dir / study.DONE_FILE).is_file() else "to do"
+            print(f"# {run.name} ({state}; {run.iterations} iterations, {run.env_steps} env steps)")
+            print(shlex.join(study.train_argv(run, SCRIPTS_DIR)))
+        return 0
+    outcomes = study.execute_study(runs, SCRIPTS_DIR, parallel=args.parallel)
+    failed = [o for o in outcomes if o.status == "failed"]
+    done = sum(o.status in ("ok", "skipped") for o in outcomes)
+    print(f"study: {done} of {len(runs)} runs done, {len(failed)} failed; results in {args.results}", file=sys.stderr)
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    run_cli(main, "study.py")
