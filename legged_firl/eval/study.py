@@ -5,12 +5,14 @@ A run is ``train.py --task T --algo M --seed S --num-envs N --max-iterations K``
 (checkpoints stay out of git), then ``play.py`` once per :data:`CONDITIONS` entry with the same
 evaluation seed for every method. What is kept, under ``RESULTS/<task>/<method>/seed<S>/``:
 
-- ``<condition>/metrics.json``: play.py's report (so :mod:`legged_firl.eval.compare` reads it);
+- ``<condition>/metrics.json``: play.py's report (so :mod:`legged_firl.eval.compare` reads it),
+  and its ``visitation.png`` / ``trajectories.png`` (the routes taken);
 - ``config.json``: the resolved task and training configuration train.py wrote;
 - ``scalars.csv``: the tensorboard scalars of :data:`CURVE_TAGS` per iteration;
 - ``run.json``, written last: task, method, seed, worlds, iterations, env steps, wall times,
   device and versions. A run with ``run.json`` is done and skipped, so an interrupted study
-  resumes where it stopped; a run without one starts again from scratch.
+  resumes where it stopped; a run without one starts again from scratch. A done run trained on
+  another budget (env steps or worlds) is reported as failed rather than mixed into the study.
 
 ``K = ceil(env_steps / (N · steps_per_env))``, so every method trains on the same env steps.
 Runs go ``parallel`` at a time as separate processes: the GPU env step is launch-bound (issue 12:
@@ -26,8 +28,10 @@ import json
 import math
 import os
 import shutil
+import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -58,6 +62,8 @@ CURVE_TAGS: tuple[str, ...] = (
     "Perf/total_fps",
 )
 """Tensorboard scalars kept per run for the training curves (those a run logs)."""
+KEPT_FIGURES: tuple[str, ...] = ("visitation.png", "trajectories.png")
+"""play.py's figures kept per condition (tens of kB each): the route heatmaps of the report."""
 DONE_FILE = "run.json"
 STEPS_PER_ENV = 24
 """rsl-rl's ``num_steps_per_env`` in every preset (the budget's iteration count uses it)."""
@@ -167,7 +173,12 @@ def train_argv(run: StudyRun, scripts_dir: Path, python: str = sys.executable) -
 
 
 def play_argv(
-    run: StudyRun, checkpoint: Path, condition: str, rows: tuple[int, int], scripts_dir: Path, python: str = sys.executable
+    run: StudyRun,
+    checkpoint: Path,
+    condition: str,
+    rows: tuple[int, int],
+    scripts_dir: Path,
+    python: str = sys.executable,
 ) -> list[str]:
     """play.py's command line for ``condition`` (the same evaluation seed, 1, for every method)."""
     argv = [
@@ -203,9 +214,37 @@ def curve_csv(run_dir: Path, tags: Sequence[str] = CURVE_TAGS) -> str:
     return buffer.getvalue()
 
 
+_CHILDREN: set[subprocess.Popen] = set()
+_CHILDREN_LOCK = threading.Lock()
+
+
 def _run_logged(argv: Sequence[str], log_path: Path) -> int:
     with open(log_path, "w", encoding="utf-8") as log:
-        return subprocess.run(list(argv), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL).returncode
+        child = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        with _CHILDREN_LOCK:
+            _CHILDREN.add(child)
+        try:
+            return child.wait()
+        finally:
+            with _CHILDREN_LOCK:
+                _CHILDREN.discard(child)
+
+
+def _stop_children(signum: int, frame: object) -> None:  # noqa: ARG001
+    """SIGTERM (e.g. ``timeout``): end the train.py / play.py children too, then exit 143.
+
+    Without this an interrupted study leaves its runs training, unsupervised, with nothing to
+    collect their results."""
+    with _CHILDREN_LOCK:
+        children = list(_CHILDREN)
+    for child in children:
+        child.terminate()
+    for child in children:
+        try:
+            child.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            child.kill()
+    os._exit(128 + signum)
 
 
 def _eval_rows(config_path: Path) -> tuple[int, int]:
@@ -220,8 +259,17 @@ def _eval_rows(config_path: Path) -> tuple[int, int]:
 
 def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -> StudyOutcome:
     """Train, evaluate under every condition, and write the result folder (``run.json`` last)."""
-    if (run.result_dir / DONE_FILE).is_file():
-        return StudyOutcome(run, "skipped", f"done before: {run.result_dir / DONE_FILE}")
+    done_file = run.result_dir / DONE_FILE
+    if done_file.is_file():
+        before = json.loads(done_file.read_text(encoding="utf-8"))
+        if (before.get("env_steps"), before.get("num_envs")) != (run.env_steps, run.num_envs):
+            return StudyOutcome(
+                run,
+                "failed",
+                f"{done_file} was trained for {before.get('env_steps')} env steps at {before.get('num_envs')} worlds; "
+                f"this plan asks {run.env_steps} at {run.num_envs}: use another --results folder or the same budget",
+            )
+        return StudyOutcome(run, "skipped", f"done before: {done_file}")
     if run.work_dir.exists():
         shutil.rmtree(run.work_dir)  # an unfinished run starts again: its steps would not be the budget's
     run.work_dir.mkdir(parents=True)
@@ -244,6 +292,9 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
             run.result_dir / condition / "metrics.json",
             (run.work_dir / "eval" / condition / "metrics.json").read_text(encoding="utf-8"),
         )
+        for figure in KEPT_FIGURES:
+            if (source := run.work_dir / "eval" / condition / figure).is_file():
+                shutil.copyfile(source, run.result_dir / condition / figure)
     shutil.copyfile(run.work_dir / "config.json", run.result_dir / "config.json")
     write_text_atomic(run.result_dir / "scalars.csv", curve_csv(run.work_dir))
     done = {
@@ -293,6 +344,8 @@ def execute_study(runs: Sequence[StudyRun], scripts_dir: Path, parallel: int = 1
     if parallel < 1:
         raise InputError(f"--parallel {parallel}: allowed: an integer ≥ 1")
     environment = describe_environment(runs[0].device) if runs else {}
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _stop_children)
     outcomes: dict[str, StudyOutcome] = {}
     with ThreadPoolExecutor(max_workers=parallel) as pool:
         futures = [pool.submit(execute_run, run, scripts_dir, environment) for run in runs]

@@ -1,0 +1,184 @@
+"""The study runner (scripts/study.py, legged_firl.eval.study) and its report: planning, resuming,
+the result folders, and the tables and curves built from them."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from legged_firl.errors import InputError
+from legged_firl.eval import study
+from legged_firl.eval.study_report import write_report
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPTS = ROOT / "scripts"
+
+
+def _plan(tmp_path: Path, **kw) -> list[study.StudyRun]:
+    args = dict(
+        tasks=["ramp_climb", "staircase"],
+        methods=["ppo", "firl"],
+        seeds=[0, 1],
+        env_steps=1_000_000,
+        num_envs=4096,
+        work_root=tmp_path / "work",
+        results_root=tmp_path / "results",
+        device="cpu",
+        episodes=10,
+    )
+    args.update(kw)
+    return study.plan_study(**args)
+
+
+def test_plan_gives_every_method_the_same_env_steps_rounded_up(tmp_path: Path):
+    runs = _plan(tmp_path)
+    assert len(runs) == 8
+    # 1M / (4096 · 24) = 10.17 -> 11 iterations, 1,081,344 env steps, for every run
+    assert {(r.iterations, r.env_steps) for r in runs} == {(11, 11 * 4096 * 24)}
+    # task-major, then seed, then method: a study cut short holds whole seeds of every method
+    assert [(r.task, r.seed, r.method) for r in runs[:4]] == [
+        ("ramp_climb", 0, "ppo"),
+        ("ramp_climb", 0, "firl"),
+        ("ramp_climb", 1, "ppo"),
+        ("ramp_climb", 1, "firl"),
+    ]
+    assert runs[0].result_dir == tmp_path / "results" / "ramp_climb" / "ppo" / "seed0"
+    argv = study.train_argv(runs[0], SCRIPTS)
+    assert argv[argv.index("--max-iterations") + 1] == "11"
+    assert argv[argv.index("--run-dir") + 1] == str(tmp_path / "work" / "ramp_climb" / "ppo" / "seed0")
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"tasks": ["ramp"]}, "--tasks: 'ramp' is not a task"),
+        ({"methods": ["sac"]}, "--methods: 'sac' is not an algorithm"),
+        ({"env_steps": 0}, "--env-steps"),
+        ({"seeds": []}, "at least one value"),
+    ],
+)
+def test_plan_refuses_bad_input(tmp_path: Path, change: dict, message: str):
+    with pytest.raises(InputError, match=message):
+        _plan(tmp_path, **change)
+
+
+def test_harder_condition_is_one_row_up_and_stays_on_the_terrain(tmp_path: Path):
+    run = _plan(tmp_path)[0]
+    harder = study.play_argv(run, Path("m.pt"), "harder", (2, 4), SCRIPTS)
+    assert harder[harder.index("--set") + 1] == "eval.row=3"
+    last = study.play_argv(run, Path("m.pt"), "harder", (4, 4), SCRIPTS)
+    assert last[last.index("--set") + 1] == "eval.row=4"
+    perturbed = study.play_argv(run, Path("m.pt"), "perturbed", (2, 4), SCRIPTS)
+    sets = [perturbed[i + 1] for i, arg in enumerate(perturbed) if arg == "--set"]
+    assert sets == list(study.CONDITIONS["perturbed"])
+    # the same evaluation seed for every method
+    assert perturbed[perturbed.index("--seed") + 1] == "1"
+
+
+def test_curve_csv_reads_the_tensorboard_scalars(tmp_path: Path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(log_dir=str(tmp_path))
+    for it in range(3):
+        writer.add_scalar("Episode/success_rate", 0.25 * it, it)
+        if it > 0:
+            writer.add_scalar("Cost/yardstick", 1.0 + it, it)
+    writer.close()
+    lines = study.curve_csv(tmp_path).splitlines()
+    assert lines[0] == "iteration,Episode/success_rate,Cost/yardstick"
+    assert lines[1:] == ["0,0.0,", "1,0.25,2.0", "2,0.5,3.0"]
+
+
+def _fake_result(root: Path, method: str, seed: int, cvar: float, energy: float, env_steps: int = 98_304) -> Path:
+    run = root / "ramp_climb" / method / f"seed{seed}"
+    report = {
+        "run": {"task": "ramp_climb", "algo": method, "seed": seed},
+        "success_rate": 1.0,
+        "fall_rate": 0.0,
+        "timeout_rate": 0.0,
+        "energy_per_m": energy,
+        "cost_per_m": cvar / 4.0,
+        "cvar_cost": cvar,
+        "cvar_impact_force": 900.0,
+        "torque_p95": 40.0,
+        "speed_mps": {"mean": 0.9, "p95": 1.1},
+    }
+    (run / "eval").mkdir(parents=True)
+    (run / "eval" / "metrics.json").write_text(json.dumps(report))
+    (run / "scalars.csv").write_text("iteration,Episode/success_rate,Cost/yardstick\n0,0.0,0.02\n1,0.5,0.03\n")
+    info = {"task": "ramp_climb", "method": method, "seed": seed, "num_envs": 4096, "env_steps": env_steps}
+    (run / study.DONE_FILE).write_text(json.dumps(info))
+    return run
+
+
+def test_report_tables_raw_and_against_ppo(tmp_path: Path):
+    results = tmp_path / "results"
+    for seed in range(3):
+        _fake_result(results, "ppo", seed, cvar=6.0 + seed, energy=300.0)
+        _fake_result(results, "firl", seed, cvar=3.0 + seed, energy=330.0)
+    out = tmp_path / "docs"
+    text = write_report(results, out)
+    assert "| ramp_climb | firl | 0, 1, 2 | 98,304 | 4096 |" in text
+    assert "Values normalised per task to the mean of `ppo`" in text
+    normalised = (out / "ramp_climb" / "eval" / "vs_ppo" / "compare.csv").read_text()
+    firl_row = next(line for line in normalised.splitlines() if ",firl," in line)
+    assert "0.5714" in firl_row  # CVaR 4 / 7 of PPO's mean
+    assert (out / "ramp_climb" / "eval" / "vs_ppo" / "pareto.png").stat().st_size > 0
+    assert (out / "ramp_climb" / "curves.png").stat().st_size > 0
+    assert (out / "README.md").read_text() == text
+    assert not (out / "ramp_climb" / "harder").exists()  # no run was evaluated there
+
+
+def test_report_without_finished_runs_is_a_clear_error(tmp_path: Path):
+    with pytest.raises(InputError, match="no finished study run"):
+        write_report(tmp_path / "empty", tmp_path / "docs")
+
+
+def test_a_done_run_of_another_budget_is_not_mixed_in(tmp_path: Path):
+    results = tmp_path / "results"
+    _fake_result(results, "ppo", 0, cvar=6.0, energy=300.0, env_steps=98_304)
+    (run,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["ppo"], seeds=[0], env_steps=98_304 * 2)
+    outcome = study.execute_run(run, SCRIPTS, {})
+    assert outcome.status == "failed" and "use another --results folder" in outcome.message
+    (same,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["ppo"], seeds=[0], env_steps=98_304, num_envs=4096)
+    assert study.execute_run(same, SCRIPTS, {}).status == "skipped"
+
+
+def test_cli_dry_run_and_bad_method_exit_2(tmp_path: Path):
+    common = [sys.executable, str(SCRIPTS / "study.py"), "run", "--tasks", "ramp_climb", "--seeds", "1"]
+    common += ["--env-steps", "96", "--num-envs", "4", "--results", str(tmp_path / "r"), "--work", str(tmp_path / "w")]
+    dry = subprocess.run([*common, "--methods", "ppo", "--dry-run"], capture_output=True, text=True, cwd=ROOT)
+    assert dry.returncode == 0, dry.stderr
+    assert "# ramp_climb/ppo/seed0 (to do; 1 iterations, 96 env steps)" in dry.stdout
+    bad = subprocess.run([*common, "--methods", "sac"], capture_output=True, text=True, cwd=ROOT)
+    assert bad.returncode == 2
+    assert len(bad.stderr.strip().splitlines()) == 1 and "'sac' is not an algorithm" in bad.stderr
+    assert not (tmp_path / "r").exists() and not (tmp_path / "w").exists()
+
+
+@pytest.mark.slow
+def test_study_trains_evaluates_resumes_and_reports(tmp_path: Path):
+    """One real run (ramp_climb, 4 worlds, one iteration, 2 s episodes), then the same command
+    again: skipped, nothing retrained; then the report reads its result folder."""
+    argv = [sys.executable, str(SCRIPTS / "study.py"), "run", "--tasks", "ramp_climb", "--methods", "ppo"]
+    argv += ["--seeds", "1", "--env-steps", "96", "--num-envs", "4", "--device", "cpu", "--episodes", "2"]
+    argv += ["--results", str(tmp_path / "results"), "--work", str(tmp_path / "work"), "--set", "episode_length_s=2"]
+    first = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+    assert first.returncode == 0, first.stderr[-2000:]
+    result = tmp_path / "results" / "ramp_climb" / "ppo" / "seed0"
+    info = json.loads((result / study.DONE_FILE).read_text())
+    assert (info["iterations"], info["env_steps"], info["num_envs"]) == (1, 96, 4)
+    for condition in study.CONDITIONS:
+        report = json.loads((result / condition / "metrics.json").read_text())
+        assert report["episodes"] == 2
+    harder = json.loads((result / "harder" / "metrics.json").read_text())["evaluation"]["row"]
+    assert harder == json.loads((result / "eval" / "metrics.json").read_text())["evaluation"]["row"] + 1
+    assert (result / "config.json").is_file() and (result / "scalars.csv").read_text().startswith("iteration,")
+    second = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+    assert second.returncode == 0 and "ramp_climb/ppo/seed0: skipped" in second.stderr
+    text = write_report(tmp_path / "results", tmp_path / "docs")
+    assert "## ramp_climb: perturbed" in text
