@@ -213,9 +213,10 @@ def _ramp_after_flat_touchdowns(est: TerrainNormalEstimator, ramp_touchdowns: in
 
 def test_kink_switches_to_the_recent_footholds() -> None:
     """Onto a ramp from flat ground: after four ramp touchdowns the stored footholds straddle the
-    kink; the recent fit has the ramp's normal, a single fit over all eight lags between the planes."""
+    kink; the recent fit has the ramp's normal and replaces the flat estimate unfiltered (default
+    smoothing 0.5), while a single fit over all eight lags between the planes even unsmoothed."""
     ramp_normal = torch.tensor([[-math.sin(math.radians(SLOPE_DEG)), 0.0, math.cos(math.radians(SLOPE_DEG))]])
-    adaptive = _ramp_after_flat_touchdowns(TerrainNormalEstimator(1, 4, "cpu", smoothing=0.0), 4)
+    adaptive = _ramp_after_flat_touchdowns(TerrainNormalEstimator(1, 4, "cpu"), 4)
     single = _ramp_after_flat_touchdowns(TerrainNormalEstimator(1, 4, "cpu", smoothing=0.0, plane_tol_m=1.0), 4)
     assert float(angular_error_deg(adaptive, ramp_normal)) < 0.1
     assert float(angular_error_deg(single, ramp_normal)) > 3.0

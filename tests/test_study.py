@@ -182,3 +182,16 @@ def test_study_trains_evaluates_resumes_and_reports(tmp_path: Path):
     assert second.returncode == 0 and "ramp_climb/ppo/seed0: skipped" in second.stderr
     text = write_report(tmp_path / "results", tmp_path / "docs")
     assert "## ramp_climb: perturbed" in text
+
+
+def test_report_flags_runs_of_one_task_with_different_envs(tmp_path: Path):
+    results = tmp_path / "results"
+    for seed, smoothing in ((0, 0.5), (1, 0.5)):
+        run = _fake_result(results, "ppo", seed, cvar=6.0, energy=300.0)
+        (run / "config.json").write_text(json.dumps({"task": {"estimator": {"smoothing": smoothing}, "num_envs": 8}}))
+    run = _fake_result(results, "firl", 0, cvar=5.0, energy=300.0)
+    (run / "config.json").write_text(json.dumps({"task": {"estimator": {"smoothing": 0.25}, "num_envs": 16}}))
+    text = write_report(results, tmp_path / "docs")
+    assert "**ramp_climb: the runs' task settings differ**" in text
+    assert "- `estimator.smoothing`: 0.25 (firl/seed0); 0.5 (ppo/seed0, ppo/seed1)" in text
+    assert "num_envs" not in text.split("settings differ")[1].split("##")[0]

@@ -103,7 +103,7 @@ class LocomotionEnv(GoalReachingEnv):
             history=task.estimator.history,
             smoothing=task.estimator.smoothing,
             recent=task.estimator.recent,
-            plane_tol_m=task.estimator.plane_tol_m,
+            plane_tol_m=task.estimator.plane_tol_m if task.estimator.kink_fit else math.inf,
         )
         self.num_rows = self.grid.num_rows
         row = task.curriculum.eval_row

@@ -116,18 +116,22 @@ class EstimatorConfig:
     """Ablation: feed the cost the terrain's true normal instead of the estimate."""
     history: int = 8
     """Touchdowns stored for the plane fit (recency-weighted)."""
+    kink_fit: bool = True
+    """Refit on the newest ``recent`` footholds where the stored ones straddle a kink (below)."""
     recent: int = 4
-    """Touchdowns of the fallback fit used where the footholds straddle a kink (about one per foot)."""
+    """Touchdowns of the fit used where the stored ones straddle a kink (about one per foot)."""
     plane_tol_m: float = 0.015
-    """RMS distance of the stored footholds from their plane above which they straddle a kink.
-    Chosen with ``smoothing`` by replaying the footholds of a trained PPO ramp_climb gait (0.95 m/s;
-    15° and 20° rows, 32 worlds × 500 steps) through the estimator: p95 error on the ramp's face
-    (one plane under all feet and the base) 1.9° / 1.9°, against 6.5° / 7.7° for the single fit
-    over 8 footholds with smoothing 0.5 (the lag of the flat footholds left from before the ramp's
-    foot) and 1.8° / 1.9° for a single fit over 4 — which fails tests/test_estimator.py's 1 cm
-    foothold noise (p99 3.4°; this one 2.7°)."""
-    smoothing: float = 0.25
-    """Weight of the previous estimate in the exponential filter (0.5: 3.2° / 3.4° p95 in that replay)."""
+    """RMS distance of the stored footholds from their plane above which they straddle a kink: then
+    the newest ``recent`` are fitted and that estimate replaces the old one unfiltered. Chosen by
+    replaying the footholds of a trained PPO ramp_climb gait (0.95 m/s; 15° and 20° rows, 32 worlds
+    × 500 steps) through the estimator: p95 error on the ramp's face (one plane under all feet and
+    the base) 1.65° / 1.45°, against 6.5° / 7.7° for the plain fit over 8 footholds (the lag of the
+    flat footholds left from before the ramp's foot); 0.01 m: 1.55° / 1.37° but p99 3.8° under
+    tests/test_estimator.py's 1 cm foothold noise (0.015 m: 2.2°, as the plain fit); 0.02 m:
+    1.88° / 1.51°. A walking policy's footholds on flat ground never straddle (0 of its updates);
+    an untrained robot's flailing feet do, which is why ``flat`` turns ``kink_fit`` off."""
+    smoothing: float = 0.5
+    """Weight of the previous estimate in the exponential filter."""
 
     def validate(self) -> None:
         """Mode and filter settings."""

@@ -59,7 +59,7 @@ class TerrainNormalEstimator:
         device: torch.device | str,
         mode: str = "footholds",
         history: int = 8,
-        smoothing: float = 0.25,
+        smoothing: float = 0.5,
         min_footholds: int = 3,
         recency_decay: float = 0.85,
         min_spread_m: float = 0.03,
@@ -146,7 +146,7 @@ class TerrainNormalEstimator:
         contact = in_contact.to(self.device, torch.bool)  # [N, F]
         if self.mode == "footholds":
             touched = self._record_touchdowns(foot_pos_world.to(self.device, self._footholds.dtype), contact)
-            raw, ok = self._fit_plane()
+            raw, ok, new_plane = self._fit_plane()
             # refit only on new footholds: the stored ones are already in the estimate, and
             # re-filtering them each step while airborne would let it drift
             ok = ok & touched
@@ -154,8 +154,9 @@ class TerrainNormalEstimator:
             raise InputError("estimator.update: mode 'contact_normal' needs contact_normal")
         else:
             raw, ok = self._mean_contact_normal(contact_normal.to(self.device, self._normal.dtype), contact)
+            new_plane = torch.zeros_like(ok)
         self._prev_contact = contact
-        self._filter(raw, ok)
+        self._filter(raw, ok, new_plane)
         uphill, slope = uphill_and_slope(self._normal)
         return EstimatorOutput(normal=self._normal.clone(), uphill_dir=uphill, slope_rad=slope, beta=beta(slope, 1.0))
 
@@ -183,8 +184,9 @@ class TerrainNormalEstimator:
             self._next = self._next + td.long()
         return touchdown.any(dim=1)
 
-    def _fit_plane(self) -> tuple[Tensor, Tensor]:
-        """Plane normal [N, 3] and whether it is trustworthy [N] bool.
+    def _fit_plane(self) -> tuple[Tensor, Tensor, Tensor]:
+        """Plane normal [N, 3], whether it is trustworthy [N] bool and whether it is the recent fit
+        of a new plane [N] bool.
 
         Two weighted total-least-squares fits: all stored footholds (recency-weighted) and the newest
         ``recent`` alone. The long fit is used where its RMS distance of the footholds from the plane
@@ -203,7 +205,7 @@ class TerrainNormalEstimator:
         evals = torch.where(straddles[:, None], short_evals, long_evals)
         enough = self._valid.sum(dim=1) >= self.min_footholds  # [N]
         spread_ok = evals[:, 1] >= self.min_spread_m**2  # [N]
-        return normal, enough & spread_ok
+        return normal, enough & spread_ok, straddles
 
     def _weighted_plane(self, weight: Tensor) -> tuple[Tensor, Tensor]:
         """Up-oriented least-spread direction [N, 3] and ascending eigenvalues [N, 3] of the
@@ -229,10 +231,12 @@ class TerrainNormalEstimator:
         ok = contact.any(dim=1) & (norm > 1e-6)
         return summed / norm.clamp(min=1e-6)[:, None], ok
 
-    def _filter(self, raw: Tensor, ok: Tensor) -> None:
-        """Exponential filter on accepted measurements; hold elsewhere; the first one after a reset replaces."""
+    def _filter(self, raw: Tensor, ok: Tensor, new_plane: Tensor) -> None:
+        """Exponential filter on accepted measurements; hold elsewhere. The first one after a reset
+        and one of a new plane (``new_plane`` [N] bool: the footholds straddle a kink) replace the
+        estimate: the old plane is no prior for the new one."""
         blended = self.smoothing * self._normal + (1.0 - self.smoothing) * raw  # [N, 3]
         blended = blended / torch.linalg.vector_norm(blended, dim=-1, keepdim=True).clamp(min=1e-9)
-        fresh = torch.where(self._has_estimate[:, None], blended, raw)
+        fresh = torch.where((self._has_estimate & ~new_plane)[:, None], blended, raw)
         self._normal = torch.where(ok[:, None], fresh, self._normal)
         self._has_estimate = self._has_estimate | ok

@@ -122,6 +122,10 @@ def write_report(results_root: str | os.PathLike[str], out_dir: str | os.PathLik
         lines.append(f"| {task} | {method} | {seeds} | {budgets} | {worlds} | {cards} | {commits} |")
     for task in sorted({info["task"] for info in infos}):
         task_runs = [run for run, info in zip(runs, infos) if info["task"] == task]
+        differing = differing_task_settings(task_runs)
+        if differing:
+            lines += ["", f"**{task}: the runs' task settings differ** (not one env for every method):", ""]
+            lines += [f"- `{key}`: {values}" for key, values in differing.items()]
         if curves_png(out / task / "curves.png", task_runs):
             lines += ["", f"Training curves: [{task}/curves.png]({task}/curves.png)"]
         for condition in CONDITIONS:
@@ -149,6 +153,41 @@ def write_report(results_root: str | os.PathLike[str], out_dir: str | os.PathLik
     text = "\n".join(lines) + "\n"
     write_text_atomic(out / "README.md", text)
     return text
+
+
+IGNORED_TASK_KEYS: frozenset[str] = frozenset({"num_envs"})
+"""Task-config keys allowed to differ between the runs of one task."""
+
+
+def _flatten(data: object, prefix: str = "") -> dict[str, str]:
+    if isinstance(data, dict):
+        flat: dict[str, str] = {}
+        for key, value in data.items():
+            flat.update(_flatten(value, f"{prefix}{key}."))
+        return flat
+    return {prefix.rstrip("."): json.dumps(data, sort_keys=True)}
+
+
+def differing_task_settings(runs: Sequence[Path]) -> dict[str, str]:
+    """Task-config keys (from each run's ``config.json``) whose values differ between ``runs``:
+    key -> ``value (method/seed, ...); value (...)``. Empty when every run had the same env."""
+    values: dict[str, dict[str, list[str]]] = {}
+    for run in runs:
+        config_path = run / "config.json"
+        if not config_path.is_file():
+            continue
+        task = json.loads(config_path.read_text(encoding="utf-8")).get("task", {})
+        who = f"{run.parent.name}/{run.name}"
+        for key, value in _flatten(task).items():
+            values.setdefault(key, {}).setdefault(value, []).append(who)
+    counted = sum((run / "config.json").is_file() for run in runs)
+    differing = {}
+    for key, by_value in sorted(values.items()):
+        if key in IGNORED_TASK_KEYS:
+            continue
+        if len(by_value) > 1 or sum(len(w) for w in by_value.values()) != counted:
+            differing[key] = "; ".join(f"{value} ({', '.join(who)})" for value, who in sorted(by_value.items()))
+    return differing
 
 
 def _visitation_links(dirs: Sequence[Path], out: Path) -> str:
