@@ -4,6 +4,7 @@ the result folders, and the tables and curves built from them."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -195,3 +196,31 @@ def test_report_flags_runs_of_one_task_with_different_envs(tmp_path: Path):
     assert "**ramp_climb: the runs' task settings differ**" in text
     assert "- `estimator.smoothing`: 0.25 (firl/seed0); 0.5 (ppo/seed0, ppo/seed1)" in text
     assert "num_envs" not in text.split("settings differ")[1].split("##")[0]
+
+
+def test_sigterm_ends_the_running_children_too(tmp_path: Path):
+    """`timeout` sends SIGTERM to study.py only; its train.py / play.py children must not live on."""
+    import signal
+    import time
+
+    pid_file = tmp_path / "child.pid"
+    script = f"""
+import signal, sys, threading
+from pathlib import Path
+from legged_firl.eval import study
+signal.signal(signal.SIGTERM, study._stop_children)
+child = [sys.executable, "-c", "import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(120)"]
+threading.Thread(target=study._run_logged, args=(child, Path({str(tmp_path / "child.log")!r}))).start()
+threading.Event().wait(120)
+"""
+    parent = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT)
+    deadline = time.monotonic() + 60
+    while not (pid_file.is_file() and pid_file.read_text()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    child_pid = int(pid_file.read_text())
+    parent.send_signal(signal.SIGTERM)
+    assert parent.wait(timeout=60) == 128 + signal.SIGTERM
+    with pytest.raises(ProcessLookupError):
+        for _ in range(100):  # reaped by the parent's wait(); give the kernel a moment
+            os.kill(child_pid, 0)
+            time.sleep(0.05)
