@@ -16,7 +16,6 @@ import platform
 import time
 from dataclasses import dataclass
 from functools import partial
-from importlib.metadata import version
 from typing import Any
 
 import mujoco_warp as mjw
@@ -29,6 +28,7 @@ from legged_firl.rl import presets
 from legged_firl.rl.runner import FirlRunner
 from legged_firl.sim import resolve_device
 from legged_firl.training import build_env
+from legged_firl.versions import package_versions
 
 
 @dataclass(kw_only=True)
@@ -196,7 +196,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
         if device.startswith("cuda")
         else platform.processor() or platform.machine(),
         "cpu_count": __import__("os").cpu_count(),
-        "versions": {p: version(p) for p in ("torch", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib")},
+        "versions": package_versions(),
         "results": rows,
     }
 

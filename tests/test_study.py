@@ -199,18 +199,18 @@ def test_report_flags_runs_of_one_task_with_different_envs(tmp_path: Path):
 
 
 def test_sigterm_ends_the_running_children_too(tmp_path: Path):
-    """`timeout` sends SIGTERM to study.py only; its train.py / play.py children must not live on."""
+    """`timeout` sends SIGTERM to study.py (or sweep.py) only; its train.py / play.py children must not live on."""
     import signal
     import time
 
     pid_file = tmp_path / "child.pid"
     script = f"""
-import signal, sys, threading
+import sys, threading
 from pathlib import Path
-from legged_firl.eval import study
-signal.signal(signal.SIGTERM, study._stop_children)
+from legged_firl.eval import _children
+_children.stop_children_on_sigterm()
 child = [sys.executable, "-c", "import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(120)"]
-threading.Thread(target=study._run_logged, args=(child, Path({str(tmp_path / "child.log")!r}))).start()
+threading.Thread(target=_children.run_logged, args=(child, Path({str(tmp_path / "child.log")!r}))).start()
 threading.Event().wait(120)
 """
     parent = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT)

@@ -28,10 +28,8 @@ import json
 import math
 import os
 import shutil
-import signal
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -41,7 +39,10 @@ from pathlib import Path
 from legged_firl import ranges
 from legged_firl.errors import InputError
 from legged_firl.eval._atomic import write_text_atomic
+from legged_firl.eval._children import run_logged, stop_children_on_sigterm
 from legged_firl.eval.sweep import last_checkpoint
+from legged_firl.rl.presets import NUM_STEPS_PER_ENV
+from legged_firl.versions import package_versions
 
 CONDITIONS: dict[str, tuple[str, ...]] = {
     "eval": (),
@@ -65,8 +66,8 @@ CURVE_TAGS: tuple[str, ...] = (
 KEPT_FIGURES: tuple[str, ...] = ("visitation.png", "trajectories.png")
 """play.py's figures kept per condition (tens of kB each): the route heatmaps of the report."""
 DONE_FILE = "run.json"
-STEPS_PER_ENV = 24
-"""rsl-rl's ``num_steps_per_env`` in every preset (the budget's iteration count uses it)."""
+STEPS_PER_ENV = NUM_STEPS_PER_ENV
+"""rsl-rl's ``num_steps_per_env`` of every preset (the budget's iteration count uses it)."""
 
 
 @dataclass(frozen=True)
@@ -214,39 +215,6 @@ def curve_csv(run_dir: Path, tags: Sequence[str] = CURVE_TAGS) -> str:
     return buffer.getvalue()
 
 
-_CHILDREN: set[subprocess.Popen] = set()
-_CHILDREN_LOCK = threading.Lock()
-
-
-def _run_logged(argv: Sequence[str], log_path: Path) -> int:
-    with open(log_path, "w", encoding="utf-8") as log:
-        child = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        with _CHILDREN_LOCK:
-            _CHILDREN.add(child)
-        try:
-            return child.wait()
-        finally:
-            with _CHILDREN_LOCK:
-                _CHILDREN.discard(child)
-
-
-def _stop_children(signum: int, frame: object) -> None:  # noqa: ARG001
-    """SIGTERM (e.g. ``timeout``): end the train.py / play.py children too, then exit 143.
-
-    Without this an interrupted study leaves its runs training, unsupervised, with nothing to
-    collect their results."""
-    with _CHILDREN_LOCK:
-        children = list(_CHILDREN)
-    for child in children:
-        child.terminate()
-    for child in children:
-        try:
-            child.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            child.kill()
-    os._exit(128 + signum)
-
-
 def _eval_rows(config_path: Path) -> tuple[int, int]:
     """The task's eval row and the last row, from train.py's config.json ((0, 0) for a task without rows)."""
     task = json.loads(config_path.read_text(encoding="utf-8"))["task"]
@@ -274,7 +242,7 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
         shutil.rmtree(run.work_dir)  # an unfinished run starts again: its steps would not be the budget's
     run.work_dir.mkdir(parents=True)
     start = time.monotonic()
-    if (code := _run_logged(train_argv(run, scripts_dir), run.work_dir / "train.log")) != 0:
+    if (code := run_logged(train_argv(run, scripts_dir), run.work_dir / "train.log")) != 0:
         return StudyOutcome(run, "failed", f"train.py exited with {code}; see {run.work_dir / 'train.log'}")
     checkpoint = last_checkpoint(run.work_dir)
     if checkpoint is None:
@@ -283,7 +251,7 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
     rows = _eval_rows(run.work_dir / "config.json")
     for condition in CONDITIONS:
         argv = play_argv(run, checkpoint, condition, rows, scripts_dir)
-        if (code := _run_logged(argv, run.work_dir / f"play_{condition}.log")) != 0:
+        if (code := run_logged(argv, run.work_dir / f"play_{condition}.log")) != 0:
             return StudyOutcome(run, "failed", f"play.py ({condition}) exited with {code}; see {run.work_dir}")
     if run.result_dir.exists():
         shutil.rmtree(run.result_dir)
@@ -320,18 +288,10 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
 
 def describe_environment(device: str) -> dict[str, str]:
     """Card name, package versions and the git commit, for every run.json."""
-    import importlib.metadata as metadata
-
     import torch
 
     card = torch.cuda.get_device_name(0) if device.startswith("cuda") and torch.cuda.is_available() else "cpu"
-    names = ("torch", "warp-lang", "mujoco", "mujoco-warp", "rsl-rl-lib")
-    versions = []
-    for name in names:
-        try:
-            versions.append(f"{name} {metadata.version(name)}")
-        except metadata.PackageNotFoundError:
-            versions.append(f"{name} ?")
+    versions = [f"{name} {version}" for name, version in package_versions().items()]
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
     except OSError:
@@ -344,8 +304,7 @@ def execute_study(runs: Sequence[StudyRun], scripts_dir: Path, parallel: int = 1
     if parallel < 1:
         raise InputError(f"--parallel {parallel}: allowed: an integer ≥ 1")
     environment = describe_environment(runs[0].device) if runs else {}
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _stop_children)
+    stop_children_on_sigterm()
     outcomes: dict[str, StudyOutcome] = {}
     with ThreadPoolExecutor(max_workers=parallel) as pool:
         futures = [pool.submit(execute_run, run, scripts_dir, environment) for run in runs]

@@ -21,7 +21,6 @@ import json
 import os
 import re
 import shlex
-import subprocess
 import sys
 import time
 from collections.abc import Sequence
@@ -34,6 +33,7 @@ from tqdm import tqdm
 from legged_firl import ranges
 from legged_firl.errors import InputError
 from legged_firl.eval._atomic import write_text_atomic
+from legged_firl.eval._children import run_logged, stop_children_on_sigterm
 from legged_firl.eval.compare import SWEEP_POINT_FILE
 
 _KEY = re.compile(r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*")
@@ -253,13 +253,6 @@ def last_checkpoint(run_dir: str | os.PathLike[str]) -> Path | None:
     return max(found)[1] if found else None
 
 
-def _run_logged(argv: Sequence[str], log_path: Path) -> int:
-    with open(log_path, "w", encoding="utf-8") as log:
-        log.write(shlex.join(argv) + "\n")
-        log.flush()
-        return subprocess.run(list(argv), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL).returncode
-
-
 def execute_run(run: SweepRun) -> RunOutcome:
     """Train then evaluate one run; never raises for a failing subprocess (the outcome says so)."""
     start = time.monotonic()
@@ -273,12 +266,12 @@ def execute_run(run: SweepRun) -> RunOutcome:
     point = {"task": run.task, "algo": run.algo, "seed": run.seed, "variant": run.variant,
              "overrides": dict(run.overrides)}  # fmt: skip
     write_text_atomic(run.run_dir / SWEEP_POINT_FILE, json.dumps(point, indent=2) + "\n")
-    if (code := _run_logged(run.train_argv, run.run_dir / "train.log")) != 0:
+    if (code := run_logged(run.train_argv, run.run_dir / "train.log")) != 0:
         return outcome("failed", f"train.py exited with {code}; see {run.run_dir / 'train.log'}")
     checkpoint = last_checkpoint(run.run_dir)
     if checkpoint is None:
         return outcome("failed", f"train.py wrote no model_*.pt in {run.run_dir}")
-    if (code := _run_logged(run.play_argv(checkpoint), run.run_dir / "play.log")) != 0:
+    if (code := run_logged(run.play_argv(checkpoint), run.run_dir / "play.log")) != 0:
         return outcome("failed", f"play.py exited with {code}; see {run.run_dir / 'play.log'}")
     if not (run.eval_dir / "metrics.json").is_file():
         return outcome("failed", f"play.py wrote no {run.eval_dir / 'metrics.json'}")
@@ -293,6 +286,7 @@ def execute_sweep(runs: Sequence[SweepRun], parallel: int = 1) -> list[RunOutcom
     """
     if parallel < 1:
         raise InputError(f"--parallel {parallel}: allowed: an integer ≥ 1")
+    stop_children_on_sigterm()
     outcomes: dict[str, RunOutcome] = {}
     with (
         ThreadPoolExecutor(max_workers=parallel) as pool,

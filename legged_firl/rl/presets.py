@@ -244,7 +244,13 @@ def resolve_settings(algo: str, overrides: dict[str, object] | None = None) -> P
     return from_dict(preset.settings, values, where="algo")
 
 
-def make_train_cfg(algo: str, overrides: dict[str, object] | None = None, num_steps_per_env: int = 24) -> dict:
+NUM_STEPS_PER_ENV = 24
+"""Env steps per world and iteration (rsl-rl's ``num_steps_per_env``) of every training config."""
+
+
+def make_train_cfg(
+    algo: str, overrides: dict[str, object] | None = None, num_steps_per_env: int = NUM_STEPS_PER_ENV
+) -> dict:
     """A full rsl-rl ``OnPolicyRunner`` train config for ``algo`` (a fresh dict; rsl-rl mutates it)."""
     if isinstance(num_steps_per_env, bool) or not isinstance(num_steps_per_env, int) or num_steps_per_env < 1:
         raise ConfigError(f"num_steps_per_env={num_steps_per_env!r} is not allowed; must be an integer >= 1")

@@ -1,0 +1,53 @@
+"""Subprocesses of the sweep and study runners: logged, and ended with their parent on SIGTERM.
+
+``timeout`` (or a scheduler) signals the runner only; without :func:`stop_children_on_sigterm` its
+train.py / play.py children would go on training, unsupervised, with nothing to collect them.
+"""
+
+from __future__ import annotations
+
+import os
+import shlex
+import signal
+import subprocess
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+
+_CHILDREN: set[subprocess.Popen] = set()
+_LOCK = threading.Lock()
+
+
+def run_logged(argv: Sequence[str], log_path: Path) -> int:
+    """Run ``argv`` with stdout and stderr into ``log_path`` (its first line: the command); its exit code."""
+    with open(log_path, "w", encoding="utf-8") as log:
+        log.write(shlex.join(argv) + "\n")
+        log.flush()
+        child = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        with _LOCK:
+            _CHILDREN.add(child)
+        try:
+            return child.wait()
+        finally:
+            with _LOCK:
+                _CHILDREN.discard(child)
+
+
+def _stop_children(signum: int, frame: object) -> None:  # noqa: ARG001
+    """End every running child (terminate, then kill after 30 s), then exit ``128 + signum``."""
+    with _LOCK:
+        children = list(_CHILDREN)
+    for child in children:
+        child.terminate()
+    for child in children:
+        try:
+            child.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            child.kill()
+    os._exit(128 + signum)
+
+
+def stop_children_on_sigterm() -> None:
+    """Install the SIGTERM handler (a no-op off the main thread, where signals cannot be handled)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _stop_children)
