@@ -196,6 +196,47 @@ def test_ruler_charges_falls_and_reports_cost_per_metre_and_the_success_tail() -
     assert result["cvar_cost_estimated_normal"] == pytest.approx(36.0)
 
 
+def test_timeout_charged_ruler_makes_standing_still_as_costly_as_falling() -> None:
+    """The paper's ruler charges M on falls only, so a policy that waits out the time limit looks
+    cheap; the ``*_timeout_charged`` figures charge M on time-outs too, and change nothing else."""
+    walkers = [make_record(cost_total=10.0 + i, seed=i) for i in range(8)]
+    stander = make_record(outcome="timeout", cost_total=2.0, start=5.0, final=5.0)
+    faller = make_record(outcome="fall", fall_reason="height", cost_total=1.0)
+    result = metrics.aggregate([*walkers, stander, faller], alpha=0.2, failure_cost=50.0)
+    assert result["cvar_cost"] == pytest.approx((51.0 + 17.0) / 2)  # the stander is not in the tail
+    assert result["cvar_cost_timeout_charged"] == pytest.approx((51.0 + 52.0) / 2)
+    assert result["mean_cost_timeout_charged"] == pytest.approx(result["mean_cost"] + 50.0 / 10)
+    only_walkers = metrics.aggregate(walkers, failure_cost=50.0)
+    assert only_walkers["cvar_cost_timeout_charged"] == only_walkers["cvar_cost"]
+
+
+def test_route_tells_a_straight_line_from_a_detour_and_a_diagonal() -> None:
+    """``route``: lateral excursion from the start→goal line and the heading of the motion to it."""
+    straight = make_record(steps=50)
+    straight.lateral = np.zeros(50)
+    straight.progress = np.linspace(0.0, 4.0, 50)
+    detour = make_record(steps=50)
+    detour.lateral = -3.0 * np.sin(np.linspace(0.0, np.pi, 50))  # out to 3 m beside the line and back
+    detour.progress = np.linspace(0.0, 4.0, 50)
+    diagonal = make_record(steps=50)
+    diagonal.progress = np.linspace(0.0, 4.0, 50)
+    diagonal.lateral = np.linspace(0.0, 4.0, 50) * np.tan(np.radians(30.0))  # 30° off the line throughout
+    diagonal.lateral[25:] = diagonal.lateral[25]  # ... then straight on (half the steps, shorter path)
+    rows = [metrics.summarize_episode(r) for r in (straight, detour, diagonal)]
+    assert rows[0]["max_abs_lateral_m"] == 0.0 and rows[0]["heading_abs_deg"] == pytest.approx(0.0, abs=1e-9)
+    assert rows[1]["max_abs_lateral_m"] == pytest.approx(3.0, abs=0.01)
+    first_half = 2.0 / np.cos(np.radians(30.0))  # path length of the 30° part, then 2 m straight
+    assert rows[2]["heading_abs_deg"] == pytest.approx(30.0 * first_half / (first_half + 2.0), rel=0.03)
+    route = metrics.aggregate([straight, detour, diagonal])["route"]
+    assert route["off_line_share"] == pytest.approx(2.0 / 3.0)  # the detour (3 m) and the diagonal (1.15 m)
+    assert route["max_abs_lateral_m"]["mean"] == pytest.approx((0.0 + 3.0 + rows[2]["max_abs_lateral_m"]) / 3, abs=0.01)
+    standing = make_record(steps=20)
+    standing.lateral, standing.progress = np.zeros(20), np.zeros(20)
+    assert metrics.summarize_episode(standing)["heading_abs_deg"] == 0.0  # no motion, no heading
+    assert "route" not in metrics.aggregate([make_record(tile=False)])
+    assert metrics.summarize_episode(make_record(tile=False))["heading_abs_deg"] == ""
+
+
 def test_zero_and_negative_progress_stay_finite() -> None:
     stuck = make_record(start=3.0, final=3.0)
     away = make_record(start=3.0, final=4.0)

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -50,7 +51,8 @@ def test_plan_gives_every_method_the_same_env_steps_rounded_up(tmp_path: Path):
     assert runs[0].result_dir == tmp_path / "results" / "ramp_climb" / "ppo" / "seed0"
     argv = study.train_argv(runs[0], SCRIPTS)
     assert argv[argv.index("--max-iterations") + 1] == "11"
-    assert argv[argv.index("--run-dir") + 1] == str(tmp_path / "work" / "ramp_climb" / "ppo" / "seed0")
+    assert argv[argv.index("--run-dir") + 1] == str(tmp_path / "work" / "ramp_climb" / "ppo" / "seed0" / "train")
+    assert "--resume" not in argv
 
 
 @pytest.mark.parametrize(
@@ -107,6 +109,11 @@ def _fake_result(root: Path, method: str, seed: int, cvar: float, energy: float,
         "cvar_impact_force": 900.0,
         "torque_p95": 40.0,
         "speed_mps": {"mean": 0.9, "p95": 1.1},
+        "route": {
+            "off_line_share": 1.0 if method == "firl" else 0.0,
+            "max_abs_lateral_m": {"mean": 0.4},
+            "heading_abs_deg": 9.0,
+        },
     }
     (run / "eval").mkdir(parents=True)
     (run / "eval" / "metrics.json").write_text(json.dumps(report))
@@ -130,6 +137,9 @@ def test_report_tables_raw_and_against_ppo(tmp_path: Path):
     assert "0.5714" in firl_row  # CVaR 4 / 7 of PPO's mean
     assert (out / "ramp_climb" / "eval" / "vs_ppo" / "pareto.png").stat().st_size > 0
     assert (out / "ramp_climb" / "curves.png").stat().st_size > 0
+    assert "Route (which way the robots went):" in text
+    route = (out / "ramp_climb" / "eval" / "route" / "compare.csv").read_text()
+    assert "route.off_line_share" in route.splitlines()[0]
     assert (out / "README.md").read_text() == text
     assert not (out / "ramp_climb" / "harder").exists()  # no run was evaluated there
 
@@ -161,26 +171,73 @@ def test_cli_dry_run_and_bad_method_exit_2(tmp_path: Path):
     assert not (tmp_path / "r").exists() and not (tmp_path / "w").exists()
 
 
+def test_only_a_work_folder_of_the_same_plan_is_resumed(tmp_path: Path):
+    """A checkpoint left by a cut-off call is continued only under the plan it was started with."""
+    (run,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["firl"], seeds=[0])  # 11 iterations
+    run.train_dir.mkdir(parents=True)
+    assert study.resumable_checkpoint(run) is None  # nothing saved yet
+    (run.train_dir / "model_5.pt").write_bytes(b"")
+    assert study.resumable_checkpoint(run) is None  # no plan file: not the study's folder
+    (run.work_dir / study.PLAN_FILE).write_text(json.dumps(study._plan_of(run)))
+    assert study.resumable_checkpoint(run) == run.train_dir / "model_5.pt"
+    argv = study.train_argv(run, SCRIPTS, resume=run.train_dir / "model_5.pt", iterations=5)
+    assert argv[argv.index("--resume") + 1] == str(run.train_dir / "model_5.pt")
+    assert argv[argv.index("--max-iterations") + 1] == "5"
+    (alpha,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["firl"], seeds=[0], extra_sets=["algo.alpha=0.25"])
+    assert study.resumable_checkpoint(alpha) is None  # same folder, another --set
+    (longer,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["firl"], seeds=[0], env_steps=2_000_000)
+    assert study.resumable_checkpoint(longer) is None  # another budget
+    (run.train_dir / "model_11.pt").write_bytes(b"")
+    assert study.resumable_checkpoint(run) is None  # past the budget's last iteration (10)
+
+
 @pytest.mark.slow
 def test_study_trains_evaluates_resumes_and_reports(tmp_path: Path):
-    """One real run (ramp_climb, 4 worlds, one iteration, 2 s episodes), then the same command
-    again: skipped, nothing retrained; then the report reads its result folder."""
+    """One real run (ramp_climb, 4 worlds, two iterations, 2 s episodes); the same command again:
+    skipped, nothing retrained; then a call cut off after iteration 0 and one evaluation, which
+    the next call continues from the checkpoint; then the report reads the result folder."""
     argv = [sys.executable, str(SCRIPTS / "study.py"), "run", "--tasks", "ramp_climb", "--methods", "ppo"]
-    argv += ["--seeds", "1", "--env-steps", "96", "--num-envs", "4", "--device", "cpu", "--episodes", "2"]
+    argv += ["--seeds", "1", "--env-steps", "192", "--num-envs", "4", "--device", "cpu", "--episodes", "2"]
     argv += ["--results", str(tmp_path / "results"), "--work", str(tmp_path / "work"), "--set", "episode_length_s=2"]
     first = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
     assert first.returncode == 0, first.stderr[-2000:]
     result = tmp_path / "results" / "ramp_climb" / "ppo" / "seed0"
     info = json.loads((result / study.DONE_FILE).read_text())
-    assert (info["iterations"], info["env_steps"], info["num_envs"]) == (1, 96, 4)
+    assert (info["iterations"], info["env_steps"], info["num_envs"]) == (2, 192, 4)
+    assert info["checkpoint"] == "model_1.pt" and info["resumed_at_iterations"] == []
     for condition in study.CONDITIONS:
         report = json.loads((result / condition / "metrics.json").read_text())
         assert report["episodes"] == 2
+        assert (result / condition / "episodes.csv").read_text().count("\n") == 3  # header + 2 episodes
     harder = json.loads((result / "harder" / "metrics.json").read_text())["evaluation"]["row"]
     assert harder == json.loads((result / "eval" / "metrics.json").read_text())["evaluation"]["row"] + 1
     assert (result / "config.json").is_file() and (result / "scalars.csv").read_text().startswith("iteration,")
     second = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
     assert second.returncode == 0 and "ramp_climb/ppo/seed0: skipped" in second.stderr
+
+    # A call cut off during the evaluations: the final checkpoint and one evaluation are there.
+    work = tmp_path / "work" / "ramp_climb" / "ppo" / "seed0"
+    for condition in ("harder", "perturbed"):
+        (work / "eval" / condition / "metrics.json").unlink()
+    kept_eval = (work / "eval" / "eval" / "metrics.json").read_text()
+    shutil.rmtree(result)
+    third = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+    assert third.returncode == 0, third.stderr[-2000:]
+    assert not (work / "train_resumed.log").exists()  # nothing trained again
+    assert (work / "eval" / "eval" / "metrics.json").read_text() == kept_eval  # nor evaluated again
+    assert json.loads((result / "perturbed" / "metrics.json").read_text())["run"]["iteration"] == 1
+
+    # A call cut off during iteration 1: only model_0.pt is left; the next call trains iteration 1.
+    (work / "train" / "model_1.pt").unlink()
+    shutil.rmtree(result)
+    evaluated_before = (work / "eval" / "eval" / "metrics.json").stat().st_mtime_ns
+    fourth = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+    assert fourth.returncode == 0, fourth.stderr[-2000:]
+    info = json.loads((result / study.DONE_FILE).read_text())
+    assert info["checkpoint"] == "model_1.pt" and info["resumed_at_iterations"] == [1]
+    command = (work / "train_resumed.log").read_text().splitlines()[0]
+    assert "--resume" in command and "--max-iterations 1 " in command
+    assert (work / "eval" / "eval" / "metrics.json").stat().st_mtime_ns > evaluated_before  # the new checkpoint's
     text = write_report(tmp_path / "results", tmp_path / "docs")
     assert "## ramp_climb: perturbed" in text
 
@@ -199,17 +256,24 @@ def test_report_flags_runs_of_one_task_with_different_envs(tmp_path: Path):
 
 
 def test_sigterm_ends_the_running_children_too(tmp_path: Path):
-    """`timeout` sends SIGTERM to study.py (or sweep.py) only; its train.py / play.py children must not live on."""
+    """`timeout` sends SIGTERM to study.py (or sweep.py) only; its train.py / play.py children must not
+    live on. They get SIGINT (train.py's stop: finish the iteration, save a checkpoint) first."""
     import signal
     import time
 
-    pid_file = tmp_path / "child.pid"
+    pid_file, marker = tmp_path / "child.pid", tmp_path / "child.signal"
+    child_code = (
+        "import os, signal, sys, time\n"
+        f"signal.signal(signal.SIGINT, lambda *a: (open({str(marker)!r}, 'w').write('SIGINT'), sys.exit(0)))\n"
+        f"open({str(pid_file)!r}, 'w').write(str(os.getpid()))\n"
+        "time.sleep(120)\n"
+    )
     script = f"""
 import sys, threading
 from pathlib import Path
 from legged_firl.eval import _children
 _children.stop_children_on_sigterm()
-child = [sys.executable, "-c", "import os, time; open({str(pid_file)!r}, 'w').write(str(os.getpid())); time.sleep(120)"]
+child = [sys.executable, "-c", {child_code!r}]
 threading.Thread(target=_children.run_logged, args=(child, Path({str(tmp_path / "child.log")!r}))).start()
 threading.Event().wait(120)
 """
@@ -220,6 +284,7 @@ threading.Event().wait(120)
     child_pid = int(pid_file.read_text())
     parent.send_signal(signal.SIGTERM)
     assert parent.wait(timeout=60) == 128 + signal.SIGTERM
+    assert marker.read_text() == "SIGINT"
     with pytest.raises(ProcessLookupError):
         for _ in range(100):  # reaped by the parent's wait(); give the kernel a moment
             os.kill(child_pid, 0)

@@ -2,6 +2,8 @@
 
 ``timeout`` (or a scheduler) signals the runner only; without :func:`stop_children_on_sigterm` its
 train.py / play.py children would go on training, unsupervised, with nothing to collect them.
+The children get SIGINT, train.py's own stop: it finishes the iteration in hand and saves its
+checkpoint, so a study cut off by a device call's time limit can go on from there.
 """
 
 from __future__ import annotations
@@ -33,15 +35,20 @@ def run_logged(argv: Sequence[str], log_path: Path) -> int:
                 _CHILDREN.discard(child)
 
 
+STOP_WAIT_S: float = 30.0
+"""How long a child may take to stop after SIGINT (train.py: the rest of one iteration and a
+checkpoint) before it is killed."""
+
+
 def _stop_children(signum: int, frame: object) -> None:  # noqa: ARG001
-    """End every running child (terminate, then kill after 30 s), then exit ``128 + signum``."""
+    """Stop every running child (SIGINT, then kill after :data:`STOP_WAIT_S`), then exit ``128 + signum``."""
     with _LOCK:
         children = list(_CHILDREN)
     for child in children:
-        child.terminate()
+        child.send_signal(signal.SIGINT)
     for child in children:
         try:
-            child.wait(timeout=30)
+            child.wait(timeout=STOP_WAIT_S)
         except subprocess.TimeoutExpired:
             child.kill()
     os._exit(128 + signum)

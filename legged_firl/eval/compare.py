@@ -57,7 +57,7 @@ DEFAULT_METRICS: tuple[str, ...] = (
 """Columns of the table when ``metrics`` is not given."""
 
 RAW_METRICS: frozenset[str] = frozenset({"episodes", "alpha", "success_rate", "fall_rate", "timeout_rate"})
-"""Metrics never normalised to the baseline (besides every ``failures.*`` count)."""
+"""Metrics never normalised to the baseline (besides every ``failures.*`` count and ``route.*`` figure)."""
 
 PARETO_AXES: tuple[str, str] = ("energy_per_m", "cvar_cost")
 """Metrics on the Pareto plot's x and y axes."""
@@ -226,7 +226,7 @@ def _summarise(runs: list[RunResult]) -> dict[str, MetricStat]:
 def _normalise(summary: dict[str, MetricStat], reference: dict[str, MetricStat]) -> dict[str, MetricStat]:
     result: dict[str, MetricStat] = {}
     for key, stat in summary.items():
-        if key in RAW_METRICS or key.startswith("failures."):
+        if key in RAW_METRICS or key.startswith(("failures.", "route.")):
             result[key] = stat
             continue
         ref = reference.get(key)

@@ -35,6 +35,10 @@ Over a set of ``n`` episodes (:func:`aggregate`):
 - ``cost_per_m = Σ_i J_i / max(Σ_i max(p_i, 0), ε_p)``: cost per metre gained toward the goal (a
   ratio of sums, as ``energy_per_m``), so standing still is no longer cheap.
 - ``cvar_cost_success``: ``cvar_cost`` over the successful episodes only (``null`` if none).
+- ``mean_cost_timeout_charged``, ``cvar_cost_timeout_charged``: mean and CVaR of
+  ``J_i + M·1[time-out]``, i.e. ``M`` charged for every episode that does not reach the goal, so a
+  policy that stands still until the time limit is no cheaper than one that falls (the paper's
+  Def. F.1 charges failure states only; both figures are reported, side by side).
 - ``mean_cost_estimated_normal``, ``cvar_cost_estimated_normal``: mean and CVaR of ``J_est``
   (present only when every episode recorded it).
 - ``cvar_impact_force``, ``cvar_max_pitch``, ``cvar_max_roll``: the same tail mean over each
@@ -52,6 +56,13 @@ Over a set of ``n`` episodes (:func:`aggregate`):
 - ``torque_saturation``: share of control steps, over all episodes, in which any joint's ``|τ|``
   is at the effort limit (within :data:`SATURATION_TOL`); present when the records carry the limit.
 - ``failures``: number of falls per reason, every reason in :data:`FALL_REASONS` present.
+- ``route`` (where every record has tile-frame coordinates): which way the robot went, from the
+  start→goal line of each episode. Per episode, ``max_abs_lateral_m`` is the largest distance of the
+  base from that line and ``heading_abs_deg`` the path-length-weighted mean of the absolute angle
+  between the horizontal motion and the line (0 = straight at the goal; a diagonal ascent of a ramp
+  reads tens of degrees). Reported: ``max_abs_lateral_m`` ``{"mean", "p95"}``, ``heading_abs_deg``
+  (mean over episodes) and ``off_line_share``, the fraction of episodes that left the line by more
+  than :data:`ROUTE_OFF_LINE_M` (on platform_beam: the detour instead of the beam).
 
 Every value is a finite float or int (or null where stated), so the report is strict JSON.
 """
@@ -86,6 +97,13 @@ PROGRESS_EPS_M: float = 0.01
 DISTANCE_EPS_M: float = 0.01
 """Floor (m) of the path length in ``cost_of_transport``."""
 
+ROUTE_OFF_LINE_M: float = 1.0
+"""An episode whose base left its start→goal line by more than this (m) took another route (the
+detour of platform_beam lies >= 2.5 m off the beam's line; a straight ramp ascent sways < 0.5 m)."""
+
+ROUTE_MIN_STEP_M: float = 1e-4
+"""Horizontal moves shorter than this (m) per control step carry no heading (standing still)."""
+
 DEFAULT_ALPHA: float = 0.1
 """CVaR level of the report (the worst 10% of episodes), as in the paper."""
 
@@ -108,8 +126,11 @@ EPISODE_COLUMNS: tuple[str, ...] = (
     "torque_p95_nm",
     "estimator_error_deg_mean",
     "mass_kg",
+    "max_abs_lateral_m",
+    "heading_abs_deg",
 )
-"""Keys of :func:`summarize_episode`, in ``episodes.csv`` column order (after ``episode``)."""
+"""Keys of :func:`summarize_episode`, in ``episodes.csv`` column order (after ``episode``); the
+route columns are ``""`` for a record without tile-frame coordinates."""
 
 
 @dataclass
@@ -286,7 +307,21 @@ def summarize_episode(rec: EpisodeRecord) -> dict[str, float | int | str]:
         "torque_p95_nm": float(np.percentile(np.abs(rec.torque), 95.0)),
         "estimator_error_deg_mean": float(np.mean(rec.estimator_error_deg)),
         "mass_kg": rec.mass_kg,
+        **route_of_episode(rec),
     }
+
+
+def route_of_episode(rec: EpisodeRecord) -> dict[str, float | str]:
+    """``max_abs_lateral_m`` and ``heading_abs_deg`` of one episode (module docstring); ``""`` without coordinates."""
+    if rec.lateral is None or rec.progress is None:
+        return {"max_abs_lateral_m": "", "heading_abs_deg": ""}
+    d_lat, d_prog = np.diff(rec.lateral), np.diff(rec.progress)  # [T-1] moves in the tile frame
+    length = np.hypot(d_lat, d_prog)  # [T-1]
+    moving = length > ROUTE_MIN_STEP_M
+    heading = np.degrees(np.abs(np.arctan2(d_lat[moving], d_prog[moving])))  # 0 toward the goal, 180 away
+    weights = length[moving]
+    mean_heading = float(np.sum(heading * weights) / np.sum(weights)) if weights.size else 0.0
+    return {"max_abs_lateral_m": float(np.max(np.abs(rec.lateral))), "heading_abs_deg": mean_heading}
 
 
 def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failure_cost: float = 0.0) -> dict[str, Any]:
@@ -295,6 +330,7 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failur
     ``failure_cost`` is ``M``, added to the episode cost of every fall. Keys: ``episodes``, ``alpha``,
     ``success_rate``, ``fall_rate``, ``timeout_rate``, ``energy_per_m``, ``cost_of_transport``,
     ``mean_cost``, ``cvar_cost``, ``failure_cost``, ``cost_per_m``, ``cvar_cost_success``,
+    ``mean_cost_timeout_charged``, ``cvar_cost_timeout_charged``, (``route``),
     (``mean_cost_estimated_normal``, ``cvar_cost_estimated_normal``), ``cvar_impact_force``,
     ``torque_p95``, ``cvar_max_pitch``, ``cvar_max_roll``, ``estimator_error_deg``
     (``{"mean", "p95"}``), ``failures`` (``{reason: count}``), and the means ``energy_j_mean``,
@@ -336,6 +372,15 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failur
         extra["torque_saturation"] = saturated / sum(rec.steps for rec in records)
     fell = np.array([outcome == "fall" for outcome in outcomes])  # [n]
     cost = column("cost") + failure_cost * fell  # [n] J_i = Σ_t c_t + M·1[fall]
+    timed_out = np.array([outcome == "timeout" for outcome in outcomes])  # [n]
+    cost_charged = cost + failure_cost * timed_out  # [n] J_i + M·1[time-out]
+    if all(rec.lateral is not None for rec in records):
+        lateral = column("max_abs_lateral_m")
+        extra["route"] = {
+            "max_abs_lateral_m": {"mean": float(lateral.mean()), "p95": float(np.percentile(lateral, 95.0))},
+            "heading_abs_deg": float(np.mean(column("heading_abs_deg"))),
+            "off_line_share": float(np.mean(lateral > ROUTE_OFF_LINE_M)),
+        }
     succeeded = np.array([outcome == "success" for outcome in outcomes])  # [n]
     metrics = {
         "episodes": n,
@@ -352,6 +397,8 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failur
         "failure_cost": float(failure_cost),
         "cost_per_m": float(cost.sum() / max(np.maximum(progress, 0.0).sum(), PROGRESS_EPS_M)),
         "cvar_cost_success": upper_tail_cvar(cost[succeeded], alpha) if succeeded.any() else None,
+        "mean_cost_timeout_charged": float(np.mean(cost_charged)),
+        "cvar_cost_timeout_charged": upper_tail_cvar(cost_charged, alpha),
         "cvar_impact_force": upper_tail_cvar(column("peak_impact_force_n"), alpha),
         "torque_p95": float(np.percentile(np.concatenate([np.abs(rec.torque).ravel() for rec in records]), 95.0)),
         "cvar_max_pitch": upper_tail_cvar(column("max_abs_pitch_deg"), alpha),

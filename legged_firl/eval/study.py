@@ -6,13 +6,18 @@ A run is ``train.py --task T --algo M --seed S --num-envs N --max-iterations K``
 evaluation seed for every method. What is kept, under ``RESULTS/<task>/<method>/seed<S>/``:
 
 - ``<condition>/metrics.json``: play.py's report (so :mod:`legged_firl.eval.compare` reads it),
-  and its ``visitation.png`` / ``trajectories.png`` (the routes taken);
+  its ``episodes.csv`` (one row per episode) and its ``visitation.png`` / ``trajectories.png``
+  (the routes taken);
 - ``config.json``: the resolved task and training configuration train.py wrote;
 - ``scalars.csv``: the tensorboard scalars of :data:`CURVE_TAGS` per iteration;
 - ``run.json``, written last: task, method, seed, worlds, iterations, env steps, wall times,
   device and versions. A run with ``run.json`` is done and skipped, so an interrupted study
-  resumes where it stopped; a run without one starts again from scratch. A done run trained on
-  another budget (env steps or worlds) is reported as failed rather than mixed into the study.
+  resumes where it stopped. A run without one goes on from its work folder's last checkpoint
+  when that folder was started for the same plan (``study_plan.json``: task, method, seed, worlds,
+  iterations, ``--set``s), training only the iterations still missing and skipping evaluations
+  already written; ``run.json`` lists the iterations it went on from. Otherwise it starts again
+  from scratch. A done run trained on another budget (env steps or worlds) is reported as failed
+  rather than mixed into the study.
 
 ``K = ceil(env_steps / (N · steps_per_env))``, so every method trains on the same env steps.
 Runs go ``parallel`` at a time as separate processes: the GPU env step is launch-bound (issue 12:
@@ -63,9 +68,14 @@ CURVE_TAGS: tuple[str, ...] = (
     "Perf/total_fps",
 )
 """Tensorboard scalars kept per run for the training curves (those a run logs)."""
-KEPT_FIGURES: tuple[str, ...] = ("visitation.png", "trajectories.png")
-"""play.py's figures kept per condition (tens of kB each): the route heatmaps of the report."""
+KEPT_FILES: tuple[str, ...] = ("episodes.csv", "visitation.png", "trajectories.png")
+"""play.py's outputs kept per condition beside metrics.json (tens of kB each): the per-episode rows
+(so later figures can be computed without the checkpoint) and the route heatmaps of the report."""
 DONE_FILE = "run.json"
+PLAN_FILE = "study_plan.json"
+"""Written into a run's work folder when it starts: the plan a later call may resume it under."""
+RESUMES_FILE = "resumes.txt"
+"""One line per resume of a run's training: the iteration it went on from (``run.json`` lists them)."""
 STEPS_PER_ENV = NUM_STEPS_PER_ENV
 """rsl-rl's ``num_steps_per_env`` of every preset (the budget's iteration count uses it)."""
 
@@ -89,6 +99,11 @@ class StudyRun:
     def env_steps(self) -> int:
         """Env steps the run trains on."""
         return self.iterations * self.num_envs * STEPS_PER_ENV
+
+    @property
+    def train_dir(self) -> Path:
+        """train.py's run folder (checkpoints, tensorboard events, config.json)."""
+        return self.work_dir / "train"
 
     @property
     def name(self) -> str:
@@ -160,14 +175,23 @@ def plan_study(
     ]
 
 
-def train_argv(run: StudyRun, scripts_dir: Path, python: str = sys.executable) -> list[str]:
-    """train.py's command line for ``run``."""
+def train_argv(
+    run: StudyRun,
+    scripts_dir: Path,
+    python: str = sys.executable,
+    resume: Path | None = None,
+    iterations: int | None = None,
+) -> list[str]:
+    """train.py's command line for ``run``; with ``resume``, the ``iterations`` still to train from it."""
     argv = [
         python, str(scripts_dir / "train.py"),
         "--task", run.task, "--algo", run.method, "--seed", str(run.seed),
-        "--num-envs", str(run.num_envs), "--max-iterations", str(run.iterations),
-        "--device", run.device, "--run-dir", str(run.work_dir),
+        "--num-envs", str(run.num_envs),
+        "--max-iterations", str(run.iterations if iterations is None else iterations),
+        "--device", run.device, "--run-dir", str(run.train_dir),
     ]  # fmt: skip
+    if resume is not None:
+        argv += ["--resume", str(resume)]
     for spec in run.extra_sets:
         argv += ["--set", spec]
     return argv
@@ -215,6 +239,39 @@ def curve_csv(run_dir: Path, tags: Sequence[str] = CURVE_TAGS) -> str:
     return buffer.getvalue()
 
 
+def _plan_of(run: StudyRun) -> dict[str, object]:
+    """What a work folder must have been started with for :func:`resumable_checkpoint` to continue it."""
+    return {
+        "task": run.task,
+        "method": run.method,
+        "seed": run.seed,
+        "num_envs": run.num_envs,
+        "iterations": run.iterations,
+        "extra_sets": list(run.extra_sets),
+    }
+
+
+def checkpoint_iteration(path: Path) -> int:
+    """``N`` of ``model_N.pt`` (iterations ``0 … N`` are in it)."""
+    return int(path.stem.split("_")[1])
+
+
+def resumable_checkpoint(run: StudyRun) -> Path | None:
+    """The work folder's last checkpoint, if the folder was started for this very plan and the
+    checkpoint is within its budget; else None (the run starts again from scratch)."""
+    plan_file = run.work_dir / PLAN_FILE
+    if not plan_file.is_file():
+        return None
+    try:
+        plan = json.loads(plan_file.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError):
+        return None
+    checkpoint = last_checkpoint(run.train_dir)
+    if plan != _plan_of(run) or checkpoint is None or checkpoint_iteration(checkpoint) >= run.iterations:
+        return None
+    return checkpoint
+
+
 def _eval_rows(config_path: Path) -> tuple[int, int]:
     """The task's eval row and the last row, from train.py's config.json ((0, 0) for a task without rows)."""
     task = json.loads(config_path.read_text(encoding="utf-8"))["task"]
@@ -238,18 +295,35 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
                 f"this plan asks {run.env_steps} at {run.num_envs}: use another --results folder or the same budget",
             )
         return StudyOutcome(run, "skipped", f"done before: {done_file}")
-    if run.work_dir.exists():
-        shutil.rmtree(run.work_dir)  # an unfinished run starts again: its steps would not be the budget's
-    run.work_dir.mkdir(parents=True)
     start = time.monotonic()
-    if (code := run_logged(train_argv(run, scripts_dir), run.work_dir / "train.log")) != 0:
-        return StudyOutcome(run, "failed", f"train.py exited with {code}; see {run.work_dir / 'train.log'}")
-    checkpoint = last_checkpoint(run.work_dir)
+    checkpoint = resumable_checkpoint(run)
     if checkpoint is None:
-        return StudyOutcome(run, "failed", f"train.py wrote no model_*.pt in {run.work_dir}")
+        if run.work_dir.exists():
+            shutil.rmtree(run.work_dir)  # another plan's work, or nothing saved yet: start again
+        run.work_dir.mkdir(parents=True)
+        write_text_atomic(run.work_dir / PLAN_FILE, json.dumps(_plan_of(run), indent=2) + "\n")
+        argv = train_argv(run, scripts_dir)
+    else:
+        remaining = run.iterations - 1 - checkpoint_iteration(checkpoint)
+        argv = train_argv(run, scripts_dir, resume=checkpoint, iterations=remaining) if remaining > 0 else []
+        if argv:
+            with open(run.work_dir / RESUMES_FILE, "a", encoding="utf-8") as handle:
+                handle.write(f"{checkpoint_iteration(checkpoint) + 1}\n")
+    if argv:
+        shutil.rmtree(run.work_dir / "eval", ignore_errors=True)  # evaluations of an earlier checkpoint
+        log = run.work_dir / f"train{'' if checkpoint is None else '_resumed'}.log"
+        if (code := run_logged(argv, log)) != 0:
+            return StudyOutcome(run, "failed", f"train.py exited with {code}; see {log}")
+    checkpoint = last_checkpoint(run.train_dir)
+    if checkpoint is None:
+        return StudyOutcome(run, "failed", f"train.py wrote no model_*.pt in {run.train_dir}")
+    if checkpoint_iteration(checkpoint) != run.iterations - 1:
+        return StudyOutcome(run, "failed", f"{checkpoint} is not iteration {run.iterations - 1}; see {run.work_dir}")
     trained_s = time.monotonic() - start
-    rows = _eval_rows(run.work_dir / "config.json")
+    rows = _eval_rows(run.train_dir / "config.json")
     for condition in CONDITIONS:
+        if (run.work_dir / "eval" / condition / "metrics.json").is_file():
+            continue  # evaluated by an earlier call (metrics.json is written last), from this final checkpoint
         argv = play_argv(run, checkpoint, condition, rows, scripts_dir)
         if (code := run_logged(argv, run.work_dir / f"play_{condition}.log")) != 0:
             return StudyOutcome(run, "failed", f"play.py ({condition}) exited with {code}; see {run.work_dir}")
@@ -260,11 +334,13 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
             run.result_dir / condition / "metrics.json",
             (run.work_dir / "eval" / condition / "metrics.json").read_text(encoding="utf-8"),
         )
-        for figure in KEPT_FIGURES:
+        for figure in KEPT_FILES:
             if (source := run.work_dir / "eval" / condition / figure).is_file():
                 shutil.copyfile(source, run.result_dir / condition / figure)
-    shutil.copyfile(run.work_dir / "config.json", run.result_dir / "config.json")
-    write_text_atomic(run.result_dir / "scalars.csv", curve_csv(run.work_dir))
+    shutil.copyfile(run.train_dir / "config.json", run.result_dir / "config.json")
+    write_text_atomic(run.result_dir / "scalars.csv", curve_csv(run.train_dir))
+    resumes_file = run.work_dir / RESUMES_FILE
+    resumed = [int(line) for line in resumes_file.read_text(encoding="utf-8").split()] if resumes_file.is_file() else []
     done = {
         "task": run.task,
         "method": run.method,
@@ -274,6 +350,7 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
         "env_steps": run.env_steps,
         "extra_sets": list(run.extra_sets),
         "checkpoint": checkpoint.name,
+        "resumed_at_iterations": resumed,
         "train_wall_s": round(trained_s, 1),
         "total_wall_s": round(time.monotonic() - start, 1),
         "device": run.device,
