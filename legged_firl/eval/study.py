@@ -74,6 +74,9 @@ KEPT_FILES: tuple[str, ...] = ("episodes.csv", "visitation.png", "trajectories.p
 DONE_FILE = "run.json"
 PLAN_FILE = "study_plan.json"
 """Written into a run's work folder when it starts: the plan a later call may resume it under."""
+TRAINED_ON_FILE = "trained_on.json"
+"""Device, card and commit of the call that trained (last) — the run's evaluations may be made later,
+elsewhere (``run.json``'s ``eval_device`` / ``eval_card``), e.g. on a CPU from a GPU run's checkpoint."""
 RESUMES_FILE = "resumes.txt"
 """One line per resume of a run's training: the iteration it went on from (``run.json`` lists them)."""
 STEPS_PER_ENV = NUM_STEPS_PER_ENV
@@ -311,6 +314,8 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
                 handle.write(f"{checkpoint_iteration(checkpoint) + 1}\n")
     if argv:
         shutil.rmtree(run.work_dir / "eval", ignore_errors=True)  # evaluations of an earlier checkpoint
+        trained_on = {"device": run.device, "card": environment.get("card", ""), "commit": environment.get("commit", "")}
+        write_text_atomic(run.work_dir / TRAINED_ON_FILE, json.dumps(trained_on) + "\n")
         log = run.work_dir / f"train{'' if checkpoint is None else '_resumed'}.log"
         if (code := run_logged(argv, log)) != 0:
             return StudyOutcome(run, "failed", f"train.py exited with {code}; see {log}")
@@ -339,6 +344,9 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
                 shutil.copyfile(source, run.result_dir / condition / figure)
     shutil.copyfile(run.train_dir / "config.json", run.result_dir / "config.json")
     write_text_atomic(run.result_dir / "scalars.csv", curve_csv(run.train_dir))
+    trained_file = run.work_dir / TRAINED_ON_FILE
+    trained = json.loads(trained_file.read_text(encoding="utf-8")) if trained_file.is_file() else {}
+    evaluated = {"device": run.device, "card": environment.get("card", "")}
     resumes_file = run.work_dir / RESUMES_FILE
     resumed = [int(line) for line in resumes_file.read_text(encoding="utf-8").split()] if resumes_file.is_file() else []
     done = {
@@ -353,10 +361,12 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
         "resumed_at_iterations": resumed,
         "train_wall_s": round(trained_s, 1),
         "total_wall_s": round(time.monotonic() - start, 1),
-        "device": run.device,
-        "card": environment.get("card", ""),
+        "device": trained.get("device", run.device),
+        "card": trained.get("card", environment.get("card", "")),
+        "eval_device": evaluated["device"],
+        "eval_card": evaluated["card"],
         "versions": environment.get("versions", ""),
-        "commit": environment.get("commit", ""),
+        "commit": trained.get("commit", environment.get("commit", "")),
         "conditions": {name: list(specs) for name, specs in CONDITIONS.items()},
     }
     write_text_atomic(run.result_dir / DONE_FILE, json.dumps(done, indent=2) + "\n")
