@@ -4,12 +4,14 @@
     python scripts/study.py run --tasks ramp_climb,staircase,platform_beam
         --methods ppo,ppo_finsler,qr_ac,firl,cvar_ppo --seeds 3 --env-steps 16000000
         [--num-envs 4096] [--device cuda] [--parallel 6] [--episodes 200]
-        [--results results] [--work runs/study] [--set k=v ...] [--dry-run]
+        [--results results] [--work runs/study] [--set k=v ...] [--stage all|train|eval] [--dry-run]
     python scripts/study.py report [--results results] [--out docs/results]
 
 ``run`` skips every run whose ``RESULTS/<task>/<method>/seed<S>/run.json`` exists and continues
-with the rest (see legged_firl.eval.study). ``report`` writes, per task and evaluation condition,
-compare.md / compare.csv / pareto.png normalised to PPO, and the training curves per task.
+with the rest (see legged_firl.eval.study); ``--stage train`` stops each run at its final
+checkpoint and ``--stage eval`` evaluates such checkpoints (on ``--device``) without training.
+``report`` writes, per task and evaluation condition, compare.md / compare.csv / pareto.png
+normalised to PPO, and the training curves per task.
 """
 
 from __future__ import annotations
@@ -42,6 +44,13 @@ def build_parser() -> OneLineArgumentParser:
     run.add_argument("--results", default="results", help="result folders (default results/)")
     run.add_argument("--work", default="runs/study", help="checkpoints and logs (default runs/study/)")
     run.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="train.py --set for every run")
+    run.add_argument(
+        "--stage",
+        choices=("all", "train", "eval"),
+        default="all",
+        help="train and evaluate (default), train only (to the final checkpoint), or evaluate only "
+        "(checkpoints trained earlier, e.g. on a GPU; evaluated on --device)",
+    )
     run.add_argument("--dry-run", action="store_true", help="print the train.py command lines and exit")
     report = sub.add_parser("report", help="tables and figures of the finished runs")
     report.add_argument("--results", default="results")
@@ -85,10 +94,14 @@ def main(argv: Sequence[str] | None = None) -> int:
             print(f"# {run.name} ({state}; {run.iterations} iterations, {run.env_steps} env steps)")
             print(shlex.join(study.train_argv(run, SCRIPTS_DIR)))
         return 0
-    outcomes = study.execute_study(runs, SCRIPTS_DIR, parallel=args.parallel)
+    outcomes = study.execute_study(runs, SCRIPTS_DIR, parallel=args.parallel, stage=args.stage)
     failed = [o for o in outcomes if o.status == "failed"]
     done = sum(o.status in ("ok", "skipped") for o in outcomes)
-    print(f"study: {done} of {len(runs)} runs done, {len(failed)} failed; results in {args.results}", file=sys.stderr)
+    trained = sum(o.status == "trained" for o in outcomes)
+    print(
+        f"study: {done} of {len(runs)} runs done, {trained} trained only, {len(failed)} failed; results in {args.results}",
+        file=sys.stderr,
+    )
     return 1 if failed else 0
 
 

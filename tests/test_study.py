@@ -187,8 +187,13 @@ def test_only_a_work_folder_of_the_same_plan_is_resumed(tmp_path: Path):
     assert study.resumable_checkpoint(alpha) is None  # same folder, another --set
     (longer,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["firl"], seeds=[0], env_steps=2_000_000)
     assert study.resumable_checkpoint(longer) is None  # another budget
+    outcome = study.execute_run(run, SCRIPTS, {}, stage="eval")  # model_5 is not the final model_10
+    assert outcome.status == "failed" and "model_10.pt (this plan's final checkpoint) is not there" in outcome.message
+    assert (run.train_dir / "model_5.pt").is_file()  # and nothing was trained or removed
     (run.train_dir / "model_11.pt").write_bytes(b"")
     assert study.resumable_checkpoint(run) is None  # past the budget's last iteration (10)
+    with pytest.raises(InputError, match="--stage 'both' is not allowed"):
+        study.execute_run(run, SCRIPTS, {}, stage="both")
 
 
 @pytest.mark.slow
@@ -199,10 +204,15 @@ def test_study_trains_evaluates_resumes_and_reports(tmp_path: Path):
     argv = [sys.executable, str(SCRIPTS / "study.py"), "run", "--tasks", "ramp_climb", "--methods", "ppo"]
     argv += ["--seeds", "1", "--env-steps", "192", "--num-envs", "4", "--device", "cpu", "--episodes", "2"]
     argv += ["--results", str(tmp_path / "results"), "--work", str(tmp_path / "work"), "--set", "episode_length_s=2"]
-    first = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
-    assert first.returncode == 0, first.stderr[-2000:]
     result = tmp_path / "results" / "ramp_climb" / "ppo" / "seed0"
+    trained = subprocess.run([*argv, "--stage", "train"], capture_output=True, text=True, cwd=ROOT)
+    assert trained.returncode == 0 and "ramp_climb/ppo/seed0: trained" in trained.stderr, trained.stderr[-2000:]
+    assert not result.exists()  # trained only: no evaluation, no result folder
+    first = subprocess.run([*argv, "--stage", "eval"], capture_output=True, text=True, cwd=ROOT)
+    assert first.returncode == 0, first.stderr[-2000:]
+    assert not (tmp_path / "work" / "ramp_climb" / "ppo" / "seed0" / "train_resumed.log").exists()
     info = json.loads((result / study.DONE_FILE).read_text())
+    assert info["device"] == info["eval_device"] == "cpu" and info["train_wall_s"] > 0
     assert (info["iterations"], info["env_steps"], info["num_envs"]) == (2, 192, 4)
     assert info["checkpoint"] == "model_1.pt" and info["resumed_at_iterations"] == []
     for condition in study.CONDITIONS:

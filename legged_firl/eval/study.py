@@ -74,8 +74,10 @@ KEPT_FILES: tuple[str, ...] = ("episodes.csv", "visitation.png", "trajectories.p
 DONE_FILE = "run.json"
 PLAN_FILE = "study_plan.json"
 """Written into a run's work folder when it starts: the plan a later call may resume it under."""
+STAGES: tuple[str, ...] = ("all", "train", "eval")
+"""``study.py run --stage``: train and evaluate, train only, or evaluate only (see :func:`execute_run`)."""
 TRAINED_ON_FILE = "trained_on.json"
-"""Device, card and commit of the call that trained (last) — the run's evaluations may be made later,
+"""Device, card, commit and wall time of the call that trained (last) — the run's evaluations may be made later,
 elsewhere (``run.json``'s ``eval_device`` / ``eval_card``), e.g. on a CPU from a GPU run's checkpoint."""
 RESUMES_FILE = "resumes.txt"
 """One line per resume of a run's training: the iteration it went on from (``run.json`` lists them)."""
@@ -116,7 +118,7 @@ class StudyRun:
 
 @dataclass(frozen=True)
 class StudyOutcome:
-    """How one run ended: ``ok``, ``skipped`` (done before) or ``failed``."""
+    """How one run ended: ``ok``, ``trained`` (``--stage train``), ``skipped`` (done before) or ``failed``."""
 
     run: StudyRun
     status: str
@@ -285,8 +287,15 @@ def _eval_rows(config_path: Path) -> tuple[int, int]:
     return (last if row < 0 else row), last
 
 
-def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -> StudyOutcome:
-    """Train, evaluate under every condition, and write the result folder (``run.json`` last)."""
+def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], stage: str = "all") -> StudyOutcome:
+    """Train, evaluate under every condition, and write the result folder (``run.json`` last).
+
+    ``stage`` (:data:`STAGES`): ``train`` stops at the final checkpoint (outcome ``trained``);
+    ``eval`` trains nothing — a run without its final checkpoint fails — and evaluates on
+    ``run.device`` (so a GPU's checkpoints can be evaluated on a CPU, where time is not lent).
+    """
+    if stage not in STAGES:
+        raise InputError(f"--stage {stage!r} is not allowed; allowed: {', '.join(STAGES)}")
     done_file = run.result_dir / DONE_FILE
     if done_file.is_file():
         before = json.loads(done_file.read_text(encoding="utf-8"))
@@ -300,6 +309,9 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
         return StudyOutcome(run, "skipped", f"done before: {done_file}")
     start = time.monotonic()
     checkpoint = resumable_checkpoint(run)
+    if stage == "eval" and (checkpoint is None or checkpoint_iteration(checkpoint) != run.iterations - 1):
+        final = run.train_dir / f"model_{run.iterations - 1}.pt"
+        return StudyOutcome(run, "failed", f"{final} (this plan's final checkpoint) is not there: train it first")
     if checkpoint is None:
         if run.work_dir.exists():
             shutil.rmtree(run.work_dir)  # another plan's work, or nothing saved yet: start again
@@ -314,17 +326,24 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
                 handle.write(f"{checkpoint_iteration(checkpoint) + 1}\n")
     if argv:
         shutil.rmtree(run.work_dir / "eval", ignore_errors=True)  # evaluations of an earlier checkpoint
-        trained_on = {"device": run.device, "card": environment.get("card", ""), "commit": environment.get("commit", "")}
+        trained_on: dict[str, object] = {
+            "device": run.device,
+            "card": environment.get("card", ""),
+            "commit": environment.get("commit", ""),
+        }
         write_text_atomic(run.work_dir / TRAINED_ON_FILE, json.dumps(trained_on) + "\n")
         log = run.work_dir / f"train{'' if checkpoint is None else '_resumed'}.log"
         if (code := run_logged(argv, log)) != 0:
             return StudyOutcome(run, "failed", f"train.py exited with {code}; see {log}")
+        trained_on["train_wall_s"] = round(time.monotonic() - start, 1)
+        write_text_atomic(run.work_dir / TRAINED_ON_FILE, json.dumps(trained_on) + "\n")
     checkpoint = last_checkpoint(run.train_dir)
     if checkpoint is None:
         return StudyOutcome(run, "failed", f"train.py wrote no model_*.pt in {run.train_dir}")
     if checkpoint_iteration(checkpoint) != run.iterations - 1:
         return StudyOutcome(run, "failed", f"{checkpoint} is not iteration {run.iterations - 1}; see {run.work_dir}")
-    trained_s = time.monotonic() - start
+    if stage == "train":
+        return StudyOutcome(run, "trained", str(checkpoint))
     rows = _eval_rows(run.train_dir / "config.json")
     for condition in CONDITIONS:
         if (run.work_dir / "eval" / condition / "metrics.json").is_file():
@@ -359,7 +378,7 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -
         "extra_sets": list(run.extra_sets),
         "checkpoint": checkpoint.name,
         "resumed_at_iterations": resumed,
-        "train_wall_s": round(trained_s, 1),
+        "train_wall_s": trained.get("train_wall_s"),
         "total_wall_s": round(time.monotonic() - start, 1),
         "device": trained.get("device", run.device),
         "card": trained.get("card", environment.get("card", "")),
@@ -386,15 +405,20 @@ def describe_environment(device: str) -> dict[str, str]:
     return {"card": card, "versions": ", ".join(versions), "commit": commit}
 
 
-def execute_study(runs: Sequence[StudyRun], scripts_dir: Path, parallel: int = 1) -> list[StudyOutcome]:
-    """Every run, ``parallel`` at a time; a failure is reported on stderr as it happens and the rest go on."""
+def execute_study(
+    runs: Sequence[StudyRun], scripts_dir: Path, parallel: int = 1, stage: str = "all"
+) -> list[StudyOutcome]:
+    """Every run (its ``stage``), ``parallel`` at a time; a failure is reported on stderr as it happens
+    and the rest go on."""
     if parallel < 1:
         raise InputError(f"--parallel {parallel}: allowed: an integer ≥ 1")
+    if stage not in STAGES:
+        raise InputError(f"--stage {stage!r} is not allowed; allowed: {', '.join(STAGES)}")
     environment = describe_environment(runs[0].device) if runs else {}
     stop_children_on_sigterm()
     outcomes: dict[str, StudyOutcome] = {}
     with ThreadPoolExecutor(max_workers=parallel) as pool:
-        futures = [pool.submit(execute_run, run, scripts_dir, environment) for run in runs]
+        futures = [pool.submit(execute_run, run, scripts_dir, environment, stage) for run in runs]
         for future in as_completed(futures):
             outcome = future.result()
             outcomes[outcome.run.name] = outcome
