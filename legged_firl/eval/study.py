@@ -45,7 +45,7 @@ from legged_firl import ranges
 from legged_firl.errors import InputError
 from legged_firl.eval._atomic import write_text_atomic
 from legged_firl.eval._children import run_logged, stop_children_on_sigterm
-from legged_firl.eval.sweep import last_checkpoint
+from legged_firl.eval.sweep import _CHECKPOINT, last_checkpoint
 from legged_firl.rl.presets import NUM_STEPS_PER_ENV
 from legged_firl.versions import package_versions
 
@@ -258,7 +258,10 @@ def _plan_of(run: StudyRun) -> dict[str, object]:
 
 def checkpoint_iteration(path: Path) -> int:
     """``N`` of ``model_N.pt`` (iterations ``0 … N`` are in it)."""
-    return int(path.stem.split("_")[1])
+    match = _CHECKPOINT.fullmatch(path.name)
+    if match is None:
+        raise InputError(f"{str(path)!r} is not a model_<iteration>.pt checkpoint")
+    return int(match.group(1))
 
 
 def resumable_checkpoint(run: StudyRun) -> Path | None:
@@ -326,17 +329,20 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
                 handle.write(f"{checkpoint_iteration(checkpoint) + 1}\n")
     if argv:
         shutil.rmtree(run.work_dir / "eval", ignore_errors=True)  # evaluations of an earlier checkpoint
-        trained_on: dict[str, object] = {
+        log = run.work_dir / f"train{'' if checkpoint is None else '_resumed'}.log"
+        code = run_logged(argv, log)
+        # Written after every training segment, cut off or not: a resumed run's wall time is their sum.
+        trained_file = run.work_dir / TRAINED_ON_FILE
+        before = json.loads(trained_file.read_text(encoding="utf-8")) if trained_file.is_file() else {}
+        trained_on = {
             "device": run.device,
             "card": environment.get("card", ""),
             "commit": environment.get("commit", ""),
+            "train_wall_s": round(before.get("train_wall_s", 0.0) + time.monotonic() - start, 1),
         }
-        write_text_atomic(run.work_dir / TRAINED_ON_FILE, json.dumps(trained_on) + "\n")
-        log = run.work_dir / f"train{'' if checkpoint is None else '_resumed'}.log"
-        if (code := run_logged(argv, log)) != 0:
+        write_text_atomic(trained_file, json.dumps(trained_on) + "\n")
+        if code != 0:
             return StudyOutcome(run, "failed", f"train.py exited with {code}; see {log}")
-        trained_on["train_wall_s"] = round(time.monotonic() - start, 1)
-        write_text_atomic(run.work_dir / TRAINED_ON_FILE, json.dumps(trained_on) + "\n")
     checkpoint = last_checkpoint(run.train_dir)
     if checkpoint is None:
         return StudyOutcome(run, "failed", f"train.py wrote no model_*.pt in {run.train_dir}")
