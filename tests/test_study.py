@@ -69,17 +69,45 @@ def test_plan_refuses_bad_input(tmp_path: Path, change: dict, message: str):
         _plan(tmp_path, **change)
 
 
+def _config(tmp_path: Path, task: dict) -> Path:
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps({"task": task}))
+    return path
+
+
 def test_harder_condition_is_one_row_up_and_stays_on_the_terrain(tmp_path: Path):
+    rows = {"terrain": {"num_rows": 5}, "curriculum": {"eval_row": 2}}
+    assert study.harder_override(_config(tmp_path, rows)) == "eval.row=3"
+    rows["curriculum"]["eval_row"] = 4
+    assert study.harder_override(_config(tmp_path, rows)) == "eval.row=4"
+    rows["curriculum"]["eval_row"] = -1  # the last row
+    assert study.harder_override(_config(tmp_path, rows)) == "eval.row=4"
     run = _plan(tmp_path)[0]
-    harder = study.play_argv(run, Path("m.pt"), "harder", (2, 4), SCRIPTS)
+    harder = study.play_argv(run, Path("m.pt"), "harder", "eval.row=3", SCRIPTS)
     assert harder[harder.index("--set") + 1] == "eval.row=3"
-    last = study.play_argv(run, Path("m.pt"), "harder", (4, 4), SCRIPTS)
-    assert last[last.index("--set") + 1] == "eval.row=4"
-    perturbed = study.play_argv(run, Path("m.pt"), "perturbed", (2, 4), SCRIPTS)
+    perturbed = study.play_argv(run, Path("m.pt"), "perturbed", "eval.row=3", SCRIPTS)
     sets = [perturbed[i + 1] for i, arg in enumerate(perturbed) if arg == "--set"]
     assert sets == list(study.CONDITIONS["perturbed"])
     # the same evaluation seed for every method
     assert perturbed[perturbed.index("--seed") + 1] == "1"
+
+
+def test_harder_planar_slope_is_three_degrees_steeper_and_play_builds_it(tmp_path: Path):
+    from legged_firl.config import to_dict
+    from legged_firl.envs.task import load_task
+    from legged_firl.evaluation import _perturbed_task
+
+    hopper = to_dict(load_task("sloped_hopper_12"))
+    spec = study.harder_override(_config(tmp_path, hopper))
+    assert spec == "slope_deg=15"  # the paper's 15° test of its 12° Hopper (App. M)
+    key, value = spec.split("=")
+    task, _ = _perturbed_task(hopper, [(key, float(value))])
+    assert task.slope_deg == 15.0 and task.goal_distance_m == hopper["goal_distance_m"]
+    assert study.harder_override(_config(tmp_path, {**hopper, "slope_deg": -5.0})) == "slope_deg=-8"
+    # nothing harder to set on the flat (the wind tasks): the eval course itself, no --set
+    assert study.harder_override(_config(tmp_path, {**hopper, "slope_deg": 0.0})) is None
+    run = _plan(tmp_path)[0]
+    assert "--set" not in study.play_argv(run, Path("m.pt"), "harder", None, SCRIPTS)
 
 
 def test_curve_csv_reads_the_tensorboard_scalars(tmp_path: Path):

@@ -54,8 +54,11 @@ CONDITIONS: dict[str, tuple[str, ...]] = {
     "harder": ("eval.row=+1",),
     "perturbed": ("eval.action_noise=0.1", "eval.friction_scale=0.6", "eval.added_mass_kg=5.0"),
 }
-"""Evaluation conditions: play.py ``--set`` overrides. ``eval.row=+1`` stands for the task's eval row + 1
-(its last row where the eval row is the last)."""
+"""Evaluation conditions: play.py ``--set`` overrides. ``eval.row=+1`` stands for one step harder
+(:func:`harder_override`): the task's eval row + 1 (its last row where the eval row is the last), or,
+for a planar task on a slope (one row), the slope :data:`HARDER_SLOPE_DEG` steeper."""
+HARDER_SLOPE_DEG = 3.0
+"""How much steeper a planar slope task's "harder" evaluation is: the paper tests its 12° Hopper on 15° (App. M)."""
 CURVE_TAGS: tuple[str, ...] = (
     "Episode/success_rate",
     "Episode/fall_rate",
@@ -206,11 +209,15 @@ def play_argv(
     run: StudyRun,
     checkpoint: Path,
     condition: str,
-    rows: tuple[int, int],
+    harder: str | None,
     scripts_dir: Path,
     python: str = sys.executable,
 ) -> list[str]:
-    """play.py's command line for ``condition`` (the same evaluation seed, 1, for every method)."""
+    """play.py's command line for ``condition`` (the same evaluation seed, 1, for every method).
+
+    ``harder`` is :func:`harder_override`'s ``KEY=VALUE`` for the "harder" condition; None (a task
+    with nothing harder to set) evaluates that condition on the eval course itself.
+    """
     argv = [
         python, str(scripts_dir / "play.py"), "--checkpoint", str(checkpoint),
         "--episodes", str(run.episodes), "--num-envs", str(min(run.episodes, 256)),
@@ -218,7 +225,9 @@ def play_argv(
     ]  # fmt: skip
     for spec in CONDITIONS[condition]:
         if spec == "eval.row=+1":
-            spec = f"eval.row={min(rows[0] + 1, rows[1])}"
+            if harder is None:
+                continue
+            spec = harder
         argv += ["--set", spec]
     return argv
 
@@ -280,14 +289,22 @@ def resumable_checkpoint(run: StudyRun) -> Path | None:
     return checkpoint
 
 
-def _eval_rows(config_path: Path) -> tuple[int, int]:
-    """The task's eval row and the last row, from train.py's config.json ((0, 0) for a task without rows)."""
+def harder_override(config_path: Path) -> str | None:
+    """The "harder" condition's play.py override, from train.py's config.json.
+
+    A task with terrain rows: ``eval.row=`` its eval row + 1 (the last row stays the last). A planar
+    task on a slope: ``slope_deg=`` :data:`HARDER_SLOPE_DEG` steeper (in the slope's own sign). None
+    for a task with neither (a planar task on the flat, e.g. the wind tasks).
+    """
     task = json.loads(config_path.read_text(encoding="utf-8"))["task"]
-    if "curriculum" not in task or "num_rows" not in task.get("terrain", {}):
-        return 0, 0
-    last = int(task["terrain"]["num_rows"]) - 1
-    row = int(task["curriculum"]["eval_row"])
-    return (last if row < 0 else row), last
+    if "curriculum" in task and "num_rows" in task.get("terrain", {}):
+        last = int(task["terrain"]["num_rows"]) - 1
+        row = int(task["curriculum"]["eval_row"])
+        return f"eval.row={min((last if row < 0 else row) + 1, last)}"
+    slope = float(task.get("slope_deg", 0.0))
+    if slope == 0.0:
+        return None
+    return f"slope_deg={math.copysign(abs(slope) + HARDER_SLOPE_DEG, slope):g}"
 
 
 def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], stage: str = "all") -> StudyOutcome:
@@ -350,11 +367,11 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
         return StudyOutcome(run, "failed", f"{checkpoint} is not iteration {run.iterations - 1}; see {run.work_dir}")
     if stage == "train":
         return StudyOutcome(run, "trained", str(checkpoint))
-    rows = _eval_rows(run.train_dir / "config.json")
+    harder = harder_override(run.train_dir / "config.json")
     for condition in CONDITIONS:
         if (run.work_dir / "eval" / condition / "metrics.json").is_file():
             continue  # evaluated by an earlier call (metrics.json is written last), from this final checkpoint
-        argv = play_argv(run, checkpoint, condition, rows, scripts_dir)
+        argv = play_argv(run, checkpoint, condition, harder, scripts_dir)
         if (code := run_logged(argv, run.work_dir / f"play_{condition}.log")) != 0:
             return StudyOutcome(run, "failed", f"play.py ({condition}) exited with {code}; see {run.work_dir}")
     if run.result_dir.exists():

@@ -22,7 +22,7 @@ import numpy as np
 from legged_firl.errors import InputError
 from legged_firl.eval._atomic import write_text_atomic
 from legged_firl.eval.compare import compare_runs, to_markdown, write_comparison
-from legged_firl.eval.study import CONDITIONS, DONE_FILE, STEPS_PER_ENV, finished_runs
+from legged_firl.eval.study import CONDITIONS, DONE_FILE, HARDER_SLOPE_DEG, STEPS_PER_ENV, finished_runs
 
 REPORT_METRICS: tuple[str, ...] = (
     "success_rate",
@@ -140,6 +140,8 @@ def write_report(results_root: str | os.PathLike[str], out_dir: str | os.PathLik
             if not dirs:
                 continue
             specs = " ".join(CONDITIONS[condition]) or "the task's eval row"
+            if condition == "harder":
+                specs = f"the eval row + 1; a planar slope {HARDER_SLOPE_DEG:g}° steeper"
             lines += ["", f"## {task}: {condition} ({specs})", ""]
             available = _available_metrics(dirs)
             metrics = [key for key in REPORT_METRICS if key in available]
