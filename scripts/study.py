@@ -90,9 +90,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if args.dry_run:
         for run in runs:
-            state = "done" if (run.result_dir / study.DONE_FILE).is_file() else "to do"
+            state, argv = study.planned_training(run, SCRIPTS_DIR)
             print(f"# {run.name} ({state}; {run.iterations} iterations, {run.env_steps} env steps)")
-            print(shlex.join(study.train_argv(run, SCRIPTS_DIR)))
+            if argv:
+                print(shlex.join(argv))
         return 0
     outcomes = study.execute_study(runs, SCRIPTS_DIR, parallel=args.parallel, stage=args.stage)
     failed = [o for o in outcomes if o.status == "failed"]

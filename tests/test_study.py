@@ -327,3 +327,16 @@ threading.Event().wait(120)
         for _ in range(100):  # reaped by the parent's wait(); give the kernel a moment
             os.kill(child_pid, 0)
             time.sleep(0.05)
+
+
+def test_dry_run_says_what_a_work_folder_will_get(tmp_path: Path):
+    (run,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["ppo"], seeds=[0], env_steps=98_304 * 3)
+    assert study.planned_training(run, SCRIPTS)[0] == "to do"
+    run.train_dir.mkdir(parents=True)
+    (run.work_dir / study.PLAN_FILE).write_text(json.dumps(study._plan_of(run)))
+    (run.train_dir / "model_0.pt").write_bytes(b"")
+    state, argv = study.planned_training(run, SCRIPTS)
+    assert state == "resumes after iteration 0"
+    assert argv[argv.index("--resume") + 1].endswith("model_0.pt") and argv[argv.index("--max-iterations") + 1] == "2"
+    (run.train_dir / "model_2.pt").write_bytes(b"")
+    assert study.planned_training(run, SCRIPTS) == ("trained; to evaluate", [])

@@ -289,6 +289,21 @@ def resumable_checkpoint(run: StudyRun) -> Path | None:
     return checkpoint
 
 
+def planned_training(run: StudyRun, scripts_dir: Path) -> tuple[str, list[str]]:
+    """What ``study.py run`` would do with ``run`` now, for ``--dry-run``: a state and the train.py
+    command line (empty where nothing is left to train)."""
+    if (run.result_dir / DONE_FILE).is_file():
+        return "done", []
+    checkpoint = resumable_checkpoint(run)
+    if checkpoint is None:
+        return "to do", train_argv(run, scripts_dir)
+    remaining = run.iterations - 1 - checkpoint_iteration(checkpoint)
+    if remaining == 0:
+        return "trained; to evaluate", []
+    state = f"resumes after iteration {checkpoint_iteration(checkpoint)}"
+    return state, train_argv(run, scripts_dir, resume=checkpoint, iterations=remaining)
+
+
 def harder_override(config_path: Path) -> str | None:
     """The "harder" condition's play.py override, from train.py's config.json.
 
