@@ -28,8 +28,10 @@ from legged_firl.rl.alpha import check_deploy_alpha, set_deploy_alpha
 from legged_firl.rl.runner import FirlRunner, safe_torch_load
 from legged_firl.sim import resolve_device
 
-EVAL_KEYS = ("eval.action_noise", "eval.row", "eval.friction_scale", "eval.added_mass_kg")
-"""Evaluation-only perturbations accepted by ``--set`` besides task fields."""
+EVAL_KEYS = ("eval.action_noise", "eval.row", "eval.friction_scale", "eval.added_mass_kg", "eval.added_mass_frac")
+"""Evaluation-only perturbations accepted by ``--set`` besides task fields. ``eval.added_mass_frac``
+loads the base (planar: torso) with that fraction of its own nominal mass (App. J.3's "+10 % torso
+mass" is 0.1), so one setting means the same on a 3.7-kg hopper torso and on a quadruped's base."""
 
 
 @dataclass(kw_only=True)
@@ -67,9 +69,15 @@ def _perturbed_task(base: dict[str, Any], pairs: list[tuple[str, Any]]) -> tuple
     if "friction_scale" in eval_opts:
         scale = ranges.check_float("eval.friction_scale", eval_opts["friction_scale"], 0.0, 1e3, low_open=True)
         task.randomization.friction_range = [v * scale for v in task.randomization.friction_range]
+    if "added_mass_kg" in eval_opts and "added_mass_frac" in eval_opts:
+        raise ConfigError("--set eval.added_mass_kg and eval.added_mass_frac: give one of them, not both")
     if "added_mass_kg" in eval_opts:
         mass = ranges.check_float("eval.added_mass_kg", eval_opts["added_mass_kg"], -1e3, 1e3)
         task.randomization.added_base_mass_kg = [mass, mass]
+    if "added_mass_frac" in eval_opts:  # applied once the env knows its base's mass (play)
+        eval_opts["added_mass_frac"] = ranges.check_float(
+            "eval.added_mass_frac", eval_opts["added_mass_frac"], -0.9, 10.0
+        )
     if "action_noise" in eval_opts:
         eval_opts["action_noise"] = ranges.check_float("eval.action_noise", eval_opts["action_noise"], 0.0, 1e3)
     # The row is checked here, against the task's terrain, so a bad one fails before the env is built.
@@ -78,6 +86,14 @@ def _perturbed_task(base: dict[str, Any], pairs: list[tuple[str, Any]]) -> tuple
     ranges.check_int("eval.row", row, -1, num_rows - 1)
     eval_opts["row"] = num_rows - 1 if row < 0 else row
     return task, eval_opts
+
+
+def load_base_mass_fraction(env: EvalEnv, task: Any, fraction: float) -> float:
+    """Load ``env``'s base with ``fraction`` of its nominal mass from its next reset on (``task`` is the
+    env's own task object, whose randomisation it reads at reset); returns the added kg."""
+    added = fraction * env.base_mass_kg()
+    task.randomization.added_base_mass_kg = [added, added]
+    return added
 
 
 def play(req: PlayRequest) -> dict[str, Any]:
@@ -120,6 +136,8 @@ def play(req: PlayRequest) -> dict[str, Any]:
     policy = runner.get_inference_policy(device)
     if req.alpha is not None:
         set_deploy_alpha(policy, req.alpha)
+    if "added_mass_frac" in eval_opts:
+        eval_opts["added_mass_kg"] = load_base_mass_fraction(env, task, eval_opts["added_mass_frac"])
     row = eval_opts["row"]
     env.set_rows(torch.full((num_envs,), row, dtype=torch.long))
     recorder, video_note = _video_recorder(env) if req.video else (None, None)
@@ -139,6 +157,9 @@ def play(req: PlayRequest) -> dict[str, Any]:
             "difficulty": env.difficulty(row)[1],
             "difficulty_name": env.difficulty(row)[0],
             "overrides": list(req.overrides),
+            "added_base_mass_kg": float(task.randomization.added_base_mass_kg[1])
+            if "added_mass_kg" in eval_opts
+            else None,
             "alpha": req.alpha,
             "num_envs": num_envs,
             "device": device,

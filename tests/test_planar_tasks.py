@@ -22,7 +22,7 @@ from legged_firl.envs.kinds import config_class
 from legged_firl.envs.planar_env import PlanarEnv, build_planar_model, slope_gravity
 from legged_firl.envs.planar_task import PlanarTaskConfig
 from legged_firl.envs.task import load_task
-from legged_firl.errors import ConfigError
+from legged_firl.errors import ConfigError, InputError
 
 PLANAR_TASKS = ("sloped_hopper_12", "sloped_walker2d_5", "sloped_halfcheetah_5", "hopper_wind", "hopper_gust")
 N = 4
@@ -122,10 +122,13 @@ def test_task_trains_one_iteration(name: str, tmp_path: Path):
             "2",
             "--out",
             str(out),
+            "--set",
+            "eval.added_mass_frac=0.1",
         )
         assert proc.returncode == 0, proc.stderr[-3000:]
         metrics = json.loads((out / "metrics.json").read_text())
         assert metrics["episodes"] == 2 and metrics["evaluation"]["difficulty"] == 12.0
+        assert 0.3 < metrics["evaluation"]["added_base_mass_kg"] < 0.45  # 10 % of the 3.7-kg torso
         assert math.isfinite(metrics["energy_per_m"]) and metrics["cvar_impact_force"] >= 0.0
         # App. K's energy ∫‖u‖² dt is reported beside the mechanical energy.
         control = metrics["control_energy"]
@@ -352,3 +355,33 @@ def test_env_state_round_trip_continues_bit_for_bit():
             torch.equal(obs_a["critic"], obs_b["critic"]) and torch.equal(rew_a, rew_b) and torch.equal(done_a, done_b)
         )
     assert torch.equal(first.gust_left_s, second.gust_left_s)
+
+
+def test_added_mass_fraction_loads_the_torso_at_reset(hopper_slope: PlanarEnv):
+    from legged_firl.evaluation import load_base_mass_fraction
+
+    torso = hopper_slope.torso_body
+    nominal = float(hopper_slope.sim.body_mass[0, torso])
+    before = list(hopper_slope.task.randomization.added_base_mass_kg)
+    try:
+        added = load_base_mass_fraction(hopper_slope, hopper_slope.task, 0.1)
+        assert added == pytest.approx(
+            0.1 * hopper_slope.base_mass_kg()
+        ) and hopper_slope.base_mass_kg() == pytest.approx(nominal)
+        hopper_slope.set_rows(torch.zeros(hopper_slope.num_envs, dtype=torch.long))
+        assert torch.allclose(hopper_slope.sim.body_mass[:, torso], torch.tensor(1.1 * nominal))
+    finally:
+        hopper_slope.task.randomization.added_base_mass_kg = before
+        hopper_slope.set_rows(torch.zeros(hopper_slope.num_envs, dtype=torch.long))
+
+
+def test_added_mass_in_kg_and_as_a_fraction_is_refused():
+    from legged_firl.evaluation import _perturbed_task
+
+    hopper = to_dict(load_task("sloped_hopper_12"))
+    with pytest.raises(ConfigError, match="give one of them"):
+        _perturbed_task(hopper, [("eval.added_mass_kg", 1.0), ("eval.added_mass_frac", 0.1)])
+    with pytest.raises(
+        InputError, match=r"eval.added_mass_frac=-1.0 is not allowed; allowed: a number in \[-0.9, 10\]"
+    ):
+        _perturbed_task(hopper, [("eval.added_mass_frac", -1.0)])

@@ -368,6 +368,10 @@ class LocomotionEnv(GoalReachingEnv):
         """Total robot mass per world [N], added base mass included."""
         return self.total_mass_kg - self._base_mass0 + self.sim.body_mass[:, self._base_body]
 
+    def base_mass_kg(self) -> float:
+        """The base's nominal mass (the body ``randomization.added_base_mass_kg`` loads)."""
+        return self._base_mass0
+
     def state_dict(self) -> dict:
         """Everything a resumed run needs to continue these worlds bit for bit (a few MB)."""
         return {**super().state_dict(), "estimator": self.estimator.state_dict()}

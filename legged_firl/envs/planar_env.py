@@ -373,6 +373,10 @@ class PlanarEnv(GoalReachingEnv):
         """Total robot mass per world [N], added torso mass included."""
         return self.total_mass_kg + self.added_mass_kg
 
+    def base_mass_kg(self) -> float:
+        """The torso's nominal mass (the body ``randomization.added_base_mass_kg`` loads)."""
+        return self.torso_mass0
+
     def difficulty(self, row: int) -> tuple[str, float]:
         """The course has one row: its slope (deg)."""
         return "slope_deg", float(self.task.slope_deg)

@@ -52,7 +52,8 @@ from legged_firl.versions import package_versions
 CONDITIONS: dict[str, tuple[str, ...]] = {
     "eval": (),
     "harder": ("eval.row=+1",),
-    "perturbed": ("eval.action_noise=0.1", "eval.friction_scale=0.6", "eval.added_mass_kg=5.0"),
+    # App. J.3's magnitudes, all at once: action noise 0.1 (its "up to 10 %"), friction −20 %, +10 % base mass
+    "perturbed": ("eval.action_noise=0.1", "eval.friction_scale=0.8", "eval.added_mass_frac=0.1"),
 }
 """Evaluation conditions: play.py ``--set`` overrides. ``eval.row=+1`` stands for one step harder
 (:func:`harder_override`): the task's eval row + 1 (its last row where the eval row is the last), or,
