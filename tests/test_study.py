@@ -340,3 +340,40 @@ def test_dry_run_says_what_a_work_folder_will_get(tmp_path: Path):
     assert argv[argv.index("--resume") + 1].endswith("model_0.pt") and argv[argv.index("--max-iterations") + 1] == "2"
     (run.train_dir / "model_2.pt").write_bytes(b"")
     assert study.planned_training(run, SCRIPTS) == ("trained; to evaluate", [])
+
+
+def test_no_child_starts_while_the_runner_stops(tmp_path: Path):
+    """A worker whose child stops first must not start the next run's child while the handler waits for
+    the others: the exiting runner would leave that one orphaned (seen: two train.py in one folder)."""
+    import signal
+    import time
+
+    def child(name: str, stop_s: float) -> str:
+        return (
+            "import os, signal, sys, time\n"
+            f"signal.signal(signal.SIGINT, lambda *a: (time.sleep({stop_s}), sys.exit(0)))\n"
+            f"open({str(tmp_path / name)!r}, 'w').write(str(os.getpid()))\n"
+            "time.sleep(120)\n"
+        )
+
+    script = f"""
+import sys, threading
+from pathlib import Path
+from legged_firl.eval import _children
+_children.stop_children_on_sigterm()
+def worker(runs):
+    for name, code in runs:
+        _children.run_logged([sys.executable, "-c", code], Path({str(tmp_path)!r}) / (name + ".log"))
+threading.Thread(target=worker, args=([("slow", {child("slow.pid", 2.0)!r})],)).start()
+threading.Thread(target=worker, args=([("quick", {child("quick.pid", 0.0)!r}), ("next", {child("next.pid", 0.0)!r})],)).start()
+threading.Event().wait(120)
+"""
+    parent = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT)
+    deadline = time.monotonic() + 60
+    while not all((tmp_path / f).is_file() and (tmp_path / f).read_text() for f in ("slow.pid", "quick.pid")):
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    parent.send_signal(signal.SIGTERM)
+    assert parent.wait(timeout=60) == 128 + signal.SIGTERM
+    time.sleep(0.5)
+    assert not (tmp_path / "next.pid").exists()  # the quick worker's next child never started

@@ -18,6 +18,11 @@ from pathlib import Path
 
 _CHILDREN: set[subprocess.Popen] = set()
 _LOCK = threading.Lock()
+_STOPPING = threading.Event()
+"""Set by the SIGTERM handler: from then on no child starts (a worker thread whose child just
+stopped must not start the next run's child, which the exiting runner would leave orphaned)."""
+STOPPED_CODE = 128 + signal.SIGTERM
+"""What :func:`run_logged` returns for a child it did not start because the runner is stopping."""
 
 
 def run_logged(argv: Sequence[str], log_path: Path) -> int:
@@ -25,8 +30,10 @@ def run_logged(argv: Sequence[str], log_path: Path) -> int:
     with open(log_path, "w", encoding="utf-8") as log:
         log.write(shlex.join(argv) + "\n")
         log.flush()
-        child = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
-        with _LOCK:
+        with _LOCK:  # the handler sets _STOPPING under this lock: a child either is in _CHILDREN or never starts
+            if _STOPPING.is_set():
+                return STOPPED_CODE
+            child = subprocess.Popen(list(argv), stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
             _CHILDREN.add(child)
         try:
             return child.wait()
@@ -43,6 +50,7 @@ checkpoint) before it is killed."""
 def _stop_children(signum: int, frame: object) -> None:  # noqa: ARG001
     """Stop every running child (SIGINT, then kill after :data:`STOP_WAIT_S`), then exit ``128 + signum``."""
     with _LOCK:
+        _STOPPING.set()
         children = list(_CHILDREN)
     for child in children:
         child.send_signal(signal.SIGINT)
