@@ -296,13 +296,21 @@ def planned_training(run: StudyRun, scripts_dir: Path) -> tuple[str, list[str]]:
     if (run.result_dir / DONE_FILE).is_file():
         return "done", []
     checkpoint = resumable_checkpoint(run)
+    argv = _training_argv(run, checkpoint, scripts_dir)
     if checkpoint is None:
-        return "to do", train_argv(run, scripts_dir)
-    remaining = run.iterations - 1 - checkpoint_iteration(checkpoint)
-    if remaining == 0:
+        return "to do", argv
+    if not argv:
         return "trained; to evaluate", []
-    state = f"resumes after iteration {checkpoint_iteration(checkpoint)}"
-    return state, train_argv(run, scripts_dir, resume=checkpoint, iterations=remaining)
+    return f"resumes after iteration {checkpoint_iteration(checkpoint)}", argv
+
+
+def _training_argv(run: StudyRun, checkpoint: Path | None, scripts_dir: Path) -> list[str]:
+    """train.py's command line from :func:`resumable_checkpoint`'s answer: a fresh run for None, the
+    rest of the budget from ``checkpoint``, or nothing where it is the final one."""
+    if checkpoint is None:
+        return train_argv(run, scripts_dir)
+    remaining = run.iterations - 1 - checkpoint_iteration(checkpoint)
+    return train_argv(run, scripts_dir, resume=checkpoint, iterations=remaining) if remaining > 0 else []
 
 
 def harder_override(config_path: Path) -> str | None:
@@ -353,13 +361,10 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
             shutil.rmtree(run.work_dir)  # another plan's work, or nothing saved yet: start again
         run.work_dir.mkdir(parents=True)
         write_text_atomic(run.work_dir / PLAN_FILE, json.dumps(_plan_of(run), indent=2) + "\n")
-        argv = train_argv(run, scripts_dir)
-    else:
-        remaining = run.iterations - 1 - checkpoint_iteration(checkpoint)
-        argv = train_argv(run, scripts_dir, resume=checkpoint, iterations=remaining) if remaining > 0 else []
-        if argv:
-            with open(run.work_dir / RESUMES_FILE, "a", encoding="utf-8") as handle:
-                handle.write(f"{checkpoint_iteration(checkpoint) + 1}\n")
+    argv = _training_argv(run, checkpoint, scripts_dir)
+    if checkpoint is not None and argv:
+        with open(run.work_dir / RESUMES_FILE, "a", encoding="utf-8") as handle:
+            handle.write(f"{checkpoint_iteration(checkpoint) + 1}\n")
     if argv:
         shutil.rmtree(run.work_dir / "eval", ignore_errors=True)  # evaluations of an earlier checkpoint
         log = run.work_dir / f"train{'' if checkpoint is None else '_resumed'}.log"
