@@ -1,4 +1,5 @@
-"""Evaluation behind ``scripts/play.py``: deterministic episodes of a checkpoint, metrics, plots.
+"""Evaluation behind ``scripts/play.py``: episodes of a checkpoint (its mean action, or sampled with
+``--set eval.stochastic=true``), metrics, plots.
 
 Each world runs the same number of episodes (``ceil(N / worlds)``) and the first ``N`` finished
 ones in world order are kept, so short episodes (falls) are not over-represented.
@@ -28,10 +29,19 @@ from legged_firl.rl.alpha import check_deploy_alpha, set_deploy_alpha
 from legged_firl.rl.runner import FirlRunner, safe_torch_load
 from legged_firl.sim import resolve_device
 
-EVAL_KEYS = ("eval.action_noise", "eval.row", "eval.friction_scale", "eval.added_mass_kg", "eval.added_mass_frac")
-"""Evaluation-only perturbations accepted by ``--set`` besides task fields. ``eval.added_mass_frac``
+EVAL_KEYS = (
+    "eval.action_noise",
+    "eval.row",
+    "eval.friction_scale",
+    "eval.added_mass_kg",
+    "eval.added_mass_frac",
+    "eval.stochastic",
+)
+"""Evaluation-only settings accepted by ``--set`` besides task fields. ``eval.added_mass_frac``
 loads the base (planar: torso) with that fraction of its own nominal mass (App. J.3's "+10 % torso
-mass" is 0.1), so one setting means the same on a 3.7-kg hopper torso and on a quadruped's base."""
+mass" is 0.1), so one setting means the same on a 3.7-kg hopper torso and on a quadruped's base.
+``eval.stochastic=true`` samples the actions from the policy's Gaussian, as in training, instead of
+taking its mean: the policy whose return distribution the training objectives (mean, CVaR) shape."""
 
 
 @dataclass(kw_only=True)
@@ -78,6 +88,8 @@ def _perturbed_task(base: dict[str, Any], pairs: list[tuple[str, Any]]) -> tuple
         eval_opts["added_mass_frac"] = ranges.check_float(
             "eval.added_mass_frac", eval_opts["added_mass_frac"], -0.9, 10.0
         )
+    if not isinstance(eval_opts.get("stochastic", False), bool):
+        raise ConfigError(f"--set eval.stochastic={eval_opts['stochastic']!r} is not allowed; allowed: true, false")
     if "action_noise" in eval_opts:
         eval_opts["action_noise"] = ranges.check_float("eval.action_noise", eval_opts["action_noise"], 0.0, 1e3)
     # The row is checked here, against the task's terrain, so a bad one fails before the env is built.
@@ -141,7 +153,9 @@ def play(req: PlayRequest) -> dict[str, Any]:
     row = eval_opts["row"]
     env.set_rows(torch.full((num_envs,), row, dtype=torch.long))
     recorder, video_note = _video_recorder(env) if req.video else (None, None)
-    records, control = _rollout(env, policy, req.episodes, float(eval_opts.get("action_noise", 0.0)), recorder)
+    stochastic = bool(eval_opts.get("stochastic", False))
+    act = (lambda obs: policy(obs, stochastic_output=True)) if stochastic else policy
+    records, control, returns = _rollout(env, act, req.episodes, float(eval_opts.get("action_noise", 0.0)), recorder)
 
     out.mkdir(parents=True, exist_ok=True)
     extra = {
@@ -161,9 +175,11 @@ def play(req: PlayRequest) -> dict[str, Any]:
             if "added_mass_kg" in eval_opts
             else None,
             "alpha": req.alpha,
+            "policy": "stochastic" if stochastic else "mean",
             "num_envs": num_envs,
             "device": device,
         },
+        "training_return": training_return_summary(env, returns),
     }
     summary = control_energy_summary(control)
     if summary is not None:
@@ -196,11 +212,18 @@ def _video_recorder(env):
         return None, str(err)
 
 
-def _rollout(env: EvalEnv, policy, episodes: int, action_noise: float, recorder=None) -> tuple[list, list[float]]:
+def _rollout(
+    env: EvalEnv, policy, episodes: int, action_noise: float, recorder=None
+) -> tuple[list, list[float], np.ndarray]:
+    """Episodes of ``policy``: their records, ∫‖u‖² dt per episode (where defined) and the returns
+    ``[episodes, 2]`` of :func:`_step_returns` (own reward, Finsler-cost reward)."""
     n = env.num_envs
     quota = math.ceil(episodes / n)
     per_world: list[list[metrics_mod.EpisodeRecord]] = [[] for _ in range(n)]
     per_world_control: list[list[float]] = [[] for _ in range(n)]  # ∫‖u‖² dt per episode, where defined
+    per_world_returns: list[list[np.ndarray]] = [[] for _ in range(n)]
+    episode_returns = np.zeros((n, 2))
+    env.keeps_reward_terms = True  # the returns are summed from the weighted terms
     buffers: list[dict[str, list]] = [_empty_buffer() for _ in range(n)]
     start_dist = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1).cpu().numpy()
     env.records_estimator_support = True
@@ -225,6 +248,7 @@ def _rollout(env: EvalEnv, policy, episodes: int, action_noise: float, recorder=
         obs, _, done, _ = env.step(actions)
         rec = env.last_record
         assert rec is not None  # set by every step
+        episode_returns += _step_returns(env, rec.yardstick_cost)
         arrays = {
             "torque": rec.torque.cpu().numpy(),
             "joint_vel": rec.joint_vel.cpu().numpy(),
@@ -286,6 +310,8 @@ def _rollout(env: EvalEnv, policy, episodes: int, action_noise: float, recorder=
                 )
                 if buf["control_sq"]:
                     per_world_control[w].append(float(np.sum(buf["control_sq"])))
+                per_world_returns[w].append(episode_returns[w].copy())
+                episode_returns[w] = 0.0
                 buffers[w] = _empty_buffer()
         if done_np.any():
             new_dist = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1).cpu().numpy()
@@ -294,7 +320,37 @@ def _rollout(env: EvalEnv, policy, episodes: int, action_noise: float, recorder=
     if not records:
         raise InputError("no episode finished within the step limit")
     control = [c for world in per_world_control for c in world][:episodes]
-    return records[:episodes], control
+    returns = np.array([r for world in per_world_returns for r in world][:episodes])
+    return records[:episodes], control, returns
+
+
+def _step_returns(env: EvalEnv, yardstick: torch.Tensor) -> np.ndarray:
+    """Per world ``[N, 2]``: the step's training reward (the env's weighted terms, annealed terms at
+    their end-of-anneal weight 0) and the same reward with the cost term charged with the Finsler
+    yardstick (true normals) instead of the env's own cost kind."""
+    terms = env.last_reward_terms
+    annealed = {name for name, term in env.reward_terms.items() if term.schedule is not None}
+    own = torch.stack([value for name, value in terms.items() if name not in annealed]).sum(0)
+    finsler = own - terms["cost"] - env.task.reward.cost_weight * yardstick
+    return torch.stack([own, finsler], dim=-1).cpu().numpy()
+
+
+def training_return_summary(env: EvalEnv, returns: np.ndarray) -> dict[str, Any]:
+    """Mean and lower-tail CVaR₀.₁ (mean of the worst 10 % of episodes) of the undiscounted episode
+    returns, with the env's own cost kind and with the Finsler cost (so policies trained with
+    different cost channels are held to one reward): what PPO (mean) and the CVaR methods (tail)
+    maximise, up to the discount and the critic's bootstrap at time-outs."""
+    alpha = metrics_mod.DEFAULT_ALPHA
+    own, finsler = returns[:, 0], returns[:, 1]
+    return {
+        "alpha": alpha,
+        "cost_kind": env.cost_kind,
+        "mean": float(np.mean(own)),
+        "cvar": -metrics_mod.upper_tail_cvar(-own, alpha),
+        "finsler_cost_mean": float(np.mean(finsler)),
+        "finsler_cost_cvar": -metrics_mod.upper_tail_cvar(-finsler, alpha),
+        "annealed_terms_left_out": sorted(n for n, t in env.reward_terms.items() if t.schedule is not None),
+    }
 
 
 def control_energy_summary(values: list[float]) -> dict[str, float] | None:

@@ -36,7 +36,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         default=[],
         metavar="KEY=VALUE",
         help="evaluation-only override: a task field (randomization.*, terrain.*) or eval.action_noise / eval.row /"
-        " eval.friction_scale / eval.added_mass_kg",
+        " eval.friction_scale / eval.added_mass_kg / eval.added_mass_frac / eval.stochastic (sample actions as in"
+        " training)",
     )
     parser.add_argument("--video", action="store_true", help="render 2 episodes of world 0 to OUT/episodes.gif (EGL)")
     args = parser.parse_args(argv)

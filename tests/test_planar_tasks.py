@@ -133,6 +133,23 @@ def test_task_trains_one_iteration(name: str, tmp_path: Path):
         # App. K's energy ∫‖u‖² dt is reported beside the mechanical energy.
         control = metrics["control_energy"]
         assert control["mean"] > 0.0 and control["cvar"] >= control["mean"]
+        assert metrics["evaluation"]["policy"] == "mean"
+        # The policy as it trained: actions sampled from its Gaussian (init_std 0.5), other episodes.
+        from legged_firl.evaluation import PlayRequest, play
+
+        sampled = play(
+            PlayRequest(
+                checkpoint=str(run_dir / "model_0.pt"),
+                episodes=2,
+                num_envs=2,
+                out=str(tmp_path / "sampled"),
+                overrides=["eval.added_mass_frac=0.1", "eval.stochastic=true"],
+            )
+        )
+        assert sampled["evaluation"]["policy"] == "stochastic"
+        assert (tmp_path / "sampled" / "episodes.csv").read_text() != (out / "episodes.csv").read_text()
+        returns = sampled["training_return"]
+        assert returns["cost_kind"] == "isotropic" and returns["cvar"] <= returns["mean"]  # trained with --algo ppo
 
 
 # ------------------------------------------------------------------------------------ physics
@@ -373,6 +390,55 @@ def test_added_mass_fraction_loads_the_torso_at_reset(hopper_slope: PlanarEnv):
     finally:
         hopper_slope.task.randomization.added_base_mass_kg = before
         hopper_slope.set_rows(torch.zeros(hopper_slope.num_envs, dtype=torch.long))
+
+
+@pytest.mark.parametrize("cost_kind", ["finsler", "isotropic"])
+def test_evaluation_returns_are_the_rewards_the_learner_sees(cost_kind: str):
+    """play.py's episode returns are the sums of env.step's rewards per episode, in its episode
+    order; the Finsler-cost return equals them where the reward charges the Finsler cost (the planar
+    cost sees the true slope, as the yardstick does) and differs where it charges another."""
+    from legged_firl.evaluation import _rollout
+
+    env = PlanarEnv(
+        load_task("sloped_hopper_12", [("episode_steps", 160)]), num_envs=N, device="cpu", seed=3, cost_kind=cost_kind
+    )
+    seen: list[torch.Tensor] = []
+    ended: list[torch.Tensor] = []
+    step = env.step
+
+    def recording_step(actions: torch.Tensor):
+        out = step(actions)
+        seen.append(out[1].clone())
+        ended.append(out[2].clone())
+        return out
+
+    env.step = recording_step  # type: ignore[method-assign]
+    episodes = 6
+    records, _, returns = _rollout(env, lambda obs: torch.tanh(obs["actor"][:, :3]), episodes, action_noise=0.0)
+    per_world: list[list[float]] = [[] for _ in range(N)]
+    running = torch.zeros(N)
+    for reward, done in zip(seen, ended):
+        running += reward
+        for w in torch.nonzero(done).flatten().tolist():
+            per_world[w].append(float(running[w]))
+            running[w] = 0.0
+    quota = math.ceil(episodes / N)
+    expected = [r for world in per_world for r in world[:quota]][:episodes]
+    assert len(records) == returns.shape[0] == episodes
+    assert returns[:, 0] == pytest.approx(expected, rel=1e-5, abs=1e-3)
+    if cost_kind == "finsler":
+        assert returns[:, 1] == pytest.approx(returns[:, 0], rel=1e-6, abs=1e-4)
+    else:
+        assert abs(returns[:, 1] - returns[:, 0]).max() > 1e-2
+
+
+def test_stochastic_evaluation_takes_true_or_false():
+    from legged_firl.evaluation import _perturbed_task
+
+    hopper = to_dict(load_task("sloped_hopper_12"))
+    assert _perturbed_task(hopper, [("eval.stochastic", True)])[1]["stochastic"] is True
+    with pytest.raises(ConfigError, match=r"eval.stochastic='yes' is not allowed; allowed: true, false"):
+        _perturbed_task(hopper, [("eval.stochastic", "yes")])
 
 
 def test_added_mass_in_kg_and_as_a_fraction_is_refused():

@@ -252,6 +252,21 @@ def test_study_trains_evaluates_resumes_and_reports(tmp_path: Path):
     assert (result / "config.json").is_file() and (result / "scalars.csv").read_text().startswith("iteration,")
     second = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
     assert second.returncode == 0 and "ramp_climb/ppo/seed0: skipped" in second.stderr
+    assert json.loads((result / "stochastic" / "metrics.json").read_text())["evaluation"]["policy"] == "stochastic"
+
+    # A run finished before a condition existed gets only that one, from its final checkpoint.
+    shutil.rmtree(result / "stochastic")
+    shutil.rmtree(tmp_path / "work" / "ramp_climb" / "ppo" / "seed0" / "eval" / "stochastic")
+    info = json.loads((result / study.DONE_FILE).read_text())
+    del info["conditions"]["stochastic"]
+    (result / study.DONE_FILE).write_text(json.dumps(info))
+    eval_written = (result / "eval" / "metrics.json").stat().st_mtime_ns
+    added = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
+    assert added.returncode == 0 and "added stochastic" in added.stderr, added.stderr[-2000:]
+    assert (result / "eval" / "metrics.json").stat().st_mtime_ns == eval_written
+    info = json.loads((result / study.DONE_FILE).read_text())
+    assert set(info["conditions"]) == set(study.CONDITIONS) and set(info["added_conditions"]) == {"stochastic"}
+    assert json.loads((result / "stochastic" / "metrics.json").read_text())["run"]["iteration"] == 1
 
     # A call cut off during the evaluations: the final checkpoint and one evaluation are there.
     work = tmp_path / "work" / "ramp_climb" / "ppo" / "seed0"
@@ -340,6 +355,14 @@ def test_dry_run_says_what_a_work_folder_will_get(tmp_path: Path):
     assert argv[argv.index("--resume") + 1].endswith("model_0.pt") and argv[argv.index("--max-iterations") + 1] == "2"
     (run.train_dir / "model_2.pt").write_bytes(b"")
     assert study.planned_training(run, SCRIPTS) == ("trained; to evaluate", [])
+    for condition in [c for c in study.CONDITIONS if c != "stochastic"]:
+        (run.result_dir / condition).mkdir(parents=True)
+        (run.result_dir / condition / "metrics.json").write_text("{}")
+    (run.result_dir / study.DONE_FILE).write_text("{}")
+    assert study.planned_training(run, SCRIPTS) == ("done; to evaluate under stochastic", [])
+    (run.result_dir / "stochastic").mkdir()
+    (run.result_dir / "stochastic" / "metrics.json").write_text("{}")
+    assert study.planned_training(run, SCRIPTS) == ("done", [])
 
 
 def test_no_child_starts_while_the_runner_stops(tmp_path: Path):

@@ -115,6 +115,11 @@ class EvalEnv(Protocol):
     num_rows: int
     default_eval_row: int
     effort_limit_nm: float | None
+    task: Any
+    cost_kind: str
+    reward_terms: dict[str, RewardTerm]
+    keeps_reward_terms: bool
+    last_reward_terms: dict[str, torch.Tensor]
 
     def get_observations(self) -> TensorDict: ...
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]: ...
@@ -186,9 +191,8 @@ class GoalReachingEnv(VecEnv):
         self.last_record: StepRecord | None = None
         self.records_estimator_support = False
         """Evaluation sets this: records then also say where the estimator's footholds lie on one plane."""
-        if self.keeps_reward_terms:
-            self.last_reward_terms: dict[str, torch.Tensor] = {}
-            """Each reward term of the last step per world [N] (after the weights)."""
+        self.last_reward_terms: dict[str, torch.Tensor] = {}
+        """Each reward term of the last step per world [N] (after the weights), while ``keeps_reward_terms``."""
         self.rewards = RewardTerms(self.reward_terms, self, self.task.reward)
 
     # ------------------------------------------------------------------------------ VecEnv API

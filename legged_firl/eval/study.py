@@ -12,7 +12,9 @@ evaluation seed for every method. What is kept, under ``RESULTS/<task>/<method>/
 - ``scalars.csv``: the tensorboard scalars of :data:`CURVE_TAGS` per iteration;
 - ``run.json``, written last: task, method, seed, worlds, iterations, env steps, wall times,
   device and versions. A run with ``run.json`` is done and skipped, so an interrupted study
-  resumes where it stopped. A run without one goes on from its work folder's last checkpoint
+  resumes where it stopped; a done run that lacks a condition added to :data:`CONDITIONS` since is
+  evaluated under it from its final checkpoint, if the work folder still has it (``run.json``'s
+  ``added_conditions`` says where and when). A run without one goes on from its work folder's last checkpoint
   when that folder was started for the same plan (``study_plan.json``: task, method, seed, worlds,
   iterations, ``--set``s), training only the iterations still missing and skipping evaluations
   already written; ``run.json`` lists the iterations it went on from. Otherwise it starts again
@@ -54,10 +56,15 @@ CONDITIONS: dict[str, tuple[str, ...]] = {
     "harder": ("eval.row=+1",),
     # App. J.3's magnitudes, all at once: action noise 0.1 (its "up to 10 %"), friction −20 %, +10 % base mass
     "perturbed": ("eval.action_noise=0.1", "eval.friction_scale=0.8", "eval.added_mass_frac=0.1"),
+    # The policy as it trained (actions sampled): the return distribution its objective shaped
+    "stochastic": ("eval.stochastic=true",),
 }
 """Evaluation conditions: play.py ``--set`` overrides. ``eval.row=+1`` stands for one step harder
 (:func:`harder_override`): the task's eval row + 1 (its last row where the eval row is the last), or,
-for a planar task on a slope (one row), the slope :data:`HARDER_SLOPE_DEG` steeper."""
+for a planar task on a slope (one row), the slope :data:`HARDER_SLOPE_DEG` steeper. ``stochastic``
+is the eval course with sampled actions: its ``training_return`` (mean and CVaR₀.₁ of the episode
+return, one Finsler-cost reward for every method) says whether a CVaR method's policy is better on
+its own objective than PPO's, i.e. whether what it converged to is the objective's or the optimiser's doing."""
 HARDER_SLOPE_DEG = 3.0
 """How much steeper a planar slope task's "harder" evaluation is: the paper tests its 12° Hopper on 15° (App. M)."""
 CURVE_TAGS: tuple[str, ...] = (
@@ -294,7 +301,8 @@ def planned_training(run: StudyRun, scripts_dir: Path) -> tuple[str, list[str]]:
     """What ``study.py run`` would do with ``run`` now, for ``--dry-run``: a state and the train.py
     command line (empty where nothing is left to train)."""
     if (run.result_dir / DONE_FILE).is_file():
-        return "done", []
+        missing = [c for c in CONDITIONS if not (run.result_dir / c / "metrics.json").is_file()]
+        return ("done" if not missing else f"done; to evaluate under {', '.join(missing)}"), []
     checkpoint = resumable_checkpoint(run)
     argv = _training_argv(run, checkpoint, scripts_dir)
     if checkpoint is None:
@@ -350,7 +358,10 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
                 f"{done_file} was trained for {before.get('env_steps')} env steps at {before.get('num_envs')} worlds; "
                 f"this plan asks {run.env_steps} at {run.num_envs}: use another --results folder or the same budget",
             )
-        return StudyOutcome(run, "skipped", f"done before: {done_file}")
+        missing = [c for c in CONDITIONS if not (run.result_dir / c / "metrics.json").is_file()]
+        if not missing or stage == "train":
+            return StudyOutcome(run, "skipped", f"done before: {done_file}")
+        return _add_conditions(run, before, missing, scripts_dir, environment)
     start = time.monotonic()
     checkpoint = resumable_checkpoint(run)
     if stage == "eval" and (checkpoint is None or checkpoint_iteration(checkpoint) != run.iterations - 1):
@@ -388,23 +399,12 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
         return StudyOutcome(run, "failed", f"{checkpoint} is not iteration {run.iterations - 1}; see {run.work_dir}")
     if stage == "train":
         return StudyOutcome(run, "trained", str(checkpoint))
-    harder = harder_override(run.train_dir / "config.json")
-    for condition in CONDITIONS:
-        if (run.work_dir / "eval" / condition / "metrics.json").is_file():
-            continue  # evaluated by an earlier call (metrics.json is written last), from this final checkpoint
-        argv = play_argv(run, checkpoint, condition, harder, scripts_dir)
-        if (code := run_logged(argv, run.work_dir / f"play_{condition}.log")) != 0:
-            return StudyOutcome(run, "failed", f"play.py ({condition}) exited with {code}; see {run.work_dir}")
+    if (failure := _evaluate(run, checkpoint, list(CONDITIONS), scripts_dir)) is not None:
+        return failure
     if run.result_dir.exists():
         shutil.rmtree(run.result_dir)
     for condition in CONDITIONS:
-        write_text_atomic(
-            run.result_dir / condition / "metrics.json",
-            (run.work_dir / "eval" / condition / "metrics.json").read_text(encoding="utf-8"),
-        )
-        for figure in KEPT_FILES:
-            if (source := run.work_dir / "eval" / condition / figure).is_file():
-                shutil.copyfile(source, run.result_dir / condition / figure)
+        _keep_condition(run, condition)
     shutil.copyfile(run.train_dir / "config.json", run.result_dir / "config.json")
     write_text_atomic(run.result_dir / "scalars.csv", curve_csv(run.train_dir))
     trained_file = run.work_dir / TRAINED_ON_FILE
@@ -434,6 +434,58 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
     }
     write_text_atomic(run.result_dir / DONE_FILE, json.dumps(done, indent=2) + "\n")
     return StudyOutcome(run, "ok", str(run.result_dir))
+
+
+def _evaluate(run: StudyRun, checkpoint: Path, conditions: list[str], scripts_dir: Path) -> StudyOutcome | None:
+    """play.py for each of ``conditions`` not yet in the work folder; the failure, or None."""
+    harder = harder_override(run.train_dir / "config.json")
+    for condition in conditions:
+        if (run.work_dir / "eval" / condition / "metrics.json").is_file():
+            continue  # evaluated by an earlier call (metrics.json is written last), from this final checkpoint
+        argv = play_argv(run, checkpoint, condition, harder, scripts_dir)
+        if (code := run_logged(argv, run.work_dir / f"play_{condition}.log")) != 0:
+            return StudyOutcome(run, "failed", f"play.py ({condition}) exited with {code}; see {run.work_dir}")
+    return None
+
+
+def _keep_condition(run: StudyRun, condition: str) -> None:
+    """Copy one condition's report and :data:`KEPT_FILES` from the work folder into the result folder."""
+    write_text_atomic(
+        run.result_dir / condition / "metrics.json",
+        (run.work_dir / "eval" / condition / "metrics.json").read_text(encoding="utf-8"),
+    )
+    for figure in KEPT_FILES:
+        if (source := run.work_dir / "eval" / condition / figure).is_file():
+            shutil.copyfile(source, run.result_dir / condition / figure)
+
+
+def _add_conditions(
+    run: StudyRun, done: dict, missing: list[str], scripts_dir: Path, environment: dict[str, str]
+) -> StudyOutcome:
+    """Evaluate a finished run under the :data:`CONDITIONS` added since it finished, from its final
+    checkpoint (still in the work folder), and record them in its ``run.json``."""
+    checkpoint = run.train_dir / str(done.get("checkpoint", ""))
+    if not checkpoint.is_file():
+        return StudyOutcome(
+            run, "skipped", f"done before; not evaluated under {', '.join(missing)}: {checkpoint} is not there"
+        )
+    if (failure := _evaluate(run, checkpoint, missing, scripts_dir)) is not None:
+        return failure
+    for condition in missing:
+        _keep_condition(run, condition)
+    done["conditions"] = {
+        name: list(CONDITIONS[name]) if name in missing else done.get("conditions", {}).get(name, list(specs))
+        for name, specs in CONDITIONS.items()
+    }
+    added = done.setdefault("added_conditions", {})
+    for condition in missing:
+        added[condition] = {
+            "device": run.device,
+            "card": environment.get("card", ""),
+            "commit": environment.get("commit", ""),
+        }
+    write_text_atomic(run.result_dir / DONE_FILE, json.dumps(done, indent=2) + "\n")
+    return StudyOutcome(run, "ok", f"{run.result_dir}: added {', '.join(missing)}")
 
 
 def describe_environment(device: str) -> dict[str, str]:

@@ -35,10 +35,13 @@ REPORT_METRICS: tuple[str, ...] = (
     "cvar_impact_force",
     "torque_p95",
     "speed_mps.mean",
+    "training_return.finsler_cost_mean",
+    "training_return.finsler_cost_cvar",
 )
 """Table columns: the issue's set plus time-outs, cost per metre, the CVaR cost with time-outs
-charged M as well, and speed (a policy that stands still has a low episode cost but a high cost
-per metre)."""
+charged M as well, speed (a policy that stands still has a low episode cost but a high cost
+per metre), and the mean and CVaR₀.₁ of the episode return with the Finsler cost (higher is better:
+the objectives of PPO and of the CVaR methods, on one reward; reports before it have no column)."""
 ROUTE_METRICS: tuple[str, ...] = ("route.off_line_share", "route.max_abs_lateral_m.mean", "route.heading_abs_deg")
 """Columns of the route table (play.py's ``route``: share of episodes more than 1 m off the
 start→goal line, mean largest excursion from it, mean heading of the motion to it)."""
