@@ -14,6 +14,7 @@ import pytest
 
 from legged_firl.errors import InputError
 from legged_firl.eval import study
+from legged_firl.eval.compare import SWEEP_POINT_FILE
 from legged_firl.eval.study_report import write_report
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -400,3 +401,23 @@ threading.Event().wait(120)
     assert parent.wait(timeout=60) == 128 + signal.SIGTERM
     time.sleep(0.5)
     assert not (tmp_path / "next.pid").exists()  # the quick worker's next child never started
+
+
+def test_runs_of_a_set_study_are_their_own_variant_in_compare(tmp_path: Path):
+    """An α-sweep point run with the study (``--set algo.alpha=1.0``) is compared as ``firl
+    [algo.alpha=1.0]``, apart from the default FiRL runs of the same task and seed."""
+    from legged_firl.eval.compare import compare_runs
+
+    dirs = []
+    for sets, root in (((), "default"), (("algo.alpha=1.0",), "alpha1")):
+        (run,) = _plan(tmp_path / root, tasks=["ramp_climb"], methods=["firl"], seeds=[0], extra_sets=sets)
+        source = run.work_dir / "eval" / "eval"
+        source.mkdir(parents=True)
+        metrics = {"run": {"task": "ramp_climb", "algo": "firl", "seed": 0}, "success_rate": 1.0 if sets else 0.0}
+        (source / "metrics.json").write_text(json.dumps(metrics))
+        study._keep_condition(run, "eval")
+        assert (run.result_dir / "eval" / SWEEP_POINT_FILE).is_file() == bool(sets)
+        dirs.append(run.result_dir / "eval")
+    groups = compare_runs(dirs, metrics=["success_rate"]).groups
+    rows = {group.label: group.stats["success_rate"].mean for group in groups}
+    assert rows == {"firl": 0.0, "firl [algo.alpha=1.0]": 1.0}

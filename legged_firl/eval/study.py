@@ -7,7 +7,8 @@ evaluation seed for every method. What is kept, under ``RESULTS/<task>/<method>/
 
 - ``<condition>/metrics.json``: play.py's report (so :mod:`legged_firl.eval.compare` reads it),
   its ``episodes.csv`` (one row per episode) and its ``visitation.png`` / ``trajectories.png``
-  (the routes taken);
+  (the routes taken); for a study with ``--set``, ``sweep_point.json`` naming them as the variant,
+  so compare.py keeps e.g. ``firl [algo.alpha=1.0]`` apart from ``firl``;
 - ``config.json``: the resolved task and training configuration train.py wrote;
 - ``scalars.csv``: the tensorboard scalars of :data:`CURVE_TAGS` per iteration;
 - ``run.json``, written last: task, method, seed, worlds, iterations, env steps, wall times,
@@ -47,6 +48,7 @@ from legged_firl import ranges
 from legged_firl.errors import InputError
 from legged_firl.eval._atomic import write_text_atomic
 from legged_firl.eval._children import run_logged, stop_children_on_sigterm
+from legged_firl.eval.compare import SWEEP_POINT_FILE
 from legged_firl.eval.sweep import _CHECKPOINT, last_checkpoint
 from legged_firl.rl.presets import NUM_STEPS_PER_ENV
 from legged_firl.versions import package_versions
@@ -457,6 +459,9 @@ def _keep_condition(run: StudyRun, condition: str) -> None:
     for figure in KEPT_FILES:
         if (source := run.work_dir / "eval" / condition / figure).is_file():
             shutil.copyfile(source, run.result_dir / condition / figure)
+    if run.extra_sets:  # compare.py then tells a --set study's runs from the defaults' (e.g. an α sweep)
+        variant = {"variant": ",".join(sorted(run.extra_sets))}
+        write_text_atomic(run.result_dir / condition / SWEEP_POINT_FILE, json.dumps(variant) + "\n")
 
 
 def _add_conditions(
