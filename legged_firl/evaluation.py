@@ -329,7 +329,7 @@ def _step_returns(env: EvalEnv, yardstick: torch.Tensor) -> np.ndarray:
     their end-of-anneal weight 0) and the same reward with the cost term charged with the Finsler
     yardstick (true normals) instead of the env's own cost kind."""
     terms = env.last_reward_terms
-    annealed = {name for name, term in env.reward_terms.items() if term.schedule is not None}
+    annealed = _annealed_terms(env)
     own = torch.stack([value for name, value in terms.items() if name not in annealed]).sum(0)
     finsler = own - terms["cost"] - env.task.reward.cost_weight * yardstick
     return torch.stack([own, finsler], dim=-1).cpu().numpy()
@@ -349,8 +349,13 @@ def training_return_summary(env: EvalEnv, returns: np.ndarray) -> dict[str, Any]
         "cvar": -metrics_mod.upper_tail_cvar(-own, alpha),
         "finsler_cost_mean": float(np.mean(finsler)),
         "finsler_cost_cvar": -metrics_mod.upper_tail_cvar(-finsler, alpha),
-        "annealed_terms_left_out": sorted(n for n, t in env.reward_terms.items() if t.schedule is not None),
+        "annealed_terms_left_out": _annealed_terms(env),
     }
+
+
+def _annealed_terms(env: EvalEnv) -> list[str]:
+    """Reward terms with a schedule (annealed to weight 0 by the end of training), left out of the returns."""
+    return sorted(name for name, term in env.reward_terms.items() if term.schedule is not None)
 
 
 def control_energy_summary(values: list[float]) -> dict[str, float] | None:
