@@ -7,10 +7,13 @@ import io
 
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 from rsl_rl.algorithms import PPO
 from rsl_rl.runners import OnPolicyRunner
 
+from legged_firl.rl import losses
 from legged_firl.rl.firl_ac import FiRLAC
 from legged_firl.rl.losses import kl_coef, lambda_returns, quantile_huber_loss, quantile_midpoints, quantile_rewards
 from legged_firl.rl.presets import make_train_cfg
@@ -32,6 +35,48 @@ def test_quantile_huber_loss_by_hand() -> None:
     assert loss.item() == pytest.approx(expected)
     loss.backward()
     assert pred.grad is not None and torch.all(pred.grad < 0)  # both atoms pushed up toward the targets
+
+
+def autograd_quantile_huber(
+    quantiles: torch.Tensor, targets: torch.Tensor, taus: torch.Tensor, kappa: float
+) -> torch.Tensor:
+    """The loss written pair by pair from its definition, differentiated by autograd (the reference)."""
+    u = targets[:, None, :] - quantiles[:, :, None]  # [B, K, K']
+    huber = torch.where(u.abs() <= kappa, 0.5 * u**2, kappa * (u.abs() - 0.5 * kappa))
+    weight = (taus[None, :, None] - (u < 0).to(u.dtype)).abs()
+    return (weight * huber / kappa).mean(dim=2).sum(dim=1).mean()
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    rows=st.integers(1, 40),
+    atoms=st.integers(1, 12),
+    targets=st.integers(1, 12),
+    kappa=st.sampled_from([0.01, 0.03, 0.3, 1.0, 5.0]),
+    chunk_elements=st.sampled_from([1, 7, 100, 2**19]),
+    seed=st.integers(0, 2**16),
+)
+def test_quantile_huber_loss_and_gradient_match_autograd_of_the_definition(
+    rows: int, atoms: int, targets: int, kappa: float, chunk_elements: int, seed: int
+) -> None:
+    """The fused loss (analytic gradient, pairs formed in row chunks) equals the definition's loss and
+    autograd gradient, for any chunking; the targets get no gradient."""
+    gen = torch.Generator().manual_seed(seed)
+    theta = (torch.randn(rows, atoms, generator=gen, dtype=torch.float64) * 2).requires_grad_()
+    target = torch.randn(rows, targets, generator=gen, dtype=torch.float64).requires_grad_()
+    taus = torch.rand(atoms, generator=gen, dtype=torch.float64)
+    expected = autograd_quantile_huber(theta, target.detach(), taus, kappa)
+    (expected_grad,) = torch.autograd.grad(expected, theta)
+    saved = losses.QUANTILE_LOSS_CHUNK_ELEMENTS
+    losses.QUANTILE_LOSS_CHUNK_ELEMENTS = chunk_elements
+    try:
+        loss = quantile_huber_loss(theta, target, taus, kappa)
+    finally:
+        losses.QUANTILE_LOSS_CHUNK_ELEMENTS = saved
+    (3.0 * loss).backward()
+    torch.testing.assert_close(loss.detach(), expected.detach(), rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(theta.grad, 3.0 * expected_grad, rtol=1e-10, atol=1e-12)
+    assert target.grad is None
 
 
 def test_quantile_huber_minimiser_is_the_quantile() -> None:

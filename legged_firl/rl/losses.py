@@ -14,6 +14,13 @@ def quantile_midpoints(num_quantiles: int, device: torch.device | str = "cpu") -
     return (2.0 * torch.arange(1, num_quantiles + 1, device=device, dtype=torch.float32) - 1.0) / (2.0 * num_quantiles)
 
 
+QUANTILE_LOSS_CHUNK_ELEMENTS = 2**19
+"""On the CPU the pairwise ``[B, K, K']`` differences are formed this many elements at a time (about
+2 MB of float32, so a chunk stays in cache; with the analytic gradient, loss and gradient take a
+quarter of autograd's time at B = 3072, K = 50 on a 2-core Xeon). On a GPU the whole batch is one
+chunk: there the extra kernel launches would cost more."""
+
+
 def quantile_huber_loss(
     quantiles: torch.Tensor, targets: torch.Tensor, taus: torch.Tensor, kappa: float = 1.0
 ) -> torch.Tensor:
@@ -23,12 +30,46 @@ def quantile_huber_loss(
     are target atoms (treated as constants). For every pair (i, j) with ``u = T_j − θ_i``:
     ``ρ_τ(u) = |τ_i − 1[u < 0]| · H_κ(u)/κ`` with the Huber function ``H_κ``; the loss sums over ``i``
     and averages over ``j`` and the batch, as in QR-DQN.
+
+    The gradient with respect to ``quantiles`` is formed with the loss, in the same pass over the
+    pairs (:class:`_QuantileHuber`), instead of by autograd through the ``[B, K, K']`` graph: the
+    critic update of FiRL / qr_ac spent most of its time in that backward pass.
     """
-    u = targets.detach()[:, None, :] - quantiles[:, :, None]  # [B, K, K']
-    abs_u = u.abs()
-    huber = torch.where(abs_u <= kappa, 0.5 * u.pow(2), kappa * (abs_u - 0.5 * kappa))  # [B, K, K']
-    weight = (taus[None, :, None] - (u.detach() < 0).to(u.dtype)).abs()  # [B, K, K']
-    return (weight * huber / kappa).mean(dim=2).sum(dim=1).mean()
+    return _QuantileHuber.apply(quantiles, targets.detach(), taus.detach(), float(kappa))
+
+
+class _QuantileHuber(torch.autograd.Function):
+    """:func:`quantile_huber_loss` with its analytic gradient ``∂/∂θ_i = −(1/(κK'B))·Σ_j w_ij·clip(u_ij, ±κ)``."""
+
+    @staticmethod
+    def forward(ctx, quantiles: torch.Tensor, targets: torch.Tensor, taus: torch.Tensor, kappa: float) -> torch.Tensor:  # type: ignore[override]
+        """The loss (a scalar); the gradient per atom ``[B, K]`` is kept for :meth:`backward`."""
+        num_rows, num_atoms = quantiles.shape
+        num_targets = targets.shape[1]
+        quantiles, targets = quantiles.detach(), targets.to(quantiles.dtype)
+        above = taus.to(quantiles.dtype)[None, :, None]  # [1, K, 1]: weight of a target above θ_i
+        below = 1.0 - above  # weight of a target below θ_i
+        pairs_per_row = num_atoms * num_targets
+        chunk = num_rows if quantiles.is_cuda else max(1, QUANTILE_LOSS_CHUNK_ELEMENTS // pairs_per_row)
+        grad = torch.empty_like(quantiles)  # [B, K]
+        total = quantiles.new_zeros(())
+        for start in range(0, num_rows, chunk):
+            rows = slice(start, start + chunk)
+            u = targets[rows, None, :] - quantiles[rows, :, None]  # [b, K, K']
+            clipped = u.clamp(-kappa, kappa)  # H'_κ(u)
+            weighted_clip = torch.where(u < 0, below, above) * clipped
+            grad[rows] = weighted_clip.sum(dim=2)
+            # H_κ(u) = c·(u − c/2) with c = clip(u, ±κ): ½u² inside, κ(|u| − κ/2) outside.
+            total = total + (weighted_clip * (u - 0.5 * clipped)).sum()
+        scale = 1.0 / (kappa * num_targets * num_rows)
+        ctx.save_for_backward(grad.mul_(-scale))
+        return total * scale
+
+    @staticmethod
+    def backward(ctx, grad_output: torch.Tensor) -> tuple[torch.Tensor, None, None, None]:  # type: ignore[override]
+        """Chain rule with the gradient stored by :meth:`forward`; targets, levels and κ get none."""
+        (grad,) = ctx.saved_tensors
+        return grad_output * grad, None, None, None
 
 
 def lambda_returns(
