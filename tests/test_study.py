@@ -421,3 +421,22 @@ def test_runs_of_a_set_study_are_their_own_variant_in_compare(tmp_path: Path):
     groups = compare_runs(dirs, metrics=["success_rate"]).groups
     rows = {group.label: group.stats["success_rate"].mean for group in groups}
     assert rows == {"firl": 0.0, "firl [algo.alpha=1.0]": 1.0}
+
+
+def test_the_training_commit_is_read_when_train_py_starts(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
+    """trained_on.json names the commit checked out when the child started, not the one the study
+    started on: a long study outlives commits, and each child imports the code on disk at its start."""
+    scripts = tmp_path / "scripts"
+    scripts.mkdir()
+    (scripts / "train.py").write_text(  # writes the plan's final checkpoint, as a finished training does
+        "import sys, pathlib\n"
+        "a = sys.argv\n"
+        "d = pathlib.Path(a[a.index('--run-dir') + 1]); d.mkdir(parents=True, exist_ok=True)\n"
+        "(d / f\"model_{int(a[a.index('--max-iterations') + 1]) - 1}.pt\").write_bytes(b'')\n"
+    )
+    monkeypatch.chdir(ROOT)
+    (run,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["ppo"], seeds=[0], env_steps=4096 * 24 * 2)
+    outcome = study.execute_run(run, scripts, {"card": "cpu", "commit": "the study's start"}, stage="train")
+    assert outcome.status == "trained", outcome.message
+    trained = json.loads((run.work_dir / study.TRAINED_ON_FILE).read_text())
+    assert trained["commit"] == study.head_commit() != "the study's start"

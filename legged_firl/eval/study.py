@@ -381,6 +381,7 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
     if argv:
         shutil.rmtree(run.work_dir / "eval", ignore_errors=True)  # evaluations of an earlier checkpoint
         log = run.work_dir / f"train{'' if checkpoint is None else '_resumed'}.log"
+        commit = head_commit()  # what the child imports: the tree may move on while a long study runs
         code = run_logged(argv, log)
         # Written after every training segment, cut off or not: a resumed run's wall time is their sum.
         trained_file = run.work_dir / TRAINED_ON_FILE
@@ -388,7 +389,7 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
         trained_on = {
             "device": run.device,
             "card": environment.get("card", ""),
-            "commit": environment.get("commit", ""),
+            "commit": commit,
             "train_wall_s": round(before.get("train_wall_s", 0.0) + time.monotonic() - start, 1),
         }
         write_text_atomic(trained_file, json.dumps(trained_on) + "\n")
@@ -474,6 +475,7 @@ def _add_conditions(
         return StudyOutcome(
             run, "skipped", f"done before; not evaluated under {', '.join(missing)}: {checkpoint} is not there"
         )
+    commit = head_commit()
     if (failure := _evaluate(run, checkpoint, missing, scripts_dir)) is not None:
         return failure
     for condition in missing:
@@ -487,7 +489,7 @@ def _add_conditions(
         added[condition] = {
             "device": run.device,
             "card": environment.get("card", ""),
-            "commit": environment.get("commit", ""),
+            "commit": commit,
         }
     write_text_atomic(run.result_dir / DONE_FILE, json.dumps(done, indent=2) + "\n")
     return StudyOutcome(run, "ok", f"{run.result_dir}: added {', '.join(missing)}")
@@ -499,11 +501,19 @@ def describe_environment(device: str) -> dict[str, str]:
 
     card = torch.cuda.get_device_name(0) if device.startswith("cuda") and torch.cuda.is_available() else "cpu"
     versions = [f"{name} {version}" for name, version in package_versions().items()]
+    return {"card": card, "versions": ", ".join(versions), "commit": head_commit()}
+
+
+def head_commit() -> str:
+    """The checked-out commit now (short hash; "" outside a git work tree or without git).
+
+    Read when each train.py / play.py child starts, not once per study: a child imports the code
+    on disk at its start, and a study of many runs can outlive several commits."""
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True).stdout.strip()
+        found = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
     except OSError:
-        commit = ""
-    return {"card": card, "versions": ", ".join(versions), "commit": commit}
+        return ""
+    return found.stdout.strip() if found.returncode == 0 else ""
 
 
 def execute_study(
