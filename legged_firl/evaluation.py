@@ -17,10 +17,10 @@ import numpy as np
 import torch
 
 from legged_firl import ranges
-from legged_firl.config import from_dict, set_path
+from legged_firl.config import from_dict, set_path, to_dict
 from legged_firl.envs.base import FALL_REASONS, EvalEnv
 from legged_firl.envs.kinds import config_class, make_env
-from legged_firl.envs.task import check_no_cost_kind, split_overrides
+from legged_firl.envs.task import check_no_cost_kind, split_overrides, yardstick_cost
 from legged_firl.errors import ConfigError, InputError
 from legged_firl.eval import metrics as metrics_mod
 from legged_firl.eval import plots
@@ -123,7 +123,9 @@ def play(req: PlayRequest) -> dict[str, Any]:
     for key in ("task", "algo", "task_config", "train_cfg"):
         if key not in infos:
             raise InputError(f"checkpoint {str(ckpt)!r} has no {key!r}: not written by legged_firl's train.py")
-    task, eval_opts = _perturbed_task(infos["task_config"], split_overrides(req.overrides))
+    pairs = split_overrides(req.overrides)
+    task, eval_opts = _perturbed_task(infos["task_config"], pairs)
+    ruler, ruler_source = yardstick_cost(task, pairs)
     algo = infos["algo"]
     if req.alpha is not None:
         check_deploy_alpha(req.alpha, (infos["train_cfg"].get("algorithm") or {}).get("alpha_range"))
@@ -132,6 +134,7 @@ def play(req: PlayRequest) -> dict[str, Any]:
 
     torch.manual_seed(req.seed)
     env = make_env(task, num_envs=num_envs, device=device, seed=req.seed, cost_kind=presets.cost_kind(algo))
+    env.set_yardstick_cost(ruler)
     train_cfg = dict(infos["train_cfg"])
     # Checkpoints from before issue 13 name kl_anneal_steps (now kl_anneal_fraction); evaluation
     # never uses the KL schedule, so the old key is dropped rather than refused.
@@ -180,6 +183,8 @@ def play(req: PlayRequest) -> dict[str, Any]:
             "device": device,
         },
         "training_return": training_return_summary(env, returns),
+        # The ruler of cvar_cost and the other yardstick figures (the same for every run of a task).
+        "yardstick": {"source": ruler_source, "cost": to_dict(env.yardstick_cost_config)},
     }
     summary = control_energy_summary(control)
     if summary is not None:
@@ -191,7 +196,7 @@ def play(req: PlayRequest) -> dict[str, Any]:
     elif video_note is not None:
         extra["evaluation"]["video"] = None
         print(f"play.py: --video skipped: {video_note}", file=sys.stderr)
-    report = metrics_mod.write_report(out, records, extra, failure_cost=task.cost.failure_cost)
+    report = metrics_mod.write_report(out, records, extra, failure_cost=ruler.failure_cost)
     _plots(out, env, records, row)
     return report
 

@@ -25,7 +25,7 @@ from legged_firl.config import to_dict
 from legged_firl.envs.base import EvalEnv
 from legged_firl.envs.kinds import make_env
 from legged_firl.envs.planar_task import PlanarTaskConfig
-from legged_firl.envs.task import TaskConfig, load_task, split_overrides, task_from_data
+from legged_firl.envs.task import TaskConfig, load_task, split_overrides, task_from_data, yardstick_cost
 from legged_firl.errors import InputError
 from legged_firl.eval._atomic import write_text_atomic
 from legged_firl.rl import presets
@@ -274,8 +274,10 @@ def seed_everything(seed: int) -> None:
 
 
 def build_env(task: TaskConfig | PlanarTaskConfig, algo: str, num_envs: int, device: str, seed: int) -> EvalEnv:
-    """The env for ``task`` with the reward cost ``algo`` asks for."""
-    return make_env(task, num_envs=num_envs, device=device, seed=seed, cost_kind=presets.cost_kind(algo))
+    """The env for ``task`` with the reward cost ``algo`` asks for, its yardstick the task file's cost."""
+    env = make_env(task, num_envs=num_envs, device=device, seed=seed, cost_kind=presets.cost_kind(algo))
+    env.set_yardstick_cost(yardstick_cost(task)[0])
+    return env
 
 
 def run_info(plan: TrainPlan, env: EvalEnv) -> dict[str, Any]:

@@ -424,6 +424,22 @@ def test_compare_groups_variants_apart(tmp_path: Path) -> None:
     assert compare.compare_runs(dirs, baseline="firl [alpha=0.5]").groups[0].normalised["energy_per_m"].mean == 0.3
 
 
+def test_compare_refuses_runs_of_one_task_scored_with_different_rulers(tmp_path: Path) -> None:
+    def scored(root: str, algo: str, eta: float | None) -> Path:
+        run_dir = write_run(tmp_path / root, algo, 0, {"cvar_cost": 2.0})
+        if eta is not None:
+            report = json.loads((run_dir / "metrics.json").read_text())
+            report["yardstick"] = {"source": "task file", "cost": {"kind": "finsler", "eta": eta, "w_energy": 1.0}}
+            (run_dir / "metrics.json").write_text(json.dumps(report))
+        return run_dir
+
+    same = [scored("a", "ppo", 1.0), scored("b", "firl", 1.0), scored("c", "qr_ac", None)]  # None: an older report
+    assert [g.algo for g in compare.compare_runs(same).groups] == ["firl", "ppo", "qr_ac"]
+    other = scored("d", "ppo_finsler", 0.0)
+    with pytest.raises(InputError, match=r"ppo_finsler_0/metrics.json: scored with another yardstick cost .*in eta"):
+        compare.compare_runs([*same, other])
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("args", "needle"),

@@ -137,19 +137,32 @@ def test_task_trains_one_iteration(name: str, tmp_path: Path):
         # The policy as it trained: actions sampled from its Gaussian (init_std 0.5), other episodes.
         from legged_firl.evaluation import PlayRequest, play
 
-        sampled = play(
-            PlayRequest(
-                checkpoint=str(run_dir / "model_0.pt"),
-                episodes=2,
-                num_envs=2,
-                out=str(tmp_path / "sampled"),
-                overrides=["eval.added_mass_frac=0.1", "eval.stochastic=true"],
+        def two_episodes(checkpoint: Path, folder: str, *overrides: str) -> dict:
+            out = str(tmp_path / folder)
+            return play(
+                PlayRequest(checkpoint=str(checkpoint), episodes=2, out=out, num_envs=2, overrides=[*overrides])
             )
-        )
+
+        sampled = two_episodes(run_dir / "model_0.pt", "sampled", "eval.added_mass_frac=0.1", "eval.stochastic=true")
         assert sampled["evaluation"]["policy"] == "stochastic"
         assert (tmp_path / "sampled" / "episodes.csv").read_text() != (out / "episodes.csv").read_text()
         returns = sampled["training_return"]
         assert returns["cost_kind"] == "isotropic" and returns["cvar"] <= returns["mean"]  # trained with --algo ppo
+        # One ruler: the same policy, recorded as trained with cost.eta=0 (an η sweep's point), is
+        # scored with the task file's cost (η = 1) and so gets the same yardstick figures.
+        ckpt = torch.load(run_dir / "model_0.pt", map_location="cpu", weights_only=False)
+        assert ckpt["infos"]["task_config"]["cost"]["eta"] == 1.0
+        ckpt["infos"]["task_config"]["cost"]["eta"] = 0.0
+        torch.save(ckpt, tmp_path / "eta0.pt")
+        scored = [
+            two_episodes(path, f"ruler{i}") for i, path in enumerate((run_dir / "model_0.pt", tmp_path / "eta0.pt"))
+        ]
+        assert [m["yardstick"] for m in scored] == [{"source": "task file", "cost": scored[0]["yardstick"]["cost"]}] * 2
+        assert scored[1]["yardstick"]["cost"]["eta"] == 1.0 and scored[1]["yardstick"]["cost"]["kind"] == "finsler"
+        assert scored[1]["cvar_cost"] == scored[0]["cvar_cost"] and scored[1]["mean_cost"] == scored[0]["mean_cost"]
+        # An evaluation-time cost.* override changes the ruler itself.
+        moved = two_episodes(run_dir / "model_0.pt", "ruler_eta2", "cost.eta=2.0")
+        assert moved["yardstick"]["cost"]["eta"] == 2.0
 
 
 # ------------------------------------------------------------------------------------ physics
@@ -430,6 +443,22 @@ def test_evaluation_returns_are_the_rewards_the_learner_sees(cost_kind: str):
         assert returns[:, 1] == pytest.approx(returns[:, 0], rel=1e-6, abs=1e-4)
     else:
         assert abs(returns[:, 1] - returns[:, 0]).max() > 1e-2
+
+
+def test_the_yardstick_is_the_task_files_cost_whatever_the_run_trained_with():
+    from legged_firl.envs.task import yardstick_cost
+
+    trained = load_task("sloped_hopper_12", [("cost.eta", 0.0), ("cost.w_lateral", 3.0)])
+    ruler, source = yardstick_cost(trained)
+    assert source == "task file" and to_dict(ruler) == to_dict(load_task("sloped_hopper_12").cost)
+    assert (ruler.eta, trained.cost.eta) == (1.0, 0.0)
+    # Evaluation-time cost.* overrides move the ruler; other keys do not touch it.
+    ruler, _ = yardstick_cost(trained, [("cost.eta", 0.5), ("slope_deg", 15.0), ("eval.row", 0)])
+    assert ruler.eta == 0.5 and ruler.w_lateral == load_task("sloped_hopper_12").cost.w_lateral
+    # A task no longer in the registry keeps the checkpoint's own cost, and says so.
+    gone = from_dict(PlanarTaskConfig, {**to_dict(trained), "name": "retired_hopper"}, "")
+    ruler, source = yardstick_cost(gone)
+    assert source == "checkpoint" and ruler.eta == 0.0
 
 
 def test_stochastic_evaluation_takes_true_or_false():

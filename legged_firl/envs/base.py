@@ -172,9 +172,22 @@ class GoalReachingEnv(VecEnv):
         self.cost_kind = cost_kind
         self.generator = torch.Generator(device=device)
         self.generator.manual_seed(seed)
-        self._yardstick_cost_cfg = CostConfig(**{**to_dict(task.cost), "kind": "finsler"})
+        self.set_yardstick_cost(task.cost)
         self._reward_cost_cfg = CostConfig(**{**to_dict(task.cost), "kind": cost_kind})
         self.common_step_counter = 0
+
+    def set_yardstick_cost(self, cost: CostConfig) -> None:
+        """Score every step with ``cost``'s weights as a Finsler cost (default: the task's own cost).
+
+        train.py and play.py give the task file's cost (:func:`legged_firl.envs.task.yardstick_cost`),
+        so a run trained with other ``cost.*`` weights is still measured with the one ruler.
+        """
+        self._yardstick_cost_cfg = CostConfig(**{**to_dict(cost), "kind": "finsler"})
+
+    @property
+    def yardstick_cost_config(self) -> CostConfig:
+        """The Finsler cost the yardstick is measured with."""
+        return self._yardstick_cost_cfg
 
     def _setup_episode_buffers(self) -> None:
         """Buffers every goal-reaching env keeps per world, and its reward terms."""

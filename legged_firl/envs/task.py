@@ -298,6 +298,21 @@ def load_task(name: str, overrides: list[tuple[str, Any]] | None = None) -> Any:
     return task_from_data(name, data, overrides)
 
 
+def yardstick_cost(task: Any, overrides: list[tuple[str, Any]] | None = None) -> tuple[CostConfig, str]:
+    """The cost every policy on ``task`` is scored by, and where it came from.
+
+    It is the task file's own ``cost`` table (the registry's, as the code stands now), so a run
+    trained with ``--set cost.eta=0`` is scored with the same ruler as the defaults' runs of an
+    η sweep; ``overrides`` (evaluation-time ``cost.*`` pairs) change the ruler itself. A task no
+    longer in the registry falls back to ``task.cost`` (the checkpoint's, overrides applied):
+    source ``"checkpoint"`` instead of ``"task file"``.
+    """
+    if task.name not in task_registry():
+        return task.cost, "checkpoint"
+    pairs = [(key, value) for key, value in overrides or [] if key.startswith("cost.")]
+    return load_task(task.name, pairs).cost, "task file"
+
+
 def task_from_data(name: str, data: dict[str, Any], overrides: list[tuple[str, Any]] | None = None) -> Any:
     """Validate a task table (a task file's, or a checkpoint's resolved ``task_config``) with ``--set``
     overrides applied; ``algo.*`` keys go into its ``algo`` table. ``data`` is not modified."""

@@ -85,6 +85,8 @@ class RunResult:
     """Hyper-parameter variant within (task, algo); ``""`` when there is none."""
     metrics: dict[str, float]
     """Numeric metrics, nested dicts flattened with dots."""
+    yardstick: str | None = None
+    """The cost the yardstick figures were measured with (JSON); None in reports from before it was recorded."""
 
     @property
     def label(self) -> str:
@@ -215,7 +217,32 @@ def load_run(run_dir: str | os.PathLike[str]) -> RunResult:
         seed=seed,
         variant=_variant(run, path),
         metrics=flatten_metrics(report),
+        yardstick=_yardstick(report),
     )
+
+
+def _yardstick(report: dict[str, Any]) -> str | None:
+    cost = (report.get("yardstick") or {}).get("cost") if isinstance(report.get("yardstick"), dict) else None
+    return json.dumps(cost, sort_keys=True) if isinstance(cost, dict) else None
+
+
+def _check_one_ruler(runs: list[RunResult]) -> None:
+    """Runs of one task must have been scored with one yardstick cost (reports that name theirs)."""
+    first: dict[str, RunResult] = {}
+    for run in runs:
+        if run.yardstick is None:
+            continue
+        other = first.setdefault(run.task, run)
+        if other.yardstick != run.yardstick:
+            differ = sorted(
+                key
+                for key, value in json.loads(run.yardstick).items()
+                if json.loads(other.yardstick or "{}").get(key) != value
+            )
+            raise InputError(
+                f"{run.path}: scored with another yardstick cost than {other.path} (differs in "
+                f"{', '.join(differ) or 'keys'}); evaluate every run of task {run.task!r} with the same cost.* settings"
+            )
 
 
 def _summarise(runs: list[RunResult]) -> dict[str, MetricStat]:
@@ -271,6 +298,7 @@ def compare_runs(
     if not run_dirs:
         raise InputError("RUN_DIRS: none given; allowed: one or more run directories")
     runs = [load_run(run_dir) for run_dir in run_dirs]
+    _check_one_ruler(runs)
     groups: dict[tuple[str, str, str], list[RunResult]] = {}
     seen: dict[tuple[str, str, str, int], Path] = {}
     for run in runs:
