@@ -35,7 +35,11 @@ def build_parser() -> OneLineArgumentParser:
     run = sub.add_parser("run", help="train and evaluate what is not done yet")
     run.add_argument("--tasks", required=True, help="comma-separated task names")
     run.add_argument("--methods", required=True, help="comma-separated algorithms (train.py --algo)")
-    run.add_argument("--seeds", default="3", help="a count N (seeds 0..N-1) or a list 0,4,7 (default 3)")
+    run.add_argument(
+        "--seeds",
+        default="3",
+        help="a count N (seeds 0..N-1), or a list of seeds and ranges: 0,4,7 or 1-2 or 3-3 (default 3)",
+    )
     run.add_argument("--env-steps", type=int, required=True, help="env steps per run (the same for every method)")
     run.add_argument("--num-envs", type=int, default=4096)
     run.add_argument("--device", default="cuda", help="cpu | cuda | cuda:I")

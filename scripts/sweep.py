@@ -29,7 +29,11 @@ def build_parser() -> OneLineArgumentParser:
     parser.add_argument("--task", required=True, help="task name (as train.py --task)")
     parser.add_argument("--algo", required=True, help="algorithm (as train.py --algo)")
     parser.add_argument("--grid", action="append", default=[], metavar="KEY=V1,V2,...", help="a swept config key")
-    parser.add_argument("--seeds", default="3", help="a count N (seeds 0..N-1) or a list 0,4,7 (default 3)")
+    parser.add_argument(
+        "--seeds",
+        default="3",
+        help="a count N (seeds 0..N-1), or a list of seeds and ranges: 0,4,7 or 1-2 or 3-3 (default 3)",
+    )
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a fixed override for all runs")
     parser.add_argument("--num-envs", type=int, default=None, help="train.py --num-envs")
     parser.add_argument("--max-iterations", type=int, default=None, help="train.py --max-iterations")

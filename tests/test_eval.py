@@ -503,10 +503,19 @@ def test_sweep_names_are_sanitised_and_unique(tmp_path: Path) -> None:
     assert len(plan(tmp_path, grid=[], seeds=(4, 7))) == 2
 
 
+def test_seed_lists_take_counts_lists_and_ranges() -> None:
+    assert sweep.parse_seeds("3") == (0, 1, 2)
+    assert sweep.parse_seeds("0,4,7") == (0, 4, 7)
+    assert sweep.parse_seeds("3-3") == (3,)  # one seed other than 0
+    assert sweep.parse_seeds("1-2") == (1, 2)
+    assert sweep.parse_seeds("0, 3-5") == (0, 3, 4, 5)
+
+
 @pytest.mark.parametrize(
     ("spec", "parser"),
     [("alpha", sweep.parse_grid), ("a.alpha=", sweep.parse_grid), ("a=1,1", sweep.parse_grid), ("a=1,,2", sweep.parse_grid),
-     ("0", sweep.parse_seeds), ("1,1", sweep.parse_seeds), ("-1", sweep.parse_seeds), ("x", sweep.parse_seeds)],
+     ("0", sweep.parse_seeds), ("1,1", sweep.parse_seeds), ("-1", sweep.parse_seeds), ("x", sweep.parse_seeds),
+     ("2-1", sweep.parse_seeds), ("1-2,2", sweep.parse_seeds), ("1-", sweep.parse_seeds), ("0-100000", sweep.parse_seeds)],
 )  # fmt: skip
 def test_sweep_parsers_reject(spec: str, parser: Any) -> None:
     with pytest.raises(InputError):

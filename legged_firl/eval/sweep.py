@@ -120,18 +120,29 @@ MAX_SWEEP_SEEDS = 10_000
 
 
 def parse_seeds(spec: str) -> tuple[int, ...]:
-    """``"3"`` → seeds 0, 1, 2 (a count); ``"0,4,7"`` → exactly those (a list); all ≥ 0 and distinct."""
+    """``"3"`` → seeds 0, 1, 2 (a count); ``"0,4,7"`` → exactly those (a list); ``"1-2"`` or ``"4-4"``
+    → the seeds of that inclusive range (how one seed other than 0 is named); ranges and seeds mix
+    (``"0,3-5"``). All ≥ 0 and distinct."""
+    allowed = "allowed: a count N ≥ 1, or seeds ≥ 0 and ranges A-B (A ≤ B) separated by commas: 0,4,7 or 1-2 or 3-3"
     parts = [part.strip() for part in spec.split(",")]
-    if not all(re.fullmatch(r"\d+", part) for part in parts):
-        raise InputError(f"--seeds {spec!r}: allowed: a count N ≥ 1 or a comma-separated list of seeds ≥ 0")
-    numbers = tuple(int(part) for part in parts)
-    if len(numbers) == 1:
-        return tuple(range(ranges.check_int("--seeds", numbers[0], 1, MAX_SWEEP_SEEDS)))
-    for number in numbers:
-        ranges.check_seed("--seeds", number)
+    if not all(re.fullmatch(r"\d+(-\d+)?", part) for part in parts):
+        raise InputError(f"--seeds {spec!r}: {allowed}")
+    if len(parts) == 1 and "-" not in parts[0]:
+        return tuple(range(ranges.check_int("--seeds", int(parts[0]), 1, MAX_SWEEP_SEEDS)))
+    numbers: list[int] = []
+    for part in parts:
+        low, _, high = part.partition("-")
+        first, last = int(low), int(high or low)
+        if first > last:
+            raise InputError(f"--seeds {spec!r}: range {part!r} runs backwards; {allowed}")
+        for number in (first, last):
+            ranges.check_seed("--seeds", number)
+        if last - first >= MAX_SWEEP_SEEDS:
+            raise InputError(f"--seeds {spec!r}: range {part!r} holds more than {MAX_SWEEP_SEEDS} seeds")
+        numbers.extend(range(first, last + 1))
     if len(set(numbers)) != len(numbers):
         raise InputError(f"--seeds {spec!r}: allowed: distinct seeds")
-    return numbers
+    return tuple(numbers)
 
 
 def safe_name_part(text: str) -> str:
