@@ -222,7 +222,8 @@ def load_run(run_dir: str | os.PathLike[str]) -> RunResult:
 
 
 def _yardstick(report: dict[str, Any]) -> str | None:
-    cost = (report.get("yardstick") or {}).get("cost") if isinstance(report.get("yardstick"), dict) else None
+    ruler = report.get("yardstick")
+    cost = ruler.get("cost") if isinstance(ruler, dict) else None
     return json.dumps(cost, sort_keys=True) if isinstance(cost, dict) else None
 
 
