@@ -85,8 +85,8 @@ class RunResult:
     """Hyper-parameter variant within (task, algo); ``""`` when there is none."""
     metrics: dict[str, float]
     """Numeric metrics, nested dicts flattened with dots."""
-    yardstick: str | None = None
-    """The cost the yardstick figures were measured with (JSON); None in reports from before it was recorded."""
+    yardstick: dict[str, Any] | None = None
+    """The cost table the yardstick figures were measured with; None in reports from before it was recorded."""
 
     @property
     def label(self) -> str:
@@ -221,10 +221,10 @@ def load_run(run_dir: str | os.PathLike[str]) -> RunResult:
     )
 
 
-def _yardstick(report: dict[str, Any]) -> str | None:
+def _yardstick(report: dict[str, Any]) -> dict[str, Any] | None:
     ruler = report.get("yardstick")
     cost = ruler.get("cost") if isinstance(ruler, dict) else None
-    return json.dumps(cost, sort_keys=True) if isinstance(cost, dict) else None
+    return cost if isinstance(cost, dict) else None
 
 
 def _check_one_ruler(runs: list[RunResult]) -> None:
@@ -234,11 +234,10 @@ def _check_one_ruler(runs: list[RunResult]) -> None:
         if run.yardstick is None:
             continue
         other = first.setdefault(run.task, run)
-        if other.yardstick != run.yardstick:
+        theirs = other.yardstick or {}
+        if theirs != run.yardstick:
             differ = sorted(
-                key
-                for key, value in json.loads(run.yardstick).items()
-                if json.loads(other.yardstick or "{}").get(key) != value
+                key for key in theirs.keys() | run.yardstick.keys() if theirs.get(key) != run.yardstick.get(key)
             )
             raise InputError(
                 f"{run.path}: scored with another yardstick cost than {other.path} (differs in "
