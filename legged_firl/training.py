@@ -112,15 +112,6 @@ def _frozen(key: str) -> bool:
     return any(key == frozen or key.startswith(frozen + ".") for frozen in FROZEN_ON_RESUME)
 
 
-def _lookup(data: dict[str, Any], dotted_key: str) -> Any:
-    node: Any = data
-    for part in dotted_key.split("."):
-        if not isinstance(node, dict) or part not in node:
-            return None
-        node = node[part]
-    return node
-
-
 def _check_numbers(req: TrainRequest) -> None:
     """Range-check every number of the request (before any file is read or anything built)."""
     if req.seed is not None:
@@ -143,10 +134,9 @@ def _resume_task(
     Refuses (``InputError``) a key of :data:`FROZEN_ON_RESUME` that would change its value."""
     old = infos["task_config"]
     task = task_from_data(req.task, old, pairs)  # unknown keys and bad values fail here, as on a new run
-    old_settings = dataclasses.asdict(presets.resolve_settings(req.algo, old.get("algo") or {}))
     changed = {}
     for key, value in pairs:
-        before = old_settings.get(key[len("algo.") :]) if key.startswith("algo.") else _lookup(old, key)
+        before = presets.setting_value(old, req.algo, key)
         if before == value:
             continue
         if _frozen(key):

@@ -1,9 +1,11 @@
 """Compare evaluated runs over seeds: Markdown and CSV tables with 95% CIs, and a Pareto plot.
 
-    python scripts/compare.py RUN_DIR... [--baseline ppo] [--out DIR] [--metrics k1,k2]
+    python scripts/compare.py RUN_DIR... [--baseline ppo] [--out DIR] [--metrics k1,k2] [--sweep algo.alpha]
 
 Each RUN_DIR holds play.py's metrics.json (or eval/metrics.json) with a "run" field
-{"task", "algo", "seed"}; see legged_firl.eval.compare for the format and the statistics.
+{"task", "algo", "seed"}; see legged_firl.eval.compare for the format and the statistics. With
+--sweep KEY (a --set key), each metric is also plotted against the runs' value of KEY, read from
+their config.json (sweep_<metric>.png, one line per method, every seed a dot; sweep.csv per seed).
 """
 
 from __future__ import annotations
@@ -23,6 +25,9 @@ def build_parser() -> OneLineArgumentParser:
     parser.add_argument("--baseline", default=None, help="algorithm (or 'algo [variant]') to normalise to, per task")
     parser.add_argument("--out", default="compare", help="output folder for compare.md, compare.csv, pareto.png")
     parser.add_argument("--metrics", default=None, help="comma-separated metric keys (default: the paper's set)")
+    parser.add_argument(
+        "--sweep", default=None, metavar="KEY", help="a --set key (algo.alpha, cost.eta) to plot each metric against"
+    )
     return parser
 
 
@@ -30,7 +35,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Write and print the comparison; returns the exit status."""
     args = build_parser().parse_args(argv)
     metrics = [key for key in args.metrics.split(",") if key] if args.metrics is not None else None
-    comparison = compare_runs(args.run_dirs, metrics=metrics, baseline=args.baseline)
+    comparison = compare_runs(args.run_dirs, metrics=metrics, baseline=args.baseline, sweep=args.sweep)
     print(write_comparison(args.out, comparison), end="")
     return 0
 

@@ -18,7 +18,15 @@ from pathlib import Path
 
 from legged_firl.eval.cli import OneLineArgumentParser, run_cli
 from legged_firl.eval.compare import compare_runs, write_comparison
-from legged_firl.eval.sweep import dry_run_lines, execute_sweep, parse_grid, parse_override, parse_seeds, plan_sweep
+from legged_firl.eval.sweep import (
+    dry_run_lines,
+    execute_sweep,
+    parse_grid,
+    parse_override,
+    parse_seeds,
+    plan_sweep,
+    swept_key,
+)
 
 SCRIPTS_DIR = Path(__file__).resolve().parent
 
@@ -52,10 +60,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not 1 <= args.parallel <= 1024:
         parser.error(f"--parallel {args.parallel} is not allowed; allowed: an integer in [1, 1024]")
     out = Path(args.out) if args.out is not None else Path("runs") / "sweeps" / f"{args.task}_{args.algo}"
+    grid = [parse_grid(spec) for spec in args.grid]
     runs = plan_sweep(
         task=args.task,
         algo=args.algo,
-        grid=[parse_grid(spec) for spec in args.grid],
+        grid=grid,
         seeds=parse_seeds(args.seeds),
         out_dir=out,
         scripts_dir=SCRIPTS_DIR,
@@ -68,13 +77,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.dry_run:
         print("\n".join(dry_run_lines(runs)))
         compare_cmd = [sys.executable, str(SCRIPTS_DIR / "compare.py"), *(str(run.run_dir) for run in runs)]
-        print(f"# then, over the finished runs\n{shlex.join([*compare_cmd, '--out', str(out)])}")
+        key = swept_key(grid)
+        compare_cmd += ["--out", str(out), *(["--sweep", key] if key is not None else [])]
+        print(f"# then, over the finished runs\n{shlex.join(compare_cmd)}")
         return 0
     outcomes = execute_sweep(runs, parallel=args.parallel)
     finished = [outcome.run.run_dir for outcome in outcomes if outcome.status in ("ok", "skipped")]
     failed = [outcome for outcome in outcomes if outcome.status == "failed"]
     if finished:
-        print(write_comparison(out, compare_runs(finished)), end="")
+        print(write_comparison(out, compare_runs(finished, sweep=swept_key(grid))), end="")
     print(
         f"sweep: {len(finished)} of {len(runs)} runs evaluated, {len(failed)} failed; results in {out}", file=sys.stderr
     )

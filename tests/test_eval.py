@@ -440,6 +440,65 @@ def test_compare_refuses_runs_of_one_task_scored_with_different_rulers(tmp_path:
         compare.compare_runs([*same, other])
 
 
+def trained_with(run_dir: Path, algo: str, task_algo: dict[str, Any], eta: float = 1.0) -> Path:
+    """Give ``run_dir`` the config.json train.py writes (the part a sweep reads)."""
+    task = {"name": "ramp_climb", "algo": task_algo, "cost": {"kind": "finsler", "eta": eta}}
+    (run_dir / "config.json").write_text(json.dumps({"task": task, "algo": algo, "train_cfg": {}}))
+    return run_dir
+
+
+def test_compare_sweep_reads_each_runs_value_and_plots_every_seed(tmp_path: Path) -> None:
+    success = {0.5: [0.2, 0.6], 1.0: [1.0, 0.0, 0.9]}
+    dirs = [trained_with(write_run(tmp_path / "default", "firl", s, {"success_rate": v, "cvar_cost": 3.0}, nested=s == 1),
+                         "firl", {}) for s, v in enumerate([0.0, 0.1])]  # fmt: skip
+    for alpha, values in success.items():
+        for seed, value in enumerate(values):
+            run = write_run(tmp_path / f"a{alpha}", "firl", seed, {"success_rate": value, "cvar_cost": 2.0},
+                            variant=f"algo.alpha={alpha}")  # fmt: skip
+            dirs.append(trained_with(run, "firl", {"alpha": alpha}))
+    result = compare.compare_runs(dirs, metrics=["success_rate", "cvar_cost"], sweep="algo.alpha")
+    # The default's runs (no override) count as FiRL's default α, 0.1; the groups run in order of α.
+    assert [(g.label, g.sweep_value, g.per_seed["success_rate"]) for g in result.groups] == [
+        ("firl", 0.1, (0.0, 0.1)),
+        ("firl [algo.alpha=0.5]", 0.5, (0.2, 0.6)),
+        ("firl [algo.alpha=1.0]", 1.0, (1.0, 0.0, 0.9)),
+    ]
+    out = tmp_path / "cmp"
+    markdown = compare.write_comparison(out, result)
+    assert "| task | method | seeds | algo.alpha | success_rate | cvar_cost |" in markdown
+    assert "| ramp_climb | firl [algo.alpha=0.5] | 2 | 0.5 | 0.4 ± " in markdown
+    with open(out / "sweep.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 7 * 2
+    tail = [r for r in rows if r["algo.alpha"] == "1.0" and r["metric"] == "success_rate"]
+    assert [(r["seed"], float(r["value"])) for r in tail] == [("0", 1.0), ("1", 0.0), ("2", 0.9)]
+    lines = compare.sweep_lines(result, "success_rate")
+    assert [(p.x, p.seeds) for p in lines["ramp_climb / firl"]] == [(0.1, (0.0, 0.1)), (0.5, (0.2, 0.6)),
+                                                                   (1.0, (1.0, 0.0, 0.9))]  # fmt: skip
+    assert read_png(out / "sweep_success_rate.png").shape[:2] == (450, 600)
+    read_png(out / "sweep_cvar_cost.png")
+    eta = compare.compare_runs(dirs[:2], sweep="cost.eta")  # a task-file key, read from the task table
+    assert [g.sweep_value for g in eta.groups] == [1.0]
+
+
+def test_compare_sweep_refuses_what_it_cannot_place(tmp_path: Path) -> None:
+    bare = write_run(tmp_path / "bare", "firl", 0, {"cvar_cost": 1.0})
+    with pytest.raises(InputError, match=r"no config.json .* --sweep algo.alpha"):
+        compare.compare_runs([bare], sweep="algo.alpha")
+    trained_with(bare, "firl", {})
+    with pytest.raises(InputError, match="'finsler'; allowed: a setting with a number"):
+        compare.compare_runs([bare], sweep="cost.kind")
+    with pytest.raises(InputError, match="no such setting"):
+        compare.compare_runs([bare], sweep="cost.no_such_weight")
+    twin = trained_with(write_run(tmp_path / "twin", "firl", 0, {"cvar_cost": 1.0}, variant="algo.alpha=0.1"),
+                        "firl", {"alpha": 0.1})  # fmt: skip
+    with pytest.raises(InputError, match=r"'firl' and 'firl \[algo.alpha=0.1\]' .* both have algo.alpha=0.1"):
+        compare.compare_runs([bare, twin], sweep="algo.alpha")
+    mixed = trained_with(write_run(tmp_path / "mixed", "firl", 1, {"cvar_cost": 1.0}), "firl", {"alpha": 0.5})
+    with pytest.raises(InputError, match="the seeds of 'firl' differ"):
+        compare.compare_runs([bare, mixed], sweep="algo.alpha")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("args", "needle"),
@@ -448,6 +507,7 @@ def test_compare_refuses_runs_of_one_task_scored_with_different_rulers(tmp_path:
         (["{runs}", "--baseline", "sac"], "'sac'"),
         (["{runs}", "--metrics", "energy_per_m,speed"], "speed"),
         (["{runs}", "{runs}"], "same task/algo/variant/seed"),
+        (["{runs}", "--sweep", "algo.alpha"], "no config.json"),
         ([], "RUN_DIR"),
     ],
 )
@@ -530,8 +590,15 @@ def test_sweep_dry_run_lists_commands(tmp_path: Path) -> None:
     lines = proc.stdout.splitlines()
     assert sum("train.py" in line for line in lines) == 4
     assert sum("play.py" in line and "--checkpoint" in line for line in lines) == 4
-    assert "compare.py" in lines[-1]
+    assert "compare.py" in lines[-1] and lines[-1].endswith("--sweep algo.alpha")
     assert not (tmp_path / "sw").exists()  # a dry run creates nothing
+
+
+def test_a_one_axis_grid_of_numbers_is_plotted_against_its_key() -> None:
+    assert sweep.swept_key([sweep.parse_grid("algo.alpha=0.05,0.1,1")]) == "algo.alpha"
+    assert sweep.swept_key([sweep.parse_grid("cost.eta=0,0.5,2")]) == "cost.eta"
+    assert sweep.swept_key([sweep.parse_grid("cost.kind=finsler,isotropic")]) is None  # not a number
+    assert sweep.swept_key([sweep.parse_grid("algo.alpha=0.1,1"), sweep.parse_grid("cost.eta=0,1")]) is None
 
 
 @pytest.mark.slow

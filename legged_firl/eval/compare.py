@@ -1,4 +1,4 @@
-"""Multi-seed comparison of evaluated runs: mean ± 95% CI tables (Markdown, CSV) and a Pareto plot.
+"""Multi-seed comparison of evaluated runs: mean ± 95% CI tables (Markdown, CSV), a Pareto plot, sweeps.
 
 Input, per run directory ``RUN_DIR``: ``RUN_DIR/metrics.json`` or, when the run's evaluation
 was written below it, ``RUN_DIR/eval/metrics.json`` (play.py's report, see
@@ -20,11 +20,20 @@ one seed the CI is NaN, shown as ``–``. With a baseline algorithm, every metri
 counts (:data:`RAW_METRICS`, which are already on a common scale) is also divided, per task, by
 the baseline's mean, as the paper reports it; the CI divides the same way (the baseline mean is
 treated as a constant). A baseline mean of zero makes that metric's normalised value NaN (``–``).
+
+With ``sweep`` (a ``--set`` key such as ``algo.alpha`` or ``cost.eta``), each run's value of that
+setting is read from train.py's ``config.json`` (beside the report, one folder up — the study's
+and the sweep's layout — or beside the run's checkpoint), so the runs trained with the default
+count as the default's point. Each method (task, algo) becomes one line over the values, drawn
+per metric as ``sweep_<metric>.png`` (raw values: mean ± 95% CI and every seed) and written out
+per seed in ``sweep.csv``; two groups of one method at the same value are refused (a grid over
+two settings: compare one slice at a time).
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import math
@@ -39,7 +48,8 @@ from scipy import stats
 
 from legged_firl.errors import InputError
 from legged_firl.eval._atomic import write_text_atomic
-from legged_firl.eval.plots import ParetoPoint, pareto_png
+from legged_firl.eval.plots import ParetoPoint, SweepPoint, pareto_png, sweep_png
+from legged_firl.rl.presets import setting_value
 
 DEFAULT_METRICS: tuple[str, ...] = (
     "success_rate",
@@ -71,6 +81,9 @@ NON_METRIC_FIELDS: frozenset[str] = frozenset({"run", "evaluation"})
 SWEEP_POINT_FILE = "sweep_point.json"
 """Optional run-info file next to the report, written by the sweep."""
 
+CONFIG_FILE = "config.json"
+"""train.py's resolved configuration of a run, where a swept setting's value is read."""
+
 
 @dataclass(frozen=True)
 class RunResult:
@@ -87,6 +100,8 @@ class RunResult:
     """Numeric metrics, nested dicts flattened with dots."""
     yardstick: dict[str, Any] | None = None
     """The cost table the yardstick figures were measured with; None in reports from before it was recorded."""
+    config: Path | None = None
+    """train.py's ``config.json`` of the run, where one was found (see :data:`CONFIG_FILE`)."""
 
     @property
     def label(self) -> str:
@@ -117,6 +132,10 @@ class GroupSummary:
     """Raw statistics of every metric present in the group's runs."""
     normalised: dict[str, MetricStat] | None
     """Statistics divided by the task's baseline mean (``RAW_METRICS`` unchanged); None without baseline."""
+    per_seed: dict[str, tuple[float, ...]] = dataclasses.field(default_factory=dict)
+    """Each metric of each seed, in the order of ``seeds`` (NaN where a report lacks it)."""
+    sweep_value: float | None = None
+    """The swept setting's value of these runs; None when the comparison is not a sweep."""
 
 
 @dataclass(frozen=True)
@@ -127,7 +146,9 @@ class Comparison:
     """Table columns."""
     baseline: str | None
     groups: tuple[GroupSummary, ...]
-    """Sorted by task, then label."""
+    """Sorted by task, then label (a sweep's: by task, algo, then value)."""
+    sweep: str | None = None
+    """The swept ``--set`` key; None for a plain comparison."""
 
 
 def mean_ci95(values: Sequence[float]) -> MetricStat:
@@ -218,7 +239,34 @@ def load_run(run_dir: str | os.PathLike[str]) -> RunResult:
         variant=_variant(run, path),
         metrics=flatten_metrics(report),
         yardstick=_yardstick(report),
+        config=_find_config(path, run.get("checkpoint")),
     )
+
+
+def _find_config(report: Path, checkpoint: object) -> Path | None:
+    """train.py's config.json of the run whose report is ``report``: beside it, one folder up, or at its checkpoint."""
+    candidates = [report.parent / CONFIG_FILE, report.parent.parent / CONFIG_FILE]
+    if isinstance(checkpoint, str) and checkpoint:
+        candidates.append(Path(checkpoint).parent / CONFIG_FILE)
+    return next((path for path in candidates if path.is_file()), None)
+
+
+def _swept_value(run: RunResult, key: str) -> float:
+    """The run's value of the ``--set`` key ``key`` (default or overridden), from its config.json."""
+    if run.config is None:
+        raise InputError(
+            f"{run.path}: no {CONFIG_FILE} beside it, one folder up or at its checkpoint to read --sweep {key} from"
+        )
+    config = _read_json(run.config)
+    task_config = config.get("task") if isinstance(config, dict) else None
+    if not isinstance(task_config, dict):
+        raise InputError(f"{run.config}: no 'task' table; allowed: the config.json train.py writes")
+    value = setting_value(task_config, str(config.get("algo", run.algo)), key)
+    if value is None:
+        raise InputError(f"--sweep {key}: run {run.config.parent} has no such setting; allowed: a --set key it has")
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(f"--sweep {key}: run {run.config.parent} has {value!r}; allowed: a setting with a number")
+    return float(value)
 
 
 def _yardstick(report: dict[str, Any]) -> dict[str, Any] | None:
@@ -284,16 +332,40 @@ def _resolve_baseline(
     return by_task
 
 
+def _sweep_values(key: str, groups: dict[tuple[str, str, str], list[RunResult]]) -> dict[tuple[str, str, str], float]:
+    """Each group's value of the swept ``key``: one per group, and one group per (task, algo) and value."""
+    values: dict[tuple[str, str, str], float] = {}
+    taken: dict[tuple[str, str, float], str] = {}
+    for group_key, runs in groups.items():
+        found = {run.path: _swept_value(run, key) for run in runs}
+        if len(set(found.values())) > 1:
+            listed = ", ".join(f"{path}: {value:g}" for path, value in found.items())
+            raise InputError(
+                f"--sweep {key}: the seeds of {runs[0].label!r} differ ({listed}); allowed: one value a method"
+            )
+        value = next(iter(found.values()))
+        other = taken.setdefault((group_key[0], group_key[1], value), runs[0].label)
+        if other != runs[0].label:
+            raise InputError(
+                f"--sweep {key}: {other!r} and {runs[0].label!r} on task {group_key[0]!r} both have {key}={value:g}; "
+                "allowed: one group per value (a grid over two settings: compare one slice at a time)"
+            )
+        values[group_key] = value
+    return values
+
+
 def compare_runs(
     run_dirs: Sequence[str | os.PathLike[str]],
     metrics: Sequence[str] | None = None,
     baseline: str | None = None,
+    sweep: str | None = None,
 ) -> Comparison:
     """Load ``run_dirs``, group them by (task, algo, variant) and summarise every metric over seeds.
 
+    With ``sweep``, each group also gets its value of that ``--set`` key (module docstring).
     Raises :class:`~legged_firl.errors.InputError` for a directory without a report, a report
     without a valid ``"run"`` field, the same (task, algo, variant, seed) twice, a metric in no
-    report, or a baseline that is not one of the runs' methods.
+    report, a baseline that is not one of the runs' methods, or a swept setting that cannot be read.
     """
     if not run_dirs:
         raise InputError("RUN_DIRS: none given; allowed: one or more run directories")
@@ -321,9 +393,14 @@ def compare_runs(
         columns = tuple(metrics)
     summaries = {key: _summarise(group) for key, group in groups.items()}
     baseline_of_task = _resolve_baseline(baseline, groups) if baseline is not None else {}
+    swept = _sweep_values(sweep, groups) if sweep is not None else {}
+    if sweep is not None:
+        order = sorted(groups, key=lambda k: (k[0], k[1], swept[k]))
+    else:
+        order = sorted(groups, key=lambda k: (k[0], groups[k][0].label))
     result = []
-    for key in sorted(groups, key=lambda k: (k[0], groups[k][0].label)):
-        group = groups[key]
+    for key in order:
+        group = sorted(groups[key], key=lambda run: run.seed)
         normalised = _normalise(summaries[key], summaries[baseline_of_task[key[0]]]) if baseline is not None else None
         result.append(
             GroupSummary(
@@ -331,12 +408,14 @@ def compare_runs(
                 algo=key[1],
                 variant=key[2],
                 label=group[0].label,
-                seeds=tuple(sorted(run.seed for run in group)),
+                seeds=tuple(run.seed for run in group),
                 stats=summaries[key],
                 normalised=normalised,
+                per_seed={name: tuple(run.metrics.get(name, math.nan) for run in group) for name in columns},
+                sweep_value=swept.get(key),
             )
         )
-    return Comparison(metrics=columns, baseline=baseline, groups=tuple(result))
+    return Comparison(metrics=columns, baseline=baseline, groups=tuple(result), sweep=sweep)
 
 
 def _shown(group: GroupSummary) -> dict[str, MetricStat]:
@@ -358,11 +437,12 @@ def to_markdown(comparison: Comparison) -> str:
     else:
         lines.append("Mean ± 95% CI over seeds (Student t); – where undefined (one seed).")
     lines.append("")
-    lines.append("| task | method | seeds | " + " | ".join(comparison.metrics) + " |")
-    lines.append("|" + "---|" * (3 + len(comparison.metrics)))
+    swept = [comparison.sweep] if comparison.sweep is not None else []
+    lines.append("| task | method | seeds | " + " | ".join([*swept, *comparison.metrics]) + " |")
+    lines.append("|" + "---|" * (3 + len(swept) + len(comparison.metrics)))
     for group in comparison.groups:
         shown = _shown(group)
-        cells = []
+        cells = [f"{group.sweep_value:g}"] if group.sweep_value is not None else []
         for key in comparison.metrics:
             stat = shown.get(key, MetricStat(math.nan, math.nan, 0))
             cells.append(f"{_fmt(stat.mean)} ± {_fmt(stat.ci95)}")
@@ -405,12 +485,48 @@ def pareto_points(comparison: Comparison) -> list[ParetoPoint]:
     return points
 
 
+def sweep_csv(comparison: Comparison) -> str:
+    """A sweep per seed, one row per (method, value, seed, metric): ``task, algo, label, <key>, seed, metric, value``."""
+    if comparison.sweep is None:
+        raise InputError("sweep_csv: the comparison is not a sweep; allowed: compare_runs(..., sweep=KEY)")
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(["task", "algo", "label", comparison.sweep, "seed", "metric", "value"])
+    for group in comparison.groups:
+        for metric in comparison.metrics:
+            for seed, value in zip(group.seeds, group.per_seed.get(metric, ()), strict=True):
+                shown = "" if not math.isfinite(value) else repr(value)
+                writer.writerow([group.task, group.algo, group.label, repr(group.sweep_value), seed, metric, shown])
+    return buffer.getvalue()
+
+
+def sweep_lines(comparison: Comparison, metric: str) -> dict[str, list[SweepPoint]]:
+    """One line per (task, algo) of a sweep: a :class:`SweepPoint` per value, raw (not normalised)."""
+    lines: dict[str, list[SweepPoint]] = {}
+    missing = MetricStat(math.nan, math.nan, 0)
+    for group in comparison.groups:
+        if group.sweep_value is None:
+            continue
+        stat = group.stats.get(metric, missing)
+        seeds = tuple(v for v in group.per_seed.get(metric, ()) if math.isfinite(v))
+        point = SweepPoint(group.sweep_value, stat.mean, stat.ci95, seeds)
+        lines.setdefault(f"{group.task} / {group.algo}", []).append(point)
+    return lines
+
+
 def write_comparison(out_dir: str | os.PathLike[str], comparison: Comparison) -> str:
-    """Write ``compare.md``, ``compare.csv`` and (when both axes exist) ``pareto.png``; return the Markdown."""
+    """Write ``compare.md``, ``compare.csv``, (when both axes exist) ``pareto.png`` and, for a sweep,
+    ``sweep.csv`` and ``sweep_<metric>.png`` per metric with values; return the Markdown."""
     out = Path(out_dir)
     markdown = to_markdown(comparison)
     write_text_atomic(out / "compare.md", markdown)
     write_text_atomic(out / "compare.csv", to_csv(comparison))
+    if comparison.sweep is not None:
+        write_text_atomic(out / "sweep.csv", sweep_csv(comparison))
+        for metric in comparison.metrics:
+            lines = sweep_lines(comparison, metric)
+            if any(math.isfinite(p.mean) for points in lines.values() for p in points):
+                sweep_png(out / f"sweep_{metric}.png", lines, x_label=comparison.sweep, y_label=metric)
     points = [p for p in pareto_points(comparison) if math.isfinite(p.x) and math.isfinite(p.y)]
     if points:
         suffix = f" / {comparison.baseline}" if comparison.baseline is not None else ""

@@ -1,4 +1,4 @@
-"""PNG plots of an evaluation (visitation, trajectories, cost histogram) and of a comparison (Pareto).
+"""PNG plots of an evaluation (visitation, trajectories, cost histogram) and of a comparison (Pareto, sweep).
 
 Figures are built with ``matplotlib.figure.Figure`` and rendered by Agg when saved, so nothing
 here touches pyplot or the global backend: importing or calling this module never changes how a
@@ -10,7 +10,7 @@ atomically.
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -242,5 +242,58 @@ def pareto_png(
     ax.set_xlabel(x_label)
     ax.set_ylabel(y_label)
     ax.set_title("Pareto: lower-left is better")
+    ax.legend(loc="best", fontsize="small")
+    _save(fig, path)
+
+
+@dataclass(frozen=True)
+class SweepPoint:
+    """One value of a swept setting in :func:`sweep_png`: the seeds' mean, its 95% CI and each seed."""
+
+    x: float
+    """The setting's value."""
+    mean: float
+    ci: float
+    """95% CI half-width of ``mean`` (NaN with one seed: no bar is drawn)."""
+    seeds: tuple[float, ...]
+    """The metric of each seed, drawn as dots: with three seeds a CI hides whether they agree."""
+
+
+def sweep_png(
+    path: str | os.PathLike[str],
+    lines: Mapping[str, Sequence[SweepPoint]],
+    x_label: str,
+    y_label: str,
+) -> None:
+    """A metric against a swept setting: per line the means ± 95% CI joined in order of ``x``, and every seed.
+
+    ``lines`` maps a legend label (a method) to its points. The x axis is logarithmic when every
+    value is positive and they span a factor of 10 or more (an α sweep), else linear (η from 0).
+    Points with a NaN mean are left out; if none is left, :class:`~legged_firl.errors.InputError`.
+    """
+    kept = {
+        label: sorted((p for p in points if np.isfinite(p.x) and np.isfinite(p.mean)), key=lambda p: p.x)
+        for label, points in lines.items()
+    }
+    kept = {label: points for label, points in kept.items() if points}
+    if not kept:
+        raise InputError("lines: no point has a finite value and mean")
+    xs = np.array([p.x for points in kept.values() for p in points])
+    fig = _new_figure()
+    ax = fig.add_subplot()
+    for label, points in kept.items():
+        ci = [p.ci if np.isfinite(p.ci) else 0.0 for p in points]
+        bars = ax.errorbar([p.x for p in points], [p.mean for p in points], yerr=ci, fmt="o-", capsize=3, label=label)
+        seed_x = [p.x for p in points for _ in p.seeds]
+        seed_y = [value for p in points for value in p.seeds]
+        ax.plot(seed_x, seed_y, "o", color=bars[0].get_color(), markerfacecolor="none", alpha=0.7, markersize=8)
+    if np.all(xs > 0) and xs.max() >= 10 * xs.min():
+        ax.set_xscale("log")
+        ax.minorticks_off()
+    ax.set_xticks(sorted(set(xs.tolist())))
+    ax.set_xticklabels([f"{x:g}" for x in sorted(set(xs.tolist()))])
+    ax.set_xlabel(x_label)
+    ax.set_ylabel(y_label)
+    ax.set_title("mean ± 95% CI over seeds; circles: each seed")
     ax.legend(loc="best", fontsize="small")
     _save(fig, path)

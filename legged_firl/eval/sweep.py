@@ -115,6 +115,18 @@ def parse_grid(spec: str) -> GridAxis:
     return GridAxis(key, values)
 
 
+def swept_key(grid: Sequence[GridAxis]) -> str | None:
+    """The key a one-axis grid of numbers sweeps (its comparison plots each metric against it); else None."""
+    if len(grid) != 1:
+        return None
+    try:
+        for value in grid[0].values:
+            float(value)
+    except ValueError:
+        return None
+    return grid[0].key
+
+
 MAX_SWEEP_SEEDS = 10_000
 """Largest seed count ``--seeds N`` accepts (one train + play run per seed and grid point)."""
 

@@ -244,6 +244,23 @@ def resolve_settings(algo: str, overrides: dict[str, object] | None = None) -> P
     return from_dict(preset.settings, values, where="algo")
 
 
+def setting_value(task_config: dict[str, Any], algo: str, key: str) -> Any:
+    """The value a run had for the ``--set`` key ``key``, default or overridden; None where it has none.
+
+    ``task_config`` is the run's resolved task (config.json's ``task``, a checkpoint's
+    ``task_config``): an ``algo.KEY`` is the algorithm's setting with the task's ``algo`` overrides
+    on top, any other key the task's dotted value (``cost.eta``, ``reward.cost_weight``).
+    """
+    if key.startswith("algo."):
+        return dataclasses.asdict(resolve_settings(algo, task_config.get("algo") or {})).get(key[len("algo.") :])
+    node: Any = task_config
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            return None
+        node = node[part]
+    return node
+
+
 NUM_STEPS_PER_ENV = 24
 """Env steps per world and iteration (rsl-rl's ``num_steps_per_env``) of every training config."""
 
