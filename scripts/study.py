@@ -5,7 +5,7 @@
         --methods ppo,ppo_finsler,qr_ac,firl,cvar_ppo --seeds 3 --env-steps 16000000
         [--num-envs 4096] [--device cuda] [--parallel 6] [--episodes 200]
         [--results results] [--work runs/study] [--set k=v ...] [--stage all|train|eval] [--dry-run]
-    python scripts/study.py report [--results results] [--out docs/results]
+    python scripts/study.py report [--results results [more ...]] [--out docs/results]
 
 ``run`` skips every run whose ``RESULTS/<task>/<method>/seed<S>/run.json`` exists and continues
 with the rest (see legged_firl.eval.study); ``--stage train`` stops each run at its final
@@ -57,7 +57,9 @@ def build_parser() -> OneLineArgumentParser:
     )
     run.add_argument("--dry-run", action="store_true", help="print the train.py command lines and exit")
     report = sub.add_parser("report", help="tables and figures of the finished runs")
-    report.add_argument("--results", default="results")
+    report.add_argument(
+        "--results", nargs="+", default=["results"], help="results folder(s); several are reported as one"
+    )
     report.add_argument("--out", default="docs/results")
     return parser
 

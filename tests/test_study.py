@@ -178,6 +178,21 @@ def test_report_without_finished_runs_is_a_clear_error(tmp_path: Path):
         write_report(tmp_path / "empty", tmp_path / "docs")
 
 
+def test_report_pools_results_folders_and_refuses_a_run_in_two(tmp_path: Path):
+    longer, baselines = tmp_path / "firl_3x", tmp_path / "baselines_3x"
+    _fake_result(longer, "firl", 0, cvar=3.0, energy=330.0)
+    for seed in range(2):
+        _fake_result(baselines, "ppo", seed, cvar=6.0 + seed, energy=300.0)
+    text = write_report([longer, baselines], tmp_path / "docs")
+    assert "| ramp_climb | firl | 0 | 98,304 |" in text and "| ramp_climb | ppo | 0, 1 | 98,304 |" in text
+    normalised = (tmp_path / "docs" / "ramp_climb" / "eval" / "vs_ppo" / "compare.csv").read_text()
+    assert "0.4615" in next(line for line in normalised.splitlines() if ",firl," in line)  # CVaR 3 / 6.5
+    _fake_result(baselines, "firl", 0, cvar=4.0, energy=330.0)
+    with pytest.raises(InputError, match="firl/seed0: the same task/method/seed as .*firl_3x"):
+        write_report([longer, baselines], tmp_path / "docs2")
+    assert not (tmp_path / "docs2").exists()
+
+
 def test_a_done_run_of_another_budget_is_not_mixed_in(tmp_path: Path):
     results = tmp_path / "results"
     _fake_result(results, "ppo", 0, cvar=6.0, energy=300.0, env_steps=98_304)
