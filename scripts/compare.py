@@ -5,7 +5,8 @@
 Each RUN_DIR holds play.py's metrics.json (or eval/metrics.json) with a "run" field
 {"task", "algo", "seed"}; see legged_firl.eval.compare for the format and the statistics. With
 --sweep KEY (a --set key), each metric is also plotted against the runs' value of KEY, read from
-their config.json (sweep_<metric>.png, one line per method, every seed a dot; sweep.csv per seed).
+their config.json (sweep_<metric>.png, one line per method, every seed a dot; sweep.csv per seed);
+--sweep iteration plots the evaluations of each run's checkpoints against their training iteration.
 """
 
 from __future__ import annotations
@@ -26,7 +27,10 @@ def build_parser() -> OneLineArgumentParser:
     parser.add_argument("--out", default="compare", help="output folder for compare.md, compare.csv, pareto.png")
     parser.add_argument("--metrics", default=None, help="comma-separated metric keys (default: the paper's set)")
     parser.add_argument(
-        "--sweep", default=None, metavar="KEY", help="a --set key (algo.alpha, cost.eta) to plot each metric against"
+        "--sweep",
+        default=None,
+        metavar="KEY",
+        help="a --set key (algo.alpha, cost.eta) to plot each metric against, or 'iteration' (the checkpoints)",
     )
     return parser
 

@@ -481,6 +481,23 @@ def test_compare_sweep_reads_each_runs_value_and_plots_every_seed(tmp_path: Path
     assert [g.sweep_value for g in eta.groups] == [1.0]
 
 
+def test_compare_sweep_over_checkpoints_is_an_evaluated_learning_curve(tmp_path: Path) -> None:
+    success = {(0, 250): 1.0, (1, 250): 0.9, (0, 692): 0.0, (1, 692): 0.5}
+    dirs = [write_run(tmp_path / f"it{it}", "ppo", seed, {"success_rate": v}, iteration=it)
+            for (seed, it), v in success.items()]  # fmt: skip
+    result = compare.compare_runs(dirs, metrics=["success_rate"], sweep="iteration")
+    assert [(g.label, g.sweep_value, g.seeds, g.per_seed["success_rate"]) for g in result.groups] == [
+        ("ppo [iteration=250]", 250.0, (0, 1), (1.0, 0.9)),
+        ("ppo [iteration=692]", 692.0, (0, 1), (0.0, 0.5)),
+    ]
+    assert [p.mean for p in compare.sweep_lines(result, "success_rate")["ramp_climb / ppo"]] == pytest.approx(
+        [0.95, 0.25]
+    )
+    undated = write_run(tmp_path / "undated", "ppo", 0, {"success_rate": 1.0}, iteration=-1)
+    with pytest.raises(InputError, match="names no run.iteration"):
+        compare.compare_runs([undated], sweep="iteration")
+
+
 def test_compare_sweep_refuses_what_it_cannot_place(tmp_path: Path) -> None:
     bare = write_run(tmp_path / "bare", "firl", 0, {"cvar_cost": 1.0})
     with pytest.raises(InputError, match=r"no config.json .* --sweep algo.alpha"):

@@ -27,7 +27,9 @@ and the sweep's layout — or beside the run's checkpoint), so the runs trained 
 count as the default's point. Each method (task, algo) becomes one line over the values, drawn
 per metric as ``sweep_<metric>.png`` (raw values: mean ± 95% CI and every seed) and written out
 per seed in ``sweep.csv``; two groups of one method at the same value are refused (a grid over
-two settings: compare one slice at a time).
+two settings: compare one slice at a time). ``sweep="iteration"`` sweeps the checkpoint instead:
+the value is the report's ``run.iteration``, and the evaluations of one run's checkpoints become
+the groups ``algo [iteration=N]`` — an evaluated learning curve.
 """
 
 from __future__ import annotations
@@ -84,6 +86,9 @@ SWEEP_POINT_FILE = "sweep_point.json"
 CONFIG_FILE = "config.json"
 """train.py's resolved configuration of a run, where a swept setting's value is read."""
 
+ITERATION = "iteration"
+"""The ``sweep`` over checkpoints: the training iteration of the evaluated checkpoint (``run.iteration``)."""
+
 
 @dataclass(frozen=True)
 class RunResult:
@@ -102,6 +107,8 @@ class RunResult:
     """The cost table the yardstick figures were measured with; None in reports from before it was recorded."""
     config: Path | None = None
     """train.py's ``config.json`` of the run, where one was found (see :data:`CONFIG_FILE`)."""
+    iteration: int | None = None
+    """Training iteration of the evaluated checkpoint (the report's ``run.iteration``), where given."""
 
     @property
     def label(self) -> str:
@@ -240,6 +247,7 @@ def load_run(run_dir: str | os.PathLike[str]) -> RunResult:
         metrics=flatten_metrics(report),
         yardstick=_yardstick(report),
         config=_find_config(path, run.get("checkpoint")),
+        iteration=run["iteration"] if isinstance(run.get("iteration"), int) and run["iteration"] >= 0 else None,
     )
 
 
@@ -252,7 +260,12 @@ def _find_config(report: Path, checkpoint: object) -> Path | None:
 
 
 def _swept_value(run: RunResult, key: str) -> float:
-    """The run's value of the ``--set`` key ``key`` (default or overridden), from its config.json."""
+    """The run's value of the ``--set`` key ``key`` (default or overridden), from its config.json;
+    for :data:`ITERATION`, its checkpoint's iteration."""
+    if key == ITERATION:
+        if run.iteration is None:
+            raise InputError(f"--sweep {ITERATION}: {run.path} names no run.iteration; allowed: play.py's reports")
+        return float(run.iteration)
     if run.config is None:
         raise InputError(
             f"{run.path}: no {CONFIG_FILE} beside it, one folder up or at its checkpoint to read --sweep {key} from"
@@ -371,6 +384,13 @@ def compare_runs(
         raise InputError("RUN_DIRS: none given; allowed: one or more run directories")
     runs = [load_run(run_dir) for run_dir in run_dirs]
     _check_one_ruler(runs)
+    if sweep == ITERATION:  # each checkpoint its own group, its seeds pooled
+        runs = [
+            dataclasses.replace(
+                run, variant=",".join(filter(None, [run.variant, f"{ITERATION}={_swept_value(run, sweep):g}"]))
+            )
+            for run in runs
+        ]
     groups: dict[tuple[str, str, str], list[RunResult]] = {}
     seen: dict[tuple[str, str, str, int], Path] = {}
     for run in runs:
