@@ -105,8 +105,8 @@ class RunResult:
     """Numeric metrics, nested dicts flattened with dots."""
     yardstick: dict[str, Any] | None = None
     """The cost table the yardstick figures were measured with; None in reports from before it was recorded."""
-    config: Path | None = None
-    """train.py's ``config.json`` of the run, where one was found (see :data:`CONFIG_FILE`)."""
+    checkpoint: str | None = None
+    """The evaluated checkpoint's path (the report's ``run.checkpoint``), where given."""
     iteration: int | None = None
     """Training iteration of the evaluated checkpoint (the report's ``run.iteration``), where given."""
 
@@ -246,16 +246,16 @@ def load_run(run_dir: str | os.PathLike[str]) -> RunResult:
         variant=_variant(run, path),
         metrics=flatten_metrics(report),
         yardstick=_yardstick(report),
-        config=_find_config(path, run.get("checkpoint")),
+        checkpoint=run["checkpoint"] if isinstance(run.get("checkpoint"), str) and run["checkpoint"] else None,
         iteration=run["iteration"] if isinstance(run.get("iteration"), int) and run["iteration"] >= 0 else None,
     )
 
 
-def _find_config(report: Path, checkpoint: object) -> Path | None:
-    """train.py's config.json of the run whose report is ``report``: beside it, one folder up, or at its checkpoint."""
-    candidates = [report.parent / CONFIG_FILE, report.parent.parent / CONFIG_FILE]
-    if isinstance(checkpoint, str) and checkpoint:
-        candidates.append(Path(checkpoint).parent / CONFIG_FILE)
+def _find_config(run: RunResult) -> Path | None:
+    """train.py's config.json of ``run``: beside its report, one folder up, or beside its checkpoint."""
+    candidates = [run.path.parent / CONFIG_FILE, run.path.parent.parent / CONFIG_FILE]
+    if run.checkpoint is not None:
+        candidates.append(Path(run.checkpoint).parent / CONFIG_FILE)
     return next((path for path in candidates if path.is_file()), None)
 
 
@@ -266,19 +266,20 @@ def _swept_value(run: RunResult, key: str) -> float:
         if run.iteration is None:
             raise InputError(f"--sweep {ITERATION}: {run.path} names no run.iteration; allowed: play.py's reports")
         return float(run.iteration)
-    if run.config is None:
+    config_path = _find_config(run)
+    if config_path is None:
         raise InputError(
             f"{run.path}: no {CONFIG_FILE} beside it, one folder up or at its checkpoint to read --sweep {key} from"
         )
-    config = _read_json(run.config)
+    config = _read_json(config_path)
     task_config = config.get("task") if isinstance(config, dict) else None
     if not isinstance(task_config, dict):
-        raise InputError(f"{run.config}: no 'task' table; allowed: the config.json train.py writes")
+        raise InputError(f"{config_path}: no 'task' table; allowed: the config.json train.py writes")
     value = setting_value(task_config, str(config.get("algo", run.algo)), key)
     if value is None:
-        raise InputError(f"--sweep {key}: run {run.config.parent} has no such setting; allowed: a --set key it has")
+        raise InputError(f"--sweep {key}: run {config_path.parent} has no such setting; allowed: a --set key it has")
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(f"--sweep {key}: run {run.config.parent} has {value!r}; allowed: a setting with a number")
+        raise InputError(f"--sweep {key}: run {config_path.parent} has {value!r}; allowed: a setting with a number")
     return float(value)
 
 
