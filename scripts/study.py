@@ -4,12 +4,15 @@
     python scripts/study.py run --tasks ramp_climb,staircase,platform_beam
         --methods ppo,ppo_finsler,qr_ac,firl,cvar_ppo --seeds 3 --env-steps 16000000
         [--num-envs 4096] [--device cuda] [--parallel 6] [--episodes 200]
-        [--results results] [--work runs/study] [--set k=v ...] [--stage all|train|eval] [--dry-run]
+        [--results results] [--work runs/study] [--set k=v ...] [--stage all|train|eval]
+        [--checkpoints 250,300,...] [--dry-run]
     python scripts/study.py report [--results results [more ...]] [--out docs/results]
 
 ``run`` skips every run whose ``RESULTS/<task>/<method>/seed<S>/run.json`` exists and continues
 with the rest (see legged_firl.eval.study); ``--stage train`` stops each run at its final
-checkpoint and ``--stage eval`` evaluates such checkpoints (on ``--device``) without training.
+checkpoint and ``--stage eval`` evaluates such checkpoints (on ``--device``) without training;
+``--checkpoints`` evaluates the checkpoints of those iterations too (the eval condition; done runs
+get the ones they lack), for evaluated learning curves.
 ``report`` writes, per task and evaluation condition, compare.md / compare.csv / pareto.png
 normalised to PPO, and the training curves per task.
 """
@@ -55,6 +58,13 @@ def build_parser() -> OneLineArgumentParser:
         help="train and evaluate (default), train only (to the final checkpoint), or evaluate only "
         "(checkpoints trained earlier, e.g. on a GPU; evaluated on --device)",
     )
+    run.add_argument(
+        "--checkpoints",
+        default="",
+        metavar="N,...",
+        help="iterations whose saved checkpoints are evaluated too, under the eval condition (train.py saves every"
+        " 50 iterations by default), e.g. 250,300,350: an evaluated learning curve in the report",
+    )
     run.add_argument("--dry-run", action="store_true", help="print the train.py command lines and exit")
     report = sub.add_parser("report", help="tables and figures of the finished runs")
     report.add_argument(
@@ -82,6 +92,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     if not 1 <= args.parallel <= 64:
         parser.error(f"--parallel {args.parallel} is not allowed; allowed: an integer in [1, 64]")
+    try:
+        checkpoints = [int(part) for part in _split(args.checkpoints)]
+    except ValueError:
+        parser.error(
+            f"--checkpoints {args.checkpoints!r} is not allowed; allowed: comma-separated iterations, e.g. 250,300"
+        )
     runs = study.plan_study(
         tasks=_split(args.tasks),
         methods=_split(args.methods),
@@ -93,6 +109,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         device=args.device,
         episodes=args.episodes,
         extra_sets=args.set,
+        checkpoints=checkpoints,
     )
     if args.dry_run:
         for run in runs:

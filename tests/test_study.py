@@ -63,11 +63,13 @@ def test_plan_gives_every_method_the_same_env_steps_rounded_up(tmp_path: Path):
         ({"methods": ["sac"]}, "--methods: 'sac' is not an algorithm"),
         ({"env_steps": 0}, "--env-steps"),
         ({"seeds": []}, "at least one value"),
+        ({"checkpoints": [-1]}, r"--checkpoints -1: allowed: iterations 0\.\.1 of this plan's 3"),
+        ({"checkpoints": [2]}, r"--checkpoints 2: .*iteration 2 is the final checkpoint"),
     ],
 )
 def test_plan_refuses_bad_input(tmp_path: Path, change: dict, message: str):
     with pytest.raises(InputError, match=message):
-        _plan(tmp_path, **change)
+        _plan(tmp_path, **{"env_steps": 98_304 * 3, **change})
 
 
 def _config(tmp_path: Path, task: dict) -> Path:
@@ -277,11 +279,14 @@ def test_study_trains_evaluates_resumes_and_reports(tmp_path: Path):
     del info["conditions"]["stochastic"]
     (result / study.DONE_FILE).write_text(json.dumps(info))
     eval_written = (result / "eval" / "metrics.json").stat().st_mtime_ns
-    added = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
-    assert added.returncode == 0 and "added stochastic" in added.stderr, added.stderr[-2000:]
+    added = subprocess.run([*argv, "--checkpoints", "0"], capture_output=True, text=True, cwd=ROOT)
+    assert added.returncode == 0 and "added stochastic; " in added.stderr, added.stderr[-2000:]
+    assert "checkpoints 0 evaluated" in added.stderr  # and the checkpoint of iteration 0, by the real play.py
+    assert json.loads((result / "checkpoints" / "it0" / "metrics.json").read_text())["run"]["iteration"] == 0
     assert (result / "eval" / "metrics.json").stat().st_mtime_ns == eval_written
     info = json.loads((result / study.DONE_FILE).read_text())
     assert set(info["conditions"]) == set(study.CONDITIONS) and set(info["added_conditions"]) == {"stochastic"}
+    assert set(info["checkpoint_evals"]) == {"0"}
     assert json.loads((result / "stochastic" / "metrics.json").read_text())["run"]["iteration"] == 1
 
     # A call cut off during the evaluations: the final checkpoint and one evaluation are there.
@@ -455,3 +460,90 @@ def test_the_training_commit_is_read_when_train_py_starts(tmp_path: Path, monkey
     assert outcome.status == "trained", outcome.message
     trained = json.loads((run.work_dir / study.TRAINED_ON_FILE).read_text())
     assert trained["commit"] == study.head_commit() != "the study's start"
+
+
+FAKE_TRAIN = (  # saves model_0, model_2 and the final checkpoint, and train.py's config.json
+    "import json, sys, pathlib\n"
+    "a = sys.argv\n"
+    "d = pathlib.Path(a[a.index('--run-dir') + 1]); d.mkdir(parents=True, exist_ok=True)\n"
+    "(d / 'config.json').write_text(json.dumps({'task': {'slope_deg': 12.0}}))\n"
+    "for n in (0, 2, int(a[a.index('--max-iterations') + 1]) - 1):\n"
+    "    (d / f'model_{n}.pt').write_bytes(b'')\n"
+)
+FAKE_PLAY = (  # a report whose success rate is the checkpoint's iteration / 10; one line per call in calls.log
+    "import json, re, sys, pathlib\n"
+    "a = sys.argv\n"
+    "ck = a[a.index('--checkpoint') + 1]; out = pathlib.Path(a[a.index('--out') + 1])\n"
+    "it = int(re.search(r'model_(\\d+)', ck).group(1))\n"
+    "with open(pathlib.Path(__file__).parent / 'calls.log', 'a') as h: h.write(' '.join(a[1:]) + '\\n')\n"
+    "out.mkdir(parents=True, exist_ok=True)\n"
+    "run = {'task': 'sloped_hopper_12', 'algo': 'ppo', 'seed': 0, 'checkpoint': ck, 'iteration': it}\n"
+    "report = {'run': run, 'success_rate': it / 10, 'fall_rate': 1 - it / 10, 'cvar_cost': 50.0 - it}\n"
+    "(out / 'metrics.json').write_text(json.dumps(report))\n"
+)
+
+
+def _fake_scripts(tmp_path: Path) -> Path:
+    scripts = tmp_path / "scripts"
+    scripts.mkdir()
+    (scripts / "train.py").write_text(FAKE_TRAIN)
+    (scripts / "play.py").write_text(FAKE_PLAY)
+    return scripts
+
+
+def test_checkpoint_evaluations_are_kept_recorded_added_and_reported(tmp_path: Path):
+    """``--checkpoints``: each listed checkpoint is evaluated once under the eval condition, kept in
+    ``checkpoints/it<N>/`` and recorded in run.json; a done run gets only the ones it lacks; one never
+    saved fails with the saved iterations named, one whose work folder is gone is skipped; the report
+    draws the evaluated learning curve, the final checkpoint last."""
+    scripts = _fake_scripts(tmp_path)
+    calls = scripts / "calls.log"
+    env = {"card": "cpu", "commit": "x"}
+    plan = dict(tasks=["sloped_hopper_12"], methods=["ppo"], seeds=[0], env_steps=98_304 * 4, num_envs=4096)
+    (run,) = _plan(tmp_path, **plan, checkpoints=[2])
+    assert study.execute_run(run, scripts, env).status == "ok"
+    lines = calls.read_text().splitlines()
+    assert len(lines) == len(study.CONDITIONS) + 1 and "model_2.pt" in lines[-1]
+    assert "--set" not in lines[-1] and lines[-1].endswith(str(run.work_dir / "eval" / "checkpoints" / "it2"))
+    kept = json.loads((run.result_dir / "checkpoints" / "it2" / "metrics.json").read_text())
+    assert kept["run"]["iteration"] == 2 and kept["success_rate"] == 0.2
+    info = json.loads((run.result_dir / study.DONE_FILE).read_text())
+    assert info["checkpoint_evals"] == {
+        "2": {"condition": "eval", "device": "cpu", "card": "cpu", "commit": study.head_commit()}
+    }
+    assert study.execute_run(run, scripts, env).status == "skipped"  # nothing evaluated twice
+    assert len(calls.read_text().splitlines()) == len(study.CONDITIONS) + 1
+
+    (more,) = _plan(tmp_path, **plan, checkpoints=[0, 2])
+    assert study.planned_training(more, SCRIPTS) == ("done; to evaluate checkpoints 0", [])
+    outcome = study.execute_run(more, scripts, env)
+    assert outcome.status == "ok" and outcome.message.endswith("checkpoints 0 evaluated")
+    assert [line.split()[1].rsplit("/", 1)[-1] for line in calls.read_text().splitlines()[-1:]] == ["model_0.pt"]
+    info = json.loads((run.result_dir / study.DONE_FILE).read_text())
+    assert set(info["checkpoint_evals"]) == {"0", "2"} and info["checkpoint"] == "model_3.pt"
+
+    (unsaved,) = _plan(tmp_path, **plan, checkpoints=[1])
+    outcome = study.execute_run(unsaved, scripts, env)
+    assert outcome.status == "failed" and outcome.message.startswith("--checkpoints 1: not saved in")
+    assert outcome.message.endswith("saved: 0, 2, 3")
+    shutil.rmtree(run.train_dir)
+    outcome = study.execute_run(unsaved, scripts, env)
+    assert outcome.status == "skipped" and "checkpoints 1 not evaluated" in outcome.message
+
+    text = write_report(tmp_path / "results", tmp_path / "docs")
+    assert "## sloped_hopper_12: evaluated learning curves (eval condition per checkpoint)" in text
+    rows = [line for line in text.splitlines() if line.startswith("| sloped_hopper_12 | ppo [iteration=")]
+    assert [row.split("|")[2].strip() for row in rows[-3:]] == [f"ppo [iteration={n}]" for n in (0, 2, 3)]
+    sweep = (tmp_path / "docs" / "sloped_hopper_12" / "checkpoints" / "sweep.csv").read_text()
+    assert (
+        "0.3" in sweep and (tmp_path / "docs" / "sloped_hopper_12" / "checkpoints" / "sweep_success_rate.png").is_file()
+    )
+
+
+def test_cli_refuses_checkpoints_that_are_not_iterations(tmp_path: Path):
+    argv = [sys.executable, str(SCRIPTS / "study.py"), "run", "--tasks", "sloped_hopper_12", "--methods", "ppo"]
+    argv += ["--env-steps", str(98_304 * 3), "--num-envs", "4096", "--work", str(tmp_path / "w"), "--dry-run"]
+    for value, message in (("250,x", "--checkpoints '250,x' is not allowed"), ("5", "--checkpoints 5: allowed")):
+        done = subprocess.run([*argv, "--checkpoints", value], capture_output=True, text=True, cwd=ROOT)
+        assert done.returncode == 2 and message in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "w").exists()

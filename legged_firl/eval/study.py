@@ -20,7 +20,13 @@ evaluation seed for every method. What is kept, under ``RESULTS/<task>/<method>/
   iterations, ``--set``s), training only the iterations still missing and skipping evaluations
   already written; ``run.json`` lists the iterations it went on from. Otherwise it starts again
   from scratch. A done run trained on another budget (env steps or worlds) is reported as failed
-  rather than mixed into the study.
+  rather than mixed into the study;
+- ``checkpoints/it<N>/metrics.json`` (``study.py run --checkpoints N,...``): the checkpoint of
+  iteration N evaluated under the ``eval`` condition — with the final one, an evaluated learning
+  curve (``study.py report`` draws it). A study evaluates only its final checkpoint otherwise, and
+  on some tasks the final one is not the best (risk-neutral runs can drift into a fast gait that
+  falls). ``run.json``'s ``checkpoint_evals`` says where and when each was made; a done run gets
+  the ones it lacks, from its work folder's checkpoints.
 
 ``K = ceil(env_steps / (N · steps_per_env))``, so every method trains on the same env steps.
 Runs go ``parallel`` at a time as separate processes: the GPU env step is launch-bound (issue 12:
@@ -95,6 +101,10 @@ elsewhere (``run.json``'s ``eval_device`` / ``eval_card``), e.g. on a CPU from a
 RESUMES_FILE = "resumes.txt"
 """One line per resume of a run's training: the iteration it went on from (``run.json`` lists them)."""
 STEPS_PER_ENV = NUM_STEPS_PER_ENV
+CHECKPOINTS_DIR = "checkpoints"
+"""Result (and work) sub-folder of the checkpoint evaluations: ``checkpoints/it<N>/``."""
+CHECKPOINT_CONDITION = "eval"
+"""The condition a ``--checkpoints`` evaluation is made under (the learning curve's points are the eval row's)."""
 """rsl-rl's ``num_steps_per_env`` of every preset (the budget's iteration count uses it)."""
 
 
@@ -112,6 +122,8 @@ class StudyRun:
     device: str
     episodes: int
     extra_sets: tuple[str, ...] = field(default=())
+    checkpoints: tuple[int, ...] = field(default=())
+    """Iterations whose checkpoints are evaluated as well (under :data:`CHECKPOINT_CONDITION`)."""
 
     @property
     def env_steps(self) -> int:
@@ -155,8 +167,12 @@ def plan_study(
     device: str,
     episodes: int,
     extra_sets: Sequence[str] = (),
+    checkpoints: Sequence[int] = (),
 ) -> list[StudyRun]:
-    """Every (task, method, seed), task-major then seed then method (so a cut-short study has whole seeds)."""
+    """Every (task, method, seed), task-major then seed then method (so a cut-short study has whole seeds).
+
+    ``checkpoints``: iterations ``0 … K-2`` (K = the plan's iterations; K-1 is the final checkpoint,
+    which every condition evaluates anyway) whose checkpoints are evaluated too."""
     from legged_firl.envs.task import list_tasks
     from legged_firl.rl.presets import ALGORITHMS
 
@@ -174,6 +190,13 @@ def plan_study(
         raise InputError("--tasks, --methods and --seeds each need at least one value")
     iterations = iterations_for(env_steps, num_envs)
     ranges.check_int("--env-steps / (--num-envs · 24)", iterations, 1, ranges.MAX_ITERATIONS)
+    for checkpoint in checkpoints:
+        if not 0 <= checkpoint < iterations - 1:
+            allowed = f"iterations 0..{iterations - 2} of this plan's {iterations}" if iterations > 1 else "none"
+            raise InputError(
+                f"--checkpoints {checkpoint}: allowed: {allowed}"
+                f" (iteration {iterations - 1} is the final checkpoint, evaluated anyway)"
+            )
     return [
         StudyRun(
             task=task,
@@ -186,6 +209,7 @@ def plan_study(
             device=device,
             episodes=episodes,
             extra_sets=tuple(extra_sets),
+            checkpoints=tuple(sorted(set(checkpoints))),
         )
         for task in tasks
         for seed in seeds
@@ -222,16 +246,19 @@ def play_argv(
     harder: str | None,
     scripts_dir: Path,
     python: str = sys.executable,
+    out: Path | None = None,
 ) -> list[str]:
     """play.py's command line for ``condition`` (the same evaluation seed, 1, for every method).
 
     ``harder`` is :func:`harder_override`'s ``KEY=VALUE`` for the "harder" condition; None (a task
-    with nothing harder to set) evaluates that condition on the eval course itself.
+    with nothing harder to set) evaluates that condition on the eval course itself. ``out``: play.py's
+    output folder (default: the work folder's ``eval/<condition>``).
     """
+    out = run.work_dir / "eval" / condition if out is None else out
     argv = [
         python, str(scripts_dir / "play.py"), "--checkpoint", str(checkpoint),
         "--episodes", str(run.episodes), "--num-envs", str(min(run.episodes, 256)),
-        "--device", run.device, "--seed", "1", "--out", str(run.work_dir / "eval" / condition),
+        "--device", run.device, "--seed", "1", "--out", str(out),
     ]  # fmt: skip
     for spec in CONDITIONS[condition]:
         if spec == "eval.row=+1":
@@ -304,7 +331,10 @@ def planned_training(run: StudyRun, scripts_dir: Path) -> tuple[str, list[str]]:
     command line (empty where nothing is left to train)."""
     if (run.result_dir / DONE_FILE).is_file():
         missing = [c for c in CONDITIONS if not (run.result_dir / c / "metrics.json").is_file()]
-        return ("done" if not missing else f"done; to evaluate under {', '.join(missing)}"), []
+        todo = [f"under {', '.join(missing)}"] if missing else []
+        if lacking := missing_checkpoint_evals(run):
+            todo.append(f"checkpoints {', '.join(map(str, lacking))}")
+        return ("done" if not todo else f"done; to evaluate {' and '.join(todo)}"), []
     checkpoint = resumable_checkpoint(run)
     argv = _training_argv(run, checkpoint, scripts_dir)
     if checkpoint is None:
@@ -361,9 +391,18 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
                 f"this plan asks {run.env_steps} at {run.num_envs}: use another --results folder or the same budget",
             )
         missing = [c for c in CONDITIONS if not (run.result_dir / c / "metrics.json").is_file()]
-        if not missing or stage == "train":
+        if stage == "train" or not (missing or missing_checkpoint_evals(run)):
             return StudyOutcome(run, "skipped", f"done before: {done_file}")
-        return _add_conditions(run, before, missing, scripts_dir, environment)
+        added = _add_conditions(run, before, missing, scripts_dir, environment) if missing else None
+        if added is not None and added.status == "failed":
+            return added
+        curve = _add_checkpoint_evals(run, scripts_dir, environment)
+        if added is None or curve is None:
+            return added or curve or StudyOutcome(run, "skipped", f"done before: {done_file}")
+        if curve.status == "failed":
+            return curve
+        status = "ok" if "ok" in (added.status, curve.status) else "skipped"
+        return StudyOutcome(run, status, f"{added.message}; {curve.message}")
     start = time.monotonic()
     checkpoint = resumable_checkpoint(run)
     if stage == "eval" and (checkpoint is None or checkpoint_iteration(checkpoint) != run.iterations - 1):
@@ -436,7 +475,7 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
         "conditions": {name: list(specs) for name, specs in CONDITIONS.items()},
     }
     write_text_atomic(run.result_dir / DONE_FILE, json.dumps(done, indent=2) + "\n")
-    return StudyOutcome(run, "ok", str(run.result_dir))
+    return _add_checkpoint_evals(run, scripts_dir, environment) or StudyOutcome(run, "ok", str(run.result_dir))
 
 
 def _evaluate(run: StudyRun, checkpoint: Path, conditions: list[str], scripts_dir: Path) -> StudyOutcome | None:
@@ -453,16 +492,18 @@ def _evaluate(run: StudyRun, checkpoint: Path, conditions: list[str], scripts_di
 
 def _keep_condition(run: StudyRun, condition: str) -> None:
     """Copy one condition's report and :data:`KEPT_FILES` from the work folder into the result folder."""
-    write_text_atomic(
-        run.result_dir / condition / "metrics.json",
-        (run.work_dir / "eval" / condition / "metrics.json").read_text(encoding="utf-8"),
-    )
-    for figure in KEPT_FILES:
-        if (source := run.work_dir / "eval" / condition / figure).is_file():
-            shutil.copyfile(source, run.result_dir / condition / figure)
+    _keep_evaluation(run, run.work_dir / "eval" / condition, run.result_dir / condition, KEPT_FILES)
+
+
+def _keep_evaluation(run: StudyRun, source: Path, target: Path, files: Sequence[str] = ()) -> None:
+    """Copy play.py's metrics.json (and ``files``, where written) from ``source`` to ``target``."""
+    write_text_atomic(target / "metrics.json", (source / "metrics.json").read_text(encoding="utf-8"))
+    for name in files:
+        if (source / name).is_file():
+            shutil.copyfile(source / name, target / name)
     if run.extra_sets:  # compare.py then tells a --set study's runs from the defaults' (e.g. an α sweep)
         variant = {"variant": ",".join(sorted(run.extra_sets))}
-        write_text_atomic(run.result_dir / condition / SWEEP_POINT_FILE, json.dumps(variant) + "\n")
+        write_text_atomic(target / SWEEP_POINT_FILE, json.dumps(variant) + "\n")
 
 
 def _add_conditions(
@@ -493,6 +534,58 @@ def _add_conditions(
         }
     write_text_atomic(run.result_dir / DONE_FILE, json.dumps(done, indent=2) + "\n")
     return StudyOutcome(run, "ok", f"{run.result_dir}: added {', '.join(missing)}")
+
+
+def missing_checkpoint_evals(run: StudyRun) -> list[int]:
+    """The iterations of ``run.checkpoints`` without a kept evaluation in the result folder."""
+    return [n for n in run.checkpoints if not (run.result_dir / CHECKPOINTS_DIR / f"it{n}" / "metrics.json").is_file()]
+
+
+def _add_checkpoint_evals(run: StudyRun, scripts_dir: Path, environment: dict[str, str]) -> StudyOutcome | None:
+    """Evaluate the checkpoints of :func:`missing_checkpoint_evals` (of a done run) under
+    :data:`CHECKPOINT_CONDITION`, keep each in ``checkpoints/it<N>/`` and record it in ``run.json``.
+
+    None where nothing was missing; ``skipped`` where the work folder's checkpoints are gone (the
+    result folder is complete but for them); ``failed`` where a checkpoint was never saved
+    (``--checkpoints`` not a multiple of train.py's save interval) or play.py failed."""
+    missing = missing_checkpoint_evals(run)
+    if not missing:
+        return None
+    if not run.train_dir.is_dir():
+        return StudyOutcome(
+            run, "skipped", f"done before; checkpoints {', '.join(map(str, missing))} not evaluated: no {run.train_dir}"
+        )
+    saved = sorted(checkpoint_iteration(path) for path in run.train_dir.glob("model_*.pt"))
+    unsaved = [n for n in missing if n not in saved]
+    if unsaved:
+        return StudyOutcome(
+            run,
+            "failed",
+            f"--checkpoints {','.join(map(str, unsaved))}: not saved in {run.train_dir}; saved: {', '.join(map(str, saved))}",
+        )
+    commit = head_commit()
+    harder = harder_override(run.train_dir / "config.json")
+    done_file = run.result_dir / DONE_FILE
+    for iteration in missing:
+        work = run.work_dir / "eval" / CHECKPOINTS_DIR / f"it{iteration}"
+        if not (work / "metrics.json").is_file():  # an earlier call's evaluation of this very file is kept
+            checkpoint = run.train_dir / f"model_{iteration}.pt"
+            argv = play_argv(run, checkpoint, CHECKPOINT_CONDITION, harder, scripts_dir, out=work)
+            if (code := run_logged(argv, run.work_dir / f"play_it{iteration}.log")) != 0:
+                return StudyOutcome(
+                    run, "failed", f"play.py (checkpoint {iteration}) exited with {code}; see {run.work_dir}"
+                )
+        _keep_evaluation(run, work, run.result_dir / CHECKPOINTS_DIR / f"it{iteration}")
+        # run.json after each one: a call cut off between them keeps what it evaluated
+        done = json.loads(done_file.read_text(encoding="utf-8"))
+        done.setdefault("checkpoint_evals", {})[str(iteration)] = {
+            "condition": CHECKPOINT_CONDITION,
+            "device": run.device,
+            "card": environment.get("card", ""),
+            "commit": commit,
+        }
+        write_text_atomic(done_file, json.dumps(done, indent=2) + "\n")
+    return StudyOutcome(run, "ok", f"{run.result_dir}: checkpoints {', '.join(map(str, missing))} evaluated")
 
 
 def describe_environment(device: str) -> dict[str, str]:

@@ -5,7 +5,10 @@ Per task and evaluation condition (``RESULTS/<task>/<method>/seed<S>/<condition>
 ``compare.md``, ``compare.csv`` and ``pareto.png`` (raw, and normalised to PPO where PPO has runs),
 and ``.../route/`` the route table (:data:`ROUTE_METRICS`, where play.py reported them);
 per task, ``OUT/<task>/curves.png`` plots success rate and the per-step yardstick cost against env
-steps, mean over seeds with the min-max band. ``OUT/README.md`` gathers the tables and the runs'
+steps, mean over seeds with the min-max band, and where runs have checkpoint evaluations
+(``study.py run --checkpoints``), ``OUT/<task>/checkpoints/`` holds the evaluated learning curve:
+:data:`CHECKPOINT_METRICS` per checkpoint iteration, the final checkpoint's eval condition last
+(``compare.md``, ``sweep.csv``, ``sweep_<metric>.png``). ``OUT/README.md`` gathers the tables and the runs'
 budgets; its text is returned. Several results folders report as one (a study continued in
 another folder, e.g. the baselines of a longer budget next to the run they are compared with).
 """
@@ -22,8 +25,16 @@ import numpy as np
 
 from legged_firl.errors import InputError
 from legged_firl.eval._atomic import write_text_atomic
-from legged_firl.eval.compare import compare_runs, to_markdown, write_comparison
-from legged_firl.eval.study import CONDITIONS, DONE_FILE, HARDER_SLOPE_DEG, STEPS_PER_ENV, finished_runs
+from legged_firl.eval.compare import ITERATION, compare_runs, to_markdown, write_comparison
+from legged_firl.eval.study import (
+    CHECKPOINT_CONDITION,
+    CHECKPOINTS_DIR,
+    CONDITIONS,
+    DONE_FILE,
+    HARDER_SLOPE_DEG,
+    STEPS_PER_ENV,
+    finished_runs,
+)
 
 REPORT_METRICS: tuple[str, ...] = (
     "success_rate",
@@ -46,6 +57,16 @@ the objectives of PPO and of the CVaR methods, on one reward; reports before it 
 ROUTE_METRICS: tuple[str, ...] = ("route.off_line_share", "route.max_abs_lateral_m.mean", "route.heading_abs_deg")
 """Columns of the route table (play.py's ``route``: share of episodes more than 1 m off the
 start→goal line, mean largest excursion from it, mean heading of the motion to it)."""
+CHECKPOINT_METRICS: tuple[str, ...] = (
+    "success_rate",
+    "fall_rate",
+    "timeout_rate",
+    "cvar_cost",
+    "energy_per_m",
+    "speed_mps.mean",
+    "progress_m_mean",
+)
+"""Columns (and ``sweep_<metric>.png`` figures) of the evaluated learning curve, where reported."""
 CURVE_PANELS: tuple[tuple[str, str], ...] = (
     ("Episode/success_rate", "training success rate"),
     ("Cost/yardstick", "yardstick cost per step (mean over worlds)"),
@@ -152,6 +173,7 @@ def write_report(
             lines += [f"- `{key}`: {values}" for key, values in differing.items()]
         if curves_png(out / task / "curves.png", task_runs):
             lines += ["", f"Training curves: [{task}/curves.png]({task}/curves.png)"]
+        lines += _checkpoint_curves(task, task_runs, out)
         for condition in CONDITIONS:
             dirs = [run / condition for run in task_runs if (run / condition / "metrics.json").is_file()]
             if not dirs:
@@ -184,6 +206,30 @@ def write_report(
     text = "\n".join(lines) + "\n"
     write_text_atomic(out / "README.md", text)
     return text
+
+
+def _checkpoint_curves(task: str, runs: Sequence[Path], out: Path) -> list[str]:
+    """The evaluated learning curve of ``task`` under ``OUT/<task>/checkpoints/``: each run's checkpoint
+    evaluations and, last, its final checkpoint's (the eval condition); README lines, [] without any."""
+    with_curve = [run for run in runs if any((run / CHECKPOINTS_DIR).glob("it*/metrics.json"))]
+    if not with_curve:
+        return []
+    dirs = [path.parent for run in with_curve for path in sorted((run / CHECKPOINTS_DIR).glob("it*/metrics.json"))]
+    dirs += [
+        run / CHECKPOINT_CONDITION for run in with_curve if (run / CHECKPOINT_CONDITION / "metrics.json").is_file()
+    ]
+    available = _available_metrics(dirs)
+    comparison = compare_runs(dirs, metrics=[k for k in CHECKPOINT_METRICS if k in available], sweep=ITERATION)
+    write_comparison(out / task / CHECKPOINTS_DIR, comparison)
+    figure = f"{task}/{CHECKPOINTS_DIR}/sweep_success_rate.png"
+    return [
+        "",
+        f"## {task}: evaluated learning curves ({CHECKPOINT_CONDITION} condition per checkpoint)",
+        "",
+        to_markdown(comparison).rstrip(),
+        "",
+        f"Figures: [{figure}]({figure}) and the other `sweep_<metric>.png` beside it.",
+    ]
 
 
 IGNORED_TASK_KEYS: frozenset[str] = frozenset({"num_envs"})
