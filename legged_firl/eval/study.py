@@ -101,11 +101,11 @@ elsewhere (``run.json``'s ``eval_device`` / ``eval_card``), e.g. on a CPU from a
 RESUMES_FILE = "resumes.txt"
 """One line per resume of a run's training: the iteration it went on from (``run.json`` lists them)."""
 STEPS_PER_ENV = NUM_STEPS_PER_ENV
+"""rsl-rl's ``num_steps_per_env`` of every preset (the budget's iteration count uses it)."""
 CHECKPOINTS_DIR = "checkpoints"
 """Result (and work) sub-folder of the checkpoint evaluations: ``checkpoints/it<N>/``."""
 CHECKPOINT_CONDITION = "eval"
 """The condition a ``--checkpoints`` evaluation is made under (the learning curve's points are the eval row's)."""
-"""rsl-rl's ``num_steps_per_env`` of every preset (the budget's iteration count uses it)."""
 
 
 @dataclass(frozen=True)
