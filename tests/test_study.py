@@ -3,6 +3,7 @@ the result folders, and the tables and curves built from them."""
 
 from __future__ import annotations
 
+import gzip
 import json
 import os
 import shutil
@@ -154,6 +155,25 @@ def _fake_result(root: Path, method: str, seed: int, cvar: float, energy: float,
     return run
 
 
+def test_kept_csv_is_compressed_reproducibly_and_figures_are_copied(tmp_path: Path):
+    source, target = tmp_path / "play", tmp_path / "result"
+    source.mkdir()
+    target.mkdir()
+    rows = "episode,success\n" + "".join(f"{i},{i % 2}\n" for i in range(500))
+    (source / "episodes.csv").write_text(rows)
+    (source / "visitation.png").write_bytes(b"\x89PNG not really")
+    (target / "episodes.csv").write_text("stale rows kept before compression")
+    for name in ("episodes.csv", "visitation.png"):
+        study._keep_file(source / name, target / name)
+    packed = (target / "episodes.csv.gz").read_bytes()
+    assert gzip.decompress(packed).decode() == rows and len(packed) < len(rows)
+    assert not (target / "episodes.csv").exists()  # the stale uncompressed copy goes
+    assert (target / "visitation.png").read_bytes() == b"\x89PNG not really"
+    study._keep_file(source / "episodes.csv", target / "episodes.csv")
+    assert (target / "episodes.csv.gz").read_bytes() == packed  # no name or time in the header
+    assert sorted(p.name for p in target.iterdir()) == ["episodes.csv.gz", "visitation.png"]  # no temp files
+
+
 def test_report_tables_raw_and_against_ppo(tmp_path: Path):
     results = tmp_path / "results"
     for seed in range(3):
@@ -264,7 +284,11 @@ def test_study_trains_evaluates_resumes_and_reports(tmp_path: Path):
     for condition in study.CONDITIONS:
         report = json.loads((result / condition / "metrics.json").read_text())
         assert report["episodes"] == 2
-        assert (result / condition / "episodes.csv").read_text().count("\n") == 3  # header + 2 episodes
+        rows = gzip.decompress((result / condition / "episodes.csv.gz").read_bytes()).decode()
+        assert rows.count("\n") == 3 and rows.startswith("episode,")  # header + 2 episodes
+        played = tmp_path / "work" / "ramp_climb" / "ppo" / "seed0" / "eval" / condition / "episodes.csv"
+        assert rows == played.read_text()
+        assert not (result / condition / "episodes.csv").exists()  # kept compressed only
     harder = json.loads((result / "harder" / "metrics.json").read_text())["evaluation"]["row"]
     assert harder == json.loads((result / "eval" / "metrics.json").read_text())["evaluation"]["row"] + 1
     assert (result / "config.json").is_file() and (result / "scalars.csv").read_text().startswith("iteration,")

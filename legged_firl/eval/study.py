@@ -6,7 +6,8 @@ A run is ``train.py --task T --algo M --seed S --num-envs N --max-iterations K``
 evaluation seed for every method. What is kept, under ``RESULTS/<task>/<method>/seed<S>/``:
 
 - ``<condition>/metrics.json``: play.py's report (so :mod:`legged_firl.eval.compare` reads it),
-  its ``episodes.csv`` (one row per episode) and its ``visitation.png`` / ``trajectories.png``
+  its ``episodes.csv`` (one row per episode; kept gzip-compressed as ``episodes.csv.gz``) and its
+  ``visitation.png`` / ``trajectories.png``
   (the routes taken); for a study with ``--set``, ``sweep_point.json`` naming them as the variant,
   so compare.py keeps e.g. ``firl [algo.alpha=1.0]`` apart from ``firl``;
 - ``config.json``: the resolved task and training configuration train.py wrote;
@@ -37,6 +38,7 @@ from __future__ import annotations
 
 import csv
 import glob
+import gzip
 import io
 import json
 import math
@@ -52,7 +54,7 @@ from pathlib import Path
 
 from legged_firl import ranges
 from legged_firl.errors import InputError
-from legged_firl.eval._atomic import write_text_atomic
+from legged_firl.eval._atomic import atomic_path, write_text_atomic
 from legged_firl.eval._children import run_logged, stop_children_on_sigterm
 from legged_firl.eval.compare import SWEEP_POINT_FILE
 from legged_firl.eval.sweep import _CHECKPOINT, last_checkpoint
@@ -89,7 +91,8 @@ CURVE_TAGS: tuple[str, ...] = (
 """Tensorboard scalars kept per run for the training curves (those a run logs)."""
 KEPT_FILES: tuple[str, ...] = ("episodes.csv", "visitation.png", "trajectories.png")
 """play.py's outputs kept per condition beside metrics.json (tens of kB each): the per-episode rows
-(so later figures can be computed without the checkpoint) and the route heatmaps of the report."""
+(so later figures can be computed without the checkpoint) and the route heatmaps of the report.
+A ``.csv`` among them is kept gzip-compressed, as ``<name>.gz`` (see :func:`_keep_file`)."""
 DONE_FILE = "run.json"
 PLAN_FILE = "study_plan.json"
 """Written into a run's work folder when it starts: the plan a later call may resume it under."""
@@ -495,12 +498,29 @@ def _keep_condition(run: StudyRun, condition: str) -> None:
     _keep_evaluation(run, run.work_dir / "eval" / condition, run.result_dir / condition, KEPT_FILES)
 
 
+def _keep_file(source: Path, target: Path) -> None:
+    """Copy ``source`` to ``target`` atomically; a ``.csv`` goes to ``target.gz``, gzip-compressed.
+
+    Result folders live in git, and the tree travels to the device machine with every call (64 MiB
+    in all, the wheels included): the per-episode rows are most of a hopper run's result bytes and
+    compress about fivefold. The header carries no file name or time, so equal rows give equal bytes.
+    """
+    if source.suffix != ".csv":
+        with atomic_path(target) as tmp:
+            shutil.copyfile(source, tmp)
+        return
+    with atomic_path(target.with_name(target.name + ".gz")) as tmp, open(tmp, "wb") as raw:
+        with gzip.GzipFile(filename="", mode="wb", fileobj=raw, compresslevel=9, mtime=0) as packed:
+            packed.write(source.read_bytes())
+    target.unlink(missing_ok=True)  # an uncompressed copy kept before this rule
+
+
 def _keep_evaluation(run: StudyRun, source: Path, target: Path, files: Sequence[str] = ()) -> None:
     """Copy play.py's metrics.json (and ``files``, where written) from ``source`` to ``target``."""
     write_text_atomic(target / "metrics.json", (source / "metrics.json").read_text(encoding="utf-8"))
     for name in files:
         if (source / name).is_file():
-            shutil.copyfile(source / name, target / name)
+            _keep_file(source / name, target / name)
     if run.extra_sets:  # compare.py then tells a --set study's runs from the defaults' (e.g. an α sweep)
         variant = {"variant": ",".join(sorted(run.extra_sets))}
         write_text_atomic(target / SWEEP_POINT_FILE, json.dumps(variant) + "\n")

@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# Re-splits the wheel bundle of ../shared/tools/gpu-wheels.sh (three 60-MB parts in .gpu1..3) into
+# N parts, one per folder .gpu1 .. .gpuN (git-ignored), so that each device call carries one part
+# beside the tracked tree: a call carries 64 MiB (67.1 MB) in all, tree included.
+#
+# Usage, from the project root, after gpu-wheels.sh:  bash scripts/device/split_wheels.sh [N]
+# N defaults to the fewest parts that leave 3 MB of the 64 MiB free beside the tracked tree.
+# Then one call per part, back to back (the machine goes back 30 s after a call):
+#   run(command="mkdir -p /tmp/w && cp .gpuK/part.* /tmp/w/", carry=[".gpuK"])   for K = 1 .. N-1
+#   run(command="bash .gpuN/unpack.sh && <command>", carry=[".gpuN", ...])
+set -euo pipefail
+[ -d .git ] || { echo "run this from the project root (the folder with .git)" >&2; exit 2; }
+[ -f .gpu3/unpack.sh ] && [ -f .gpu1/part.0 ] || {
+  echo "no bundle in .gpu1..3: run bash ../shared/tools/gpu-wheels.sh first" >&2; exit 2; }
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+cat .gpu1/part.0 .gpu2/part.1 .gpu3/part.2 > "$work/bundle.tar"
+cp .gpu3/unpack.sh "$work/"
+bundle=$(stat -c %s "$work/bundle.tar")
+tree=$(git ls-files -z | xargs -0 stat -c %s 2>/dev/null | awk '{s+=$1} END {print s+0}')
+room=$(( 67108864 - tree - 3000000 ))
+[ "$room" -gt 5000000 ] || { echo "the tracked tree ($tree bytes) leaves no room for a wheel part" >&2; exit 2; }
+n=${1:-$(( (bundle + room - 1) / room ))}
+[[ "$n" =~ ^[1-9][0-9]?$ ]] || { echo "N must be a whole number 1-99, got '$n'" >&2; exit 2; }
+size=$(( (bundle + n - 1) / n ))
+[ "$size" -le "$room" ] || { echo "$n parts of $size bytes do not fit beside the $tree-byte tree (room $room)" >&2; exit 2; }
+(cd "$work" && split -n "$n" -d -a 2 bundle.tar part.)
+rm -rf .gpu[0-9]*
+k=0
+for p in "$work"/part.*; do
+  k=$((k + 1))
+  mkdir -p ".gpu$k"
+  mv "$p" ".gpu$k/"
+done
+cp "$work/unpack.sh" ".gpu$k/"
+grep -qxF '/.gpu*/' .git/info/exclude 2>/dev/null || echo '/.gpu*/' >> .git/info/exclude
+echo "$k parts of <= $size bytes in .gpu1 .. .gpu$k (tree $tree bytes); unpack.sh in .gpu$k"
