@@ -19,6 +19,16 @@ channel (``--groups observations``), a changed termination — and the commit sa
 make a refactor pass: a refactor must reproduce the reference as it is. Regenerating on another
 torch, warp or mujoco version may also change the digests; the reference was made with those
 pinned in pyproject.toml, on CPU.
+
+The same code gives other bits on another kind of CPU: torch picks its CPU kernels by what the
+processor offers (``torch.backends.cpu.get_cpu_capability()``: the AVX2 and AVX-512 kernels sum
+in other orders), and CI's machines are not all of one kind (measured 2026-12-17: an AMD EPYC
+with AVX2 differs from the Intel Xeon reference from step 4 of ``flat``, at an unchanged commit).
+So the file keeps one reference per kind of machine, keyed by :func:`machine_label`, and the test
+passes when the rollout matches one of them bit for bit. Run here with no ``--groups`` on a kind
+not recorded yet, at a commit whose test passes on a recorded kind, it adds that kind's
+reference beside the others. An intentional change (``--groups``) drops the other kinds'
+references, which it makes stale: record them again on those machines.
 """
 
 from __future__ import annotations
@@ -132,22 +142,40 @@ def rollout(env, name: str, steps: int = STEPS) -> tuple[dict[str, dict[str, lis
     return out, counts
 
 
+def machine_label() -> str:
+    """The kind of CPU a reference belongs to: the processor's model name and torch's CPU kernels."""
+    model = "unknown CPU"
+    cpuinfo = Path("/proc/cpuinfo")
+    if cpuinfo.is_file():
+        for line in cpuinfo.read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    return f"{model}, torch {torch.backends.cpu.get_cpu_capability()}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Regenerate the reference (all groups, or only ``--groups``, keeping the others as they are)."""
+    """Record this machine's reference (all groups, or only ``--groups``, keeping the others as they are)."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--groups", nargs="+", choices=GROUPS, default=list(GROUPS))
+    parser.add_argument("--groups", nargs="+", choices=GROUPS, default=None)
     args = parser.parse_args(argv)
     sys.path.insert(0, str(ROOT))
-    reference = json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {}
+    references = json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {}
+    label = machine_label()
+    if args.groups is not None:  # an intentional change: the other kinds' references are stale now
+        for other in [k for k in references if k != label]:
+            print(f"dropped the reference of {other!r}: record it again on such a machine")
+            del references[other]
+    reference = references.setdefault(label, {})
     for name in CASES:
         digests, counts = rollout(make_env(name), name)
         entry = reference.setdefault(name, {})
-        for group in args.groups:
+        for group in args.groups or GROUPS:
             entry[group] = {k: " ".join(v) for k, v in digests[group].items()}
         entry["counts"] = counts
         print(f"{name}: {counts}")
-    REFERENCE.write_text(json.dumps(reference, indent=1, sort_keys=True) + "\n")
-    print(f"wrote {REFERENCE}")
+    REFERENCE.write_text(json.dumps(references, indent=1, sort_keys=True) + "\n")
+    print(f"wrote {REFERENCE} ({label!r})")
     return 0
 
 
