@@ -162,6 +162,9 @@ def main(argv: list[str] | None = None) -> int:
     sys.path.insert(0, str(ROOT))
     references = json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {}
     label = machine_label()
+    if args.groups is not None and label not in references:
+        print(f"no reference of {label!r} yet: record it whole first (without --groups)", file=sys.stderr)
+        return 2
     if args.groups is not None:  # an intentional change: the other kinds' references are stale now
         for other in [k for k in references if k != label]:
             print(f"dropped the reference of {other!r}: record it again on such a machine")
