@@ -4,7 +4,8 @@
 # beside the tracked tree: a call carries 64 MiB (67.1 MB) in all, tree included.
 #
 # Usage, from the project root, after gpu-wheels.sh:  bash scripts/device/split_wheels.sh [N]
-# N defaults to the fewest parts that leave 3 MB of the 64 MiB free beside the tracked tree.
+# N defaults to the fewest parts that leave 3 MB of the 64 MiB free beside the working tree (tracked
+# and untracked-not-ignored files). Split again whenever the tree grows: old parts may no longer fit.
 # Then one call per part, back to back (the machine goes back 30 s after a call):
 #   run(command="mkdir -p /tmp/w && cp .gpuK/part.* /tmp/w/", carry=[".gpuK"])   for K = 1 .. N-1
 #   run(command="bash .gpuN/unpack.sh && <command>", carry=[".gpuN", ...])
@@ -17,9 +18,11 @@ trap 'rm -rf "$work"' EXIT
 cat .gpu1/part.0 .gpu2/part.1 .gpu3/part.2 > "$work/bundle.tar"
 cp .gpu3/unpack.sh "$work/"
 bundle=$(stat -c %s "$work/bundle.tar")
-tree=$(git ls-files -z | xargs -0 stat -c %s 2>/dev/null | awk '{s+=$1} END {print s+0}')
+# what a call carries besides the part: tracked files and untracked ones git does not ignore (new
+# result folders count until they are ignored or the call is made without them)
+tree=$(git ls-files -z --cached --others --exclude-standard | xargs -0 stat -c %s 2>/dev/null | awk '{s+=$1} END {print s+0}')
 room=$(( 67108864 - tree - 3000000 ))
-[ "$room" -gt 5000000 ] || { echo "the tracked tree ($tree bytes) leaves no room for a wheel part" >&2; exit 2; }
+[ "$room" -gt 5000000 ] || { echo "the working tree ($tree bytes) leaves no room for a wheel part" >&2; exit 2; }
 n=${1:-$(( (bundle + room - 1) / room ))}
 [[ "$n" =~ ^[1-9][0-9]?$ ]] || { echo "N must be a whole number 1-99, got '$n'" >&2; exit 2; }
 size=$(( (bundle + n - 1) / n ))
