@@ -18,9 +18,10 @@ trap 'rm -rf "$work"' EXIT
 cat .gpu1/part.0 .gpu2/part.1 .gpu3/part.2 > "$work/bundle.tar"
 cp .gpu3/unpack.sh "$work/"
 bundle=$(stat -c %s "$work/bundle.tar")
-# what a call carries besides the part: tracked files and untracked ones git does not ignore (new
-# result folders count until they are ignored or the call is made without them)
-tree=$(git ls-files -z --cached --others --exclude-standard | xargs -0 stat -c %s 2>/dev/null | awk '{s+=$1} END {print s+0}')
+# what a call carries besides its part: tracked files and untracked ones git does not ignore (a new
+# result folder counts as soon as it is written); the wheel folders themselves travel as carry
+tree=$(git ls-files -z --cached --others --exclude-standard -- . ':(exclude).gpu*' | xargs -0 -r stat -c %s 2>/dev/null \
+  | awk '{s+=$1} END {print s+0}')
 room=$(( 67108864 - tree - 3000000 ))
 [ "$room" -gt 5000000 ] || { echo "the working tree ($tree bytes) leaves no room for a wheel part" >&2; exit 2; }
 n=${1:-$(( (bundle + room - 1) / room ))}
