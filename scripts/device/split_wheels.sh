@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Re-splits the wheel bundle of ../shared/tools/gpu-wheels.sh (three 60-MB parts in .gpu1..3) into
 # N parts, one per folder .gpu1 .. .gpuN (git-ignored), so that each device call carries one part
-# beside the tracked tree: a call carries 64 MiB (67.1 MB) in all, tree included.
+# beside the working tree: a call carries 64 MiB (67.1 MB) in all, tree included.
 #
 # Usage, from the project root, after gpu-wheels.sh:  bash scripts/device/split_wheels.sh [N]
 # N defaults to the fewest parts that leave 3 MB of the 64 MiB free beside the working tree (tracked
