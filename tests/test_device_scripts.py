@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
+import sys
+import tarfile
+import zipfile
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -34,7 +38,8 @@ def _repo_with_bundle(tmp_path: Path) -> tuple[Path, bytes]:
 
 
 def _split(repo: Path, *args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(["bash", str(SPLIT), *args], cwd=repo, capture_output=True, text=True)
+    env = {**os.environ, "PYTHON": sys.executable}  # --xz installs with this interpreter's pip
+    return subprocess.run(["bash", str(SPLIT), *args], cwd=repo, capture_output=True, text=True, env=env)
 
 
 def _parts(repo: Path) -> list[Path]:
@@ -93,3 +98,62 @@ def test_train_call_checks_its_arguments_before_anything_runs(tmp_path):
         ["bash", str(TRAIN_CALL), "staircase", "ppo", "10"], capture_output=True, text=True, cwd=tmp_path, env=env
     )
     assert no_out.returncode != 0 and "OUT is not set" in no_out.stderr
+
+
+def _fake_wheel(folder: Path) -> Path:
+    """A pure-Python wheel holding stand-ins for the five packages unpack.sh imports."""
+    wheel = folder / "fakebundle-0.1-py3-none-any.whl"
+    names = {
+        f"{pkg}/__init__.py": f"__version__ = '{pkg}-1'\n"
+        for pkg in ("warp", "mujoco", "mujoco_warp", "rsl_rl", "trimesh")
+    }
+    names["fakebundle-0.1.dist-info/METADATA"] = "Metadata-Version: 2.1\nName: fakebundle\nVersion: 0.1\n"
+    names["fakebundle-0.1.dist-info/WHEEL"] = (
+        "Wheel-Version: 1.0\nGenerator: test\nRoot-Is-Purelib: true\nTag: py3-none-any\n"
+    )
+    record = "".join(f"{name},,\n" for name in names) + "fakebundle-0.1.dist-info/RECORD,,\n"
+    with zipfile.ZipFile(wheel, "w") as z:
+        for name, text in names.items():
+            z.writestr(name, text)
+        z.writestr("fakebundle-0.1.dist-info/RECORD", record)
+    return wheel
+
+
+def test_split_xz_installs_the_wheels_once_and_unpack_restores_the_site(tmp_path):
+    repo = tmp_path / "repo"
+    repo.mkdir()
+    _git(repo, "init", "-q")
+    (repo / ".gitignore").write_text("/.gpu*/\n")
+    # gpu-wheels.sh's layout: bundle/wheels/*.whl and bundle/site/ (the robot descriptions), in three parts
+    src = tmp_path / "src" / "bundle"
+    (src / "wheels").mkdir(parents=True)
+    (src / "site" / "robots").mkdir(parents=True)
+    (src / "site" / "robots" / "go1.urdf").write_text("<robot/>\n")
+    _fake_wheel(src / "wheels")
+    with tarfile.open(tmp_path / "bundle.tar", "w") as tar:
+        tar.add(src, arcname="bundle")
+    data = (tmp_path / "bundle.tar").read_bytes()
+    third = len(data) // 3 + 1
+    for k in range(3):
+        (repo / f".gpu{k + 1}").mkdir()
+        (repo / f".gpu{k + 1}" / f"part.{k}").write_bytes(data[k * third : (k + 1) * third])
+    (repo / ".gpu3" / "unpack.sh").write_text("echo the tar unpack\n")
+    done = _split(repo, "--xz", "2")
+    assert done.returncode == 0, done.stderr
+    parts = _parts(repo)
+    assert len(parts) == 2
+    assert "split_wheels.sh --xz" in (repo / ".gpu2" / "unpack.sh").read_text()
+    # the device side: part 1 came in an earlier call, part 2 travels with unpack.sh
+    w, site = tmp_path / "w", tmp_path / "site"
+    w.mkdir()
+    (w / parts[0].name).write_bytes(parts[0].read_bytes())
+    parts[0].unlink()
+    env = {"PATH": "/usr/bin:/bin", "W": str(w), "SITE": str(site)}
+    unpacked = subprocess.run(
+        ["bash", ".gpu2/unpack.sh"], cwd=repo, capture_output=True, text=True, env=env, check=False
+    )
+    assert unpacked.returncode == 0, unpacked.stderr
+    assert "gpu bundle ready: warp warp-1 mujoco mujoco-1" in unpacked.stdout
+    assert (site / "rsl_rl" / "__init__.py").is_file()  # installed, not a wheel
+    assert (site / "robots" / "go1.urdf").read_text() == "<robot/>\n"
+    assert list(w.iterdir()) == []  # the parts and the archive are gone
