@@ -19,12 +19,18 @@ def _git(repo: Path, *args: str) -> None:
     subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True)
 
 
-def _repo_with_bundle(tmp_path: Path) -> tuple[Path, bytes]:
-    """A git repo with gpu-wheels.sh's layout: three parts in .gpu1..3 and unpack.sh in .gpu3."""
+def _repo(tmp_path: Path) -> Path:
+    """A git repo that ignores the wheel folders, as gpu-wheels.sh sets up."""
     repo = tmp_path / "repo"
     repo.mkdir()
     _git(repo, "init", "-q")
     (repo / ".gitignore").write_text("/.gpu*/\n")
+    return repo
+
+
+def _repo_with_bundle(tmp_path: Path) -> tuple[Path, bytes]:
+    """A git repo with gpu-wheels.sh's layout: three parts in .gpu1..3 and unpack.sh in .gpu3."""
+    repo = _repo(tmp_path)
     (repo / "tracked.txt").write_bytes(b"t" * 1000)
     _git(repo, "add", ".")
     _git(repo, "-c", "user.email=ci@example.com", "-c", "user.name=ci", "commit", "-qm", "init")
@@ -120,10 +126,7 @@ def _fake_wheel(folder: Path) -> Path:
 
 
 def test_split_xz_installs_the_wheels_once_and_unpack_restores_the_site(tmp_path):
-    repo = tmp_path / "repo"
-    repo.mkdir()
-    _git(repo, "init", "-q")
-    (repo / ".gitignore").write_text("/.gpu*/\n")
+    repo = _repo(tmp_path)
     # gpu-wheels.sh's layout: bundle/wheels/*.whl and bundle/site/ (the robot descriptions), in three parts
     src = tmp_path / "src" / "bundle"
     (src / "wheels").mkdir(parents=True)
