@@ -7,6 +7,9 @@
         [--results results] [--work runs/study] [--set k=v ...] [--stage all|train|eval]
         [--checkpoints 250,300,...] [--dry-run]
     python scripts/study.py report [--results results [more ...]] [--out docs/results]
+    python scripts/study.py test --results R [more ...] --task T --a METHOD[:SEEDS] [--a ...]
+        --b METHOD[:SEEDS] [--b ...] --metric CONDITION.KEY [--given CONDITION.KEY>=X]
+        [--alternative greater|less|two-sided] [--out test.json]
 
 ``run`` skips every run whose ``RESULTS/<task>/<method>/seed<S>/run.json`` exists and continues
 with the rest (see legged_firl.eval.study); ``--stage train`` stops each run at its final
@@ -15,6 +18,9 @@ checkpoint and ``--stage eval`` evaluates such checkpoints (on ``--device``) wit
 get the ones they lack), for evaluated learning curves.
 ``report`` writes, per task and evaluation condition, compare.md / compare.csv / pareto.png
 normalised to PPO, and the training curves per task.
+``test`` runs an exact test fixed on its command line between two groups of finished runs (see
+legged_firl.eval.study_stats): Mann–Whitney of one metric per run, conditional on ``--given``,
+with Fisher's test of how many pass ``--given`` beside it; every seed named must be finished.
 """
 
 from __future__ import annotations
@@ -71,6 +77,22 @@ def build_parser() -> OneLineArgumentParser:
         "--results", nargs="+", default=["results"], help="results folder(s); several are reported as one"
     )
     report.add_argument("--out", default="docs/results")
+    test = sub.add_parser("test", help="an exact test between two groups of finished runs")
+    test.add_argument("--results", nargs="+", required=True, help="results folder(s), pooled")
+    test.add_argument("--task", required=True)
+    for name in ("a", "b"):
+        test.add_argument(
+            f"--{name}",
+            action="append",
+            required=True,
+            metavar="METHOD[:SEEDS]",
+            help=f"a member of group {name.upper()}: seeds and ranges (7-10, 0,4, 3 = seed 3; default: every finished"
+            " seed); repeat",
+        )
+    test.add_argument("--metric", required=True, help="CONDITION.KEY[.SUBKEY], e.g. perturbed.success_rate")
+    test.add_argument("--given", default="", help="keep runs with CONDITION.KEY OP X, e.g. eval.success_rate>=0.9")
+    test.add_argument("--alternative", choices=("greater", "less", "two-sided"), default="greater")
+    test.add_argument("--out", default="", help="also write the test as JSON here")
     return parser
 
 
@@ -90,6 +112,15 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         print(write_report(args.results, args.out), end="")
         return 0
+    if args.command == "test":
+        from legged_firl.eval._atomic import write_text_atomic
+        from legged_firl.eval.study_stats import describe, group_test
+
+        result = group_test(args.results, args.task, args.a, args.b, args.metric, args.given, args.alternative)
+        if args.out:
+            write_text_atomic(args.out, result.to_json())
+        print(describe(result), end="")
+        return 0 if result.primary is not None else 1
     if not 1 <= args.parallel <= 64:
         parser.error(f"--parallel {args.parallel} is not allowed; allowed: an integer in [1, 64]")
     try:

@@ -653,3 +653,22 @@ def execute_study(
 def finished_runs(results_root: str | os.PathLike[str]) -> list[Path]:
     """Result folders with a ``run.json``, sorted."""
     return sorted(path.parent for path in Path(results_root).glob(f"*/*/seed*/{DONE_FILE}"))
+
+
+def pooled_runs(results_roots: Sequence[str | os.PathLike[str]]) -> dict[tuple[str, str, str], Path]:
+    """The finished runs of several results folders as one: ``(task, method, "seed<S>")`` → folder.
+
+    A run of one task, method and seed in two of the folders is refused; so is a pool without runs."""
+    found: dict[tuple[str, str, str], Path] = {}
+    for root in results_roots:
+        for run in finished_runs(root):
+            identity = (run.parent.parent.name, run.parent.name, run.name)
+            if identity in found:
+                raise InputError(
+                    f"{run}: the same task/method/seed as {found[identity]}; give each run in one folder only"
+                )
+            found[identity] = run
+    if not found:
+        named = ", ".join(str(root) for root in results_roots)
+        raise InputError(f"{named}: no finished study run (no */*/seed*/{DONE_FILE}); run `study.py run` first")
+    return found
