@@ -137,5 +137,7 @@ def test_a_test_never_mixes_budgets_or_puts_a_run_in_both_groups(results: list[P
         group_test(results, "hop", ["firl"], ["ppo", "ppo_finsler"], "perturbed.success_rate")
     with pytest.raises(InputError, match="--given 'eval.success_rate=1'"):
         group_test(results, "hop", ["firl"], ["ppo"], "perturbed.success_rate", "eval.success_rate=1")
+    with pytest.raises(InputError, match="hop/qr_ac: no finished run"):
+        group_test(results, "hop", ["qr_ac"], ["ppo"], "perturbed.success_rate")
     with pytest.raises(InputError, match="has no 'route'"):
         group_test(results, "hop", ["firl"], ["ppo"], "perturbed.route")

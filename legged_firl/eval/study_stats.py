@@ -128,8 +128,10 @@ def _members(
         finished = sorted(int(seed[4:]) for (t, m, seed) in runs if t == task and m == method)
         wanted = finished if seeds is None else list(seeds)
         missing = [seed for seed in wanted if seed not in finished]
-        if missing or not wanted:
-            raise InputError(f"{task}/{method}: seeds {missing or 'any'} not finished; finished: {finished or 'none'}")
+        if not finished:
+            raise InputError(f"{task}/{method}: no finished run in the results folders given")
+        if missing:
+            raise InputError(f"{task}/{method}: seeds {missing} not finished; finished: {finished}")
         members += [(method, seed, runs[(task, method, f"seed{seed}")]) for seed in wanted]
     return members
 
