@@ -33,6 +33,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from legged_firl.eval.cli import OneLineArgumentParser, run_cli  # noqa: E402
+from legged_firl.eval.stats import ALTERNATIVES  # noqa: E402
 
 SCRIPTS_DIR = Path(__file__).resolve().parent
 
@@ -91,7 +92,7 @@ def build_parser() -> OneLineArgumentParser:
         )
     test.add_argument("--metric", required=True, help="CONDITION.KEY[.SUBKEY], e.g. perturbed.success_rate")
     test.add_argument("--given", default="", help="keep runs with CONDITION.KEY OP X, e.g. eval.success_rate>=0.9")
-    test.add_argument("--alternative", choices=("greater", "less", "two-sided"), default="greater")
+    test.add_argument("--alternative", choices=ALTERNATIVES, default="greater")
     test.add_argument("--out", default="", help="also write the test as JSON here")
     return parser
 

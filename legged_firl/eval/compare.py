@@ -184,7 +184,8 @@ def flatten_metrics(report: dict[str, Any], prefix: str = "") -> dict[str, float
     return flat
 
 
-def _read_json(path: Path) -> Any:
+def read_json(path: Path) -> Any:
+    """``path``'s JSON; a missing or broken file is an :class:`InputError` naming it."""
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -219,13 +220,13 @@ def find_report(run_dir: str | os.PathLike[str]) -> Path:
 def load_run(run_dir: str | os.PathLike[str]) -> RunResult:
     """Read one run's report and identity (see the module docstring for the file format)."""
     path = find_report(run_dir)
-    report = _read_json(path)
+    report = read_json(path)
     if not isinstance(report, dict):
         raise InputError(f"{path}: top level is {type(report).__name__}; allowed: a JSON object")
     run: dict[str, Any] = {}
     sweep_point = Path(run_dir) / SWEEP_POINT_FILE
     if sweep_point.is_file():
-        point = _read_json(sweep_point)
+        point = read_json(sweep_point)
         if isinstance(point, dict):
             run.update(point)
     reported = report.get("run")
@@ -271,7 +272,7 @@ def _swept_value(run: RunResult, key: str) -> float:
         raise InputError(
             f"{run.path}: no {CONFIG_FILE} beside it, one folder up or at its checkpoint to read --sweep {key} from"
         )
-    config = _read_json(config_path)
+    config = read_json(config_path)
     task_config = config.get("task") if isinstance(config, dict) else None
     if not isinstance(task_config, dict):
         raise InputError(f"{config_path}: no 'task' table; allowed: the config.json train.py writes")

@@ -24,6 +24,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from legged_firl.errors import InputError
+from legged_firl.eval.compare import flatten_metrics, read_json
 from legged_firl.eval.stats import ExactResult, fisher_exact, mann_whitney
 from legged_firl.eval.study import DONE_FILE, pooled_runs
 from legged_firl.eval.sweep import parse_seeds
@@ -110,14 +111,10 @@ def read_metric(run: Path, metric: str) -> float:
     path = run / condition / "metrics.json"
     if not path.is_file():
         raise InputError(f"{path}: not found; the run was not evaluated under condition {condition!r}")
-    value: object = json.loads(path.read_text(encoding="utf-8"))
-    for part in key.split("."):
-        if not isinstance(value, dict) or part not in value:
-            raise InputError(f"{path}: has no {key!r} (metric {metric!r})")
-        value = value[part]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise InputError(f"{path}: {key!r} is {value!r}, not a number")
-    return float(value)
+    numbers = flatten_metrics(read_json(path))
+    if key not in numbers:
+        raise InputError(f"{path}: has no {key!r} number (metric {metric!r})")
+    return numbers[key]
 
 
 def _members(
@@ -137,7 +134,7 @@ def _members(
 
 
 def _budget(run: Path) -> tuple[int, int]:
-    info = json.loads((run / DONE_FILE).read_text(encoding="utf-8"))
+    info = read_json(run / DONE_FILE)
     return int(info["env_steps"]), int(info["num_envs"])
 
 
