@@ -193,6 +193,40 @@ def test_report_tables_raw_and_against_ppo(tmp_path: Path):
     assert "route.off_line_share" in route.splitlines()[0]
     assert (out / "README.md").read_text() == text
     assert not (out / "ramp_climb" / "harder").exists()  # no run was evaluated there
+    runs_md = (out / "ramp_climb" / "runs.md").read_text().splitlines()
+    assert runs_md[0].startswith("| method | seed | eval: success / falls | eval: time-outs | eval: speed (m/s) |")
+    assert [row.split(" | ")[:2] for row in runs_md[2:]] == [["| firl", str(s)] for s in range(3)] + [
+        ["| ppo", str(s)] for s in range(3)
+    ]
+    assert runs_md[2] == "| firl | 0 | 1 / 0 | 0 | 0.90 | – |" and "\n".join(runs_md) in text
+    assert (out / "ramp_climb" / "runs.csv").read_text().splitlines()[1] == "firl,0,1 / 0,0,0.90,–"
+
+
+def test_report_lists_every_run_with_its_variant_and_checkpoints(tmp_path: Path):
+    results = tmp_path / "results"
+    plain = _fake_result(results, "firl", 0, cvar=3.0, energy=330.0)
+    swept = _fake_result(results, "firl", 1, cvar=3.0, energy=330.0)
+    info = json.loads((swept / study.DONE_FILE).read_text())
+    (swept / study.DONE_FILE).write_text(json.dumps(info | {"extra_sets": ["algo.cvar_alpha=0.5"]}))
+    report = json.loads((plain / "eval" / "metrics.json").read_text())
+    report["run"]["iteration"] = 100  # play.py names the evaluated checkpoint's iteration
+    (plain / "eval" / "metrics.json").write_text(json.dumps(report))
+    (plain / "checkpoints" / "it50").mkdir(parents=True)
+    checkpoint = report | {"run": report["run"] | {"iteration": 50}, "success_rate": 0.25, "fall_rate": 0.75}
+    (plain / "checkpoints" / "it50" / "metrics.json").write_text(json.dumps(checkpoint))
+    (plain / "perturbed").mkdir()
+    perturbed = report | {"success_rate": 0.5, "fall_rate": 0.125}
+    (plain / "perturbed" / "metrics.json").write_text(json.dumps(perturbed))
+    write_report(results, tmp_path / "docs")
+    rows = (tmp_path / "docs" / "ramp_climb" / "runs.md").read_text().splitlines()
+    assert rows[0] == (
+        "| method | variant | seed | eval: success / falls | perturbed: success / falls | eval: time-outs"
+        " | eval: speed (m/s) | stochastic: return CVaR | it50: success / falls |"
+    )
+    assert rows[2:] == [
+        "| firl |  | 0 | 1 / 0 | 0.5 / 0.125 | 0 | 0.90 | – | 0.25 / 0.75 |",
+        "| firl | algo.cvar_alpha=0.5 | 1 | 1 / 0 | – | 0 | 0.90 | – | – |",
+    ]
 
 
 def test_report_without_finished_runs_is_a_clear_error(tmp_path: Path):

@@ -8,7 +8,8 @@ per task, ``OUT/<task>/curves.png`` plots success rate and the per-step yardstic
 steps, mean over seeds with the min-max band, and where runs have checkpoint evaluations
 (``study.py run --checkpoints``), ``OUT/<task>/checkpoints/`` holds the evaluated learning curve:
 :data:`CHECKPOINT_METRICS` per checkpoint iteration, the final checkpoint's eval condition last
-(``compare.md``, ``sweep.csv``, ``sweep_<metric>.png``). ``OUT/README.md`` gathers the tables and the runs'
+(``compare.md``, ``sweep.csv``, ``sweep_<metric>.png``); ``OUT/<task>/runs.md`` and ``runs.csv`` list every
+run on one row (success / falls per condition and checkpoint). ``OUT/README.md`` gathers the tables and the runs'
 budgets; its text is returned. Several results folders report as one (a study continued in
 another folder, e.g. the baselines of a longer budget next to the run they are compared with).
 """
@@ -16,6 +17,7 @@ another folder, e.g. the baselines of a longer budget next to the run they are c
 from __future__ import annotations
 
 import csv
+import io
 import json
 import os
 from collections.abc import Sequence
@@ -24,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from legged_firl.eval._atomic import write_text_atomic
-from legged_firl.eval.compare import ITERATION, compare_runs, to_markdown, write_comparison
+from legged_firl.eval.compare import ITERATION, compare_runs, flatten_metrics, read_json, to_markdown, write_comparison
 from legged_firl.eval.study import (
     CHECKPOINT_CONDITION,
     CHECKPOINTS_DIR,
@@ -164,6 +166,7 @@ def write_report(
         if curves_png(out / task / "curves.png", task_runs):
             lines += ["", f"Training curves: [{task}/curves.png]({task}/curves.png)"]
         lines += _checkpoint_curves(task, task_runs, out)
+        lines += _per_run_table(task, task_runs, out)
         for condition in CONDITIONS:
             dirs = [run / condition for run in task_runs if (run / condition / "metrics.json").is_file()]
             if not dirs:
@@ -220,6 +223,61 @@ def _checkpoint_curves(task: str, runs: Sequence[Path], out: Path) -> list[str]:
         "",
         f"Figures: [{figure}]({figure}) and the other `sweep_<metric>.png` beside it.",
     ]
+
+
+def _fraction(value: float | None) -> str:
+    return "–" if value is None else f"{value:.3g}"
+
+
+def _success_falls(metrics: dict[str, float] | None) -> str:
+    if metrics is None:
+        return "–"
+    return f"{_fraction(metrics.get('success_rate'))} / {_fraction(metrics.get('fall_rate'))}"
+
+
+def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
+    """Every run of ``task`` on one row (``OUT/<task>/runs.md`` and ``runs.csv``): success / falls per
+    condition, the eval row's time-outs and speed, the sampled-action return's CVaR (the objective
+    check) and success / falls at each evaluated checkpoint; README lines."""
+    conditions = [c for c in CONDITIONS if any((run / c / "metrics.json").is_file() for run in runs)]
+    iterations = sorted(
+        {
+            int(p.parent.name.removeprefix("it"))
+            for run in runs
+            for p in (run / CHECKPOINTS_DIR).glob("it*/metrics.json")
+        }
+    )
+    infos = [read_json(run / DONE_FILE) for run in runs]
+    variants = [",".join(sorted(info.get("extra_sets") or [])) for info in infos]
+    header = ["method", *(["variant"] if any(variants) else []), "seed"]
+    header += [f"{c}: success / falls" for c in conditions]
+    header += ["eval: time-outs", "eval: speed (m/s)", "stochastic: return CVaR"]
+    header += [f"it{n}: success / falls" for n in iterations]
+    rows: list[list[str]] = []
+    for run, info, variant in zip(runs, infos, variants):
+        metrics = {
+            name: flatten_metrics(read_json(run / name / "metrics.json"))
+            for name in [*conditions, *(f"{CHECKPOINTS_DIR}/it{n}" for n in iterations)]
+            if (run / name / "metrics.json").is_file()
+        }
+
+        evaluated = metrics.get("eval", {})
+        speed = evaluated.get("speed_mps.mean")
+        objective = metrics.get("stochastic", {}).get("training_return.finsler_cost_cvar")
+        row = [str(info["method"]), *([variant] if any(variants) else []), str(info["seed"])]
+        row += [_success_falls(metrics.get(c)) for c in conditions]
+        row += [_fraction(evaluated.get("timeout_rate")), "–" if speed is None else f"{speed:.2f}"]
+        row += ["–" if objective is None else f"{objective:.0f}"]
+        row += [_success_falls(metrics.get(f"{CHECKPOINTS_DIR}/it{n}")) for n in iterations]
+        rows.append(row)
+    rows.sort(key=lambda r: (r[0], r[1], int(r[2])) if any(variants) else (r[0], int(r[1])))
+    table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    table += ["| " + " | ".join(row) + " |" for row in rows]
+    buffer = io.StringIO()
+    csv.writer(buffer, lineterminator="\n").writerows([header, *rows])
+    write_text_atomic(out / task / "runs.csv", buffer.getvalue())
+    write_text_atomic(out / task / "runs.md", "\n".join(table) + "\n")
+    return ["", f"## {task}: every run ({len(rows)}; deterministic policy unless the condition says)", "", *table]
 
 
 IGNORED_TASK_KEYS: frozenset[str] = frozenset({"num_envs"})
