@@ -248,19 +248,19 @@ def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
         }
     )
     infos = [read_json(run / DONE_FILE) for run in runs]
-    variants = [",".join(sorted(info.get("extra_sets") or [])) for info in infos]
+    variants = [",".join(sorted(info.get("extra_sets") or [])) for info in infos]  # as study.py's sweep_point.json
+    listed = sorted(zip(runs, infos, variants), key=lambda item: (item[1]["method"], item[2], item[1]["seed"]))
     header = ["method", *(["variant"] if any(variants) else []), "seed"]
     header += [f"{c}: success / falls" for c in conditions]
     header += ["eval: time-outs", "eval: speed (m/s)", "stochastic: return CVaR"]
     header += [f"it{n}: success / falls" for n in iterations]
     rows: list[list[str]] = []
-    for run, info, variant in zip(runs, infos, variants):
+    for run, info, variant in listed:
         metrics = {
             name: flatten_metrics(read_json(run / name / "metrics.json"))
             for name in [*conditions, *(f"{CHECKPOINTS_DIR}/it{n}" for n in iterations)]
             if (run / name / "metrics.json").is_file()
         }
-
         evaluated = metrics.get("eval", {})
         speed = evaluated.get("speed_mps.mean")
         objective = metrics.get("stochastic", {}).get("training_return.finsler_cost_cvar")
@@ -270,7 +270,6 @@ def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
         row += ["–" if objective is None else f"{objective:.0f}"]
         row += [_success_falls(metrics.get(f"{CHECKPOINTS_DIR}/it{n}")) for n in iterations]
         rows.append(row)
-    rows.sort(key=lambda r: (r[0], r[1], int(r[2])) if any(variants) else (r[0], int(r[1])))
     table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     table += ["| " + " | ".join(row) + " |" for row in rows]
     buffer = io.StringIO()
