@@ -194,12 +194,13 @@ def test_report_tables_raw_and_against_ppo(tmp_path: Path):
     assert (out / "README.md").read_text() == text
     assert not (out / "ramp_climb" / "harder").exists()  # no run was evaluated there
     runs_md = (out / "ramp_climb" / "runs.md").read_text().splitlines()
-    assert runs_md[0].startswith("| method | seed | eval: success / falls | eval: time-outs | eval: speed (m/s) |")
+    # no run was evaluated with sampled actions, so there is no column for the sampled return's CVaR
+    assert runs_md[0] == "| method | seed | eval: success / falls | eval: time-outs | eval: speed (m/s) |"
     assert [row.split(" | ")[:2] for row in runs_md[2:]] == [["| firl", str(s)] for s in range(3)] + [
         ["| ppo", str(s)] for s in range(3)
     ]
-    assert runs_md[2] == "| firl | 0 | 1 / 0 | 0 | 0.90 | – |" and "\n".join(runs_md) in text
-    assert (out / "ramp_climb" / "runs.csv").read_text().splitlines()[1] == "firl,0,1 / 0,0,0.90,–"
+    assert runs_md[2] == "| firl | 0 | 1 / 0 | 0 | 0.90 |" and "\n".join(runs_md) in text
+    assert (out / "ramp_climb" / "runs.csv").read_text().splitlines()[1] == "firl,0,1 / 0,0,0.90"
 
 
 def test_report_lists_every_run_with_its_variant_and_checkpoints(tmp_path: Path):
@@ -217,15 +218,18 @@ def test_report_lists_every_run_with_its_variant_and_checkpoints(tmp_path: Path)
     (plain / "perturbed").mkdir()
     perturbed = report | {"success_rate": 0.5, "fall_rate": 0.125}
     (plain / "perturbed" / "metrics.json").write_text(json.dumps(perturbed))
+    (swept / "stochastic").mkdir()
+    sampled = report | {"success_rate": 0.75, "training_return": {"finsler_cost_cvar": 41.6}}
+    (swept / "stochastic" / "metrics.json").write_text(json.dumps(sampled))
     write_report(results, tmp_path / "docs")
     rows = (tmp_path / "docs" / "ramp_climb" / "runs.md").read_text().splitlines()
     assert rows[0] == (
-        "| method | variant | seed | eval: success / falls | perturbed: success / falls | eval: time-outs"
-        " | eval: speed (m/s) | stochastic: return CVaR | it50: success / falls |"
+        "| method | variant | seed | eval: success / falls | perturbed: success / falls | stochastic: success / falls"
+        " | eval: time-outs | eval: speed (m/s) | stochastic: return CVaR | it50: success / falls |"
     )
     assert rows[2:] == [
-        "| firl |  | 0 | 1 / 0 | 0.5 / 0.125 | 0 | 0.90 | – | 0.25 / 0.75 |",
-        "| firl | algo.cvar_alpha=0.5 | 1 | 1 / 0 | – | 0 | 0.90 | – | – |",
+        "| firl |  | 0 | 1 / 0 | 0.5 / 0.125 | – | 0 | 0.90 | – | 0.25 / 0.75 |",
+        "| firl | algo.cvar_alpha=0.5 | 1 | 1 / 0 | – | 0.75 / 0 | 0 | 0.90 | 42 | – |",
     ]
 
 

@@ -238,7 +238,8 @@ def _success_falls(metrics: dict[str, float] | None) -> str:
 def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
     """Every run of ``task`` on one row (``OUT/<task>/runs.md`` and ``runs.csv``): success / falls per
     condition, the eval row's time-outs and speed, the sampled-action return's CVaR (the objective
-    check) and success / falls at each evaluated checkpoint; README lines."""
+    check, where a run was evaluated with its sampled actions) and success / falls at each evaluated
+    checkpoint; README lines."""
     conditions = [c for c in CONDITIONS if any((run / c / "metrics.json").is_file() for run in runs)]
     iterations = sorted(
         {
@@ -252,7 +253,8 @@ def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
     listed = sorted(zip(runs, infos, variants), key=lambda item: (item[1]["method"], item[2], item[1]["seed"]))
     header = ["method", *(["variant"] if any(variants) else []), "seed"]
     header += [f"{c}: success / falls" for c in conditions]
-    header += ["eval: time-outs", "eval: speed (m/s)", "stochastic: return CVaR"]
+    sampled = "stochastic" in conditions
+    header += ["eval: time-outs", "eval: speed (m/s)", *(["stochastic: return CVaR"] if sampled else [])]
     header += [f"it{n}: success / falls" for n in iterations]
     rows: list[list[str]] = []
     for run, info, variant in listed:
@@ -267,7 +269,7 @@ def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
         row = [str(info["method"]), *([variant] if any(variants) else []), str(info["seed"])]
         row += [_success_falls(metrics.get(c)) for c in conditions]
         row += [_fraction(evaluated.get("timeout_rate")), "–" if speed is None else f"{speed:.2f}"]
-        row += ["–" if objective is None else f"{objective:.0f}"]
+        row += (["–" if objective is None else f"{objective:.0f}"]) if sampled else []
         row += [_success_falls(metrics.get(f"{CHECKPOINTS_DIR}/it{n}")) for n in iterations]
         rows.append(row)
     table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
