@@ -515,6 +515,11 @@ def _keep_file(source: Path, target: Path) -> None:
     target.unlink(missing_ok=True)  # an uncompressed copy kept before this rule
 
 
+def variant_name(extra_sets: Sequence[str]) -> str:
+    """A ``--set`` study's variant as compare.py and the report name it ("" for the defaults)."""
+    return ",".join(sorted(extra_sets))
+
+
 def _keep_evaluation(run: StudyRun, source: Path, target: Path, files: Sequence[str] = ()) -> None:
     """Copy play.py's metrics.json (and ``files``, where written) from ``source`` to ``target``."""
     write_text_atomic(target / "metrics.json", (source / "metrics.json").read_text(encoding="utf-8"))
@@ -522,7 +527,7 @@ def _keep_evaluation(run: StudyRun, source: Path, target: Path, files: Sequence[
         if (source / name).is_file():
             _keep_file(source / name, target / name)
     if run.extra_sets:  # compare.py then tells a --set study's runs from the defaults' (e.g. an α sweep)
-        variant = {"variant": ",".join(sorted(run.extra_sets))}
+        variant = {"variant": variant_name(run.extra_sets)}
         write_text_atomic(target / SWEEP_POINT_FILE, json.dumps(variant) + "\n")
 
 

@@ -35,6 +35,7 @@ from legged_firl.eval.study import (
     HARDER_SLOPE_DEG,
     STEPS_PER_ENV,
     pooled_runs,
+    variant_name,
 )
 
 REPORT_METRICS: tuple[str, ...] = (
@@ -249,7 +250,7 @@ def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
         }
     )
     infos = [read_json(run / DONE_FILE) for run in runs]
-    variants = [",".join(sorted(info.get("extra_sets") or [])) for info in infos]  # as study.py's sweep_point.json
+    variants = [variant_name(info.get("extra_sets") or []) for info in infos]
     listed = sorted(zip(runs, infos, variants), key=lambda item: (item[1]["method"], item[2], item[1]["seed"]))
     header = ["method", *(["variant"] if any(variants) else []), "seed"]
     header += [f"{c}: success / falls" for c in conditions]
@@ -269,7 +270,7 @@ def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
         row = [str(info["method"]), *([variant] if any(variants) else []), str(info["seed"])]
         row += [_success_falls(metrics.get(c)) for c in conditions]
         row += [_fraction(evaluated.get("timeout_rate")), "–" if speed is None else f"{speed:.2f}"]
-        row += (["–" if objective is None else f"{objective:.0f}"]) if sampled else []
+        row += ["–" if objective is None else f"{objective:.0f}"] if sampled else []
         row += [_success_falls(metrics.get(f"{CHECKPOINTS_DIR}/it{n}")) for n in iterations]
         rows.append(row)
     table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
