@@ -77,6 +77,23 @@ def test_split_without_untracked_files_uses_one_part(tmp_path):
     assert len(parts) == 1 and parts[0].read_bytes() == bundle
 
 
+def test_split_leaves_out_tracked_files_moved_out_of_the_checkout(tmp_path):
+    # the device-call procedure moves results/ aside: its tracked files are gone from the tree, do
+    # not travel, and must neither count nor stop the split
+    repo, bundle = _repo_with_bundle(tmp_path)
+    (repo / "results").mkdir()
+    with open(repo / "results" / "big.bin", "wb") as f:
+        f.truncate(40 * MB)
+    _git(repo, "add", ".")
+    _git(repo, "-c", "user.email=ci@example.com", "-c", "user.name=ci", "commit", "-qm", "results")
+    (repo / "results" / "big.bin").rename(tmp_path / "big.bin")
+    done = _split(repo)
+    assert done.returncode == 0, done.stderr
+    parts = _parts(repo)
+    assert len(parts) == 1 and parts[0].read_bytes() == bundle
+    assert f"tree {1000 + len('/.gpu*/' + chr(10))} bytes" in done.stdout
+
+
 def test_split_refuses_bad_input_with_one_line(tmp_path):
     repo, _ = _repo_with_bundle(tmp_path)
     bad_n = _split(repo, "x")

@@ -47,9 +47,11 @@ else
 fi
 bundle=$(stat -c %s "$work/bundle.tar")
 # what a call carries besides its part: tracked files and untracked ones git does not ignore (a new
-# result folder counts as soon as it is written); the wheel folders themselves travel as carry
-tree=$(git ls-files -z --cached --others --exclude-standard -- . ':(exclude).gpu*' | xargs -0 -r stat -c %s 2>/dev/null \
-  | awk '{s+=$1} END {print s+0}')
+# result folder counts as soon as it is written); the wheel folders themselves travel as carry. A
+# tracked file moved out of the checkout (results/ set aside for the calls) does not travel: stat
+# skips it, and its failure must not end the script (set -e, pipefail)
+tree=$(git ls-files -z --cached --others --exclude-standard -- . ':(exclude).gpu*' \
+  | { xargs -0 -r stat -c %s 2>/dev/null || true; } | awk '{s+=$1} END {print s+0}')
 room=$(( 67108864 - tree - 3000000 ))
 [ "$room" -gt 5000000 ] || { echo "the working tree ($tree bytes) leaves no room for a wheel part" >&2; exit 2; }
 n=${1:-$(( (bundle + room - 1) / room ))}
