@@ -13,10 +13,17 @@ ROOT = Path(__file__).resolve().parents[1]
 SPLIT = ROOT / "scripts" / "device" / "split_wheels.sh"
 TRAIN_CALL = ROOT / "scripts" / "device" / "train_call.sh"
 MB = 1_000_000
+BASE_TREE = 1000 + len("/.gpu*/\n")
+"""Bytes of the tree that _repo_with_bundle makes: tracked.txt and .gitignore."""
 
 
 def _git(repo: Path, *args: str) -> None:
     subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True)
+
+
+def _commit(repo: Path, message: str) -> None:
+    _git(repo, "add", ".")
+    _git(repo, "-c", "user.email=ci@example.com", "-c", "user.name=ci", "commit", "-qm", message)
 
 
 def _repo(tmp_path: Path) -> Path:
@@ -32,8 +39,7 @@ def _repo_with_bundle(tmp_path: Path) -> tuple[Path, bytes]:
     """A git repo with gpu-wheels.sh's layout: three parts in .gpu1..3 and unpack.sh in .gpu3."""
     repo = _repo(tmp_path)
     (repo / "tracked.txt").write_bytes(b"t" * 1000)
-    _git(repo, "add", ".")
-    _git(repo, "-c", "user.email=ci@example.com", "-c", "user.name=ci", "commit", "-qm", "init")
+    _commit(repo, "init")
     parts = [bytes([65 + k]) * (20 * MB) for k in range(3)]
     for k, part in enumerate(parts):
         folder = repo / f".gpu{k + 1}"
@@ -62,7 +68,7 @@ def test_split_counts_untracked_files_and_parts_rejoin_to_the_bundle(tmp_path):
     assert done.returncode == 0, done.stderr
     parts = _parts(repo)
     assert len(parts) == 3, done.stdout
-    tree = 1000 + len("/.gpu*/\n") + 40 * MB
+    tree = BASE_TREE + 40 * MB
     assert all(p.stat().st_size + tree <= 64 * 2**20 - 3 * MB for p in parts)
     assert b"".join(p.read_bytes() for p in parts) == bundle
     assert (repo / f".gpu{len(parts)}" / "unpack.sh").is_file()
@@ -84,14 +90,13 @@ def test_split_leaves_out_tracked_files_moved_out_of_the_checkout(tmp_path):
     (repo / "results").mkdir()
     with open(repo / "results" / "big.bin", "wb") as f:
         f.truncate(40 * MB)
-    _git(repo, "add", ".")
-    _git(repo, "-c", "user.email=ci@example.com", "-c", "user.name=ci", "commit", "-qm", "results")
+    _commit(repo, "results")
     (repo / "results" / "big.bin").rename(tmp_path / "big.bin")
     done = _split(repo)
     assert done.returncode == 0, done.stderr
     parts = _parts(repo)
     assert len(parts) == 1 and parts[0].read_bytes() == bundle
-    assert f"tree {1000 + len('/.gpu*/' + chr(10))} bytes" in done.stdout
+    assert f"tree {BASE_TREE} bytes" in done.stdout
 
 
 def test_split_refuses_bad_input_with_one_line(tmp_path):
