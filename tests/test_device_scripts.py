@@ -182,3 +182,35 @@ def test_split_xz_installs_the_wheels_once_and_unpack_restores_the_site(tmp_path
     assert (site / "rsl_rl" / "__init__.py").is_file()  # installed, not a wheel
     assert (site / "robots" / "go1.urdf").read_text() == "<robot/>\n"
     assert list(w.iterdir()) == []  # the parts and the archive are gone
+
+
+def test_train_call_packs_only_the_runs_it_trained(tmp_path):
+    # a stand-in study.py that "trains" ppo seed 0 (a log and a checkpoint), on a machine that kept an
+    # earlier call's firl run: only the new run comes back, as one tar named after it
+    (tmp_path / "scripts").mkdir()
+    (tmp_path / "scripts" / "study.py").write_text(
+        "import pathlib\n"
+        "d = pathlib.Path('runs/study/staircase/ppo/seed0')\n"
+        "(d / 'train').mkdir(parents=True)\n"
+        "(d / 'train.log').write_text('Learning iteration 0/1\\n')\n"
+        "(d / 'train' / 'model_0.pt').write_bytes(b'm')\n"
+    )
+    old = tmp_path / "runs" / "study" / "staircase" / "firl" / "seed0"
+    (old / "train").mkdir(parents=True)
+    (old / "train.log").write_text("Learning iteration 0/1\n")
+    (old / "train" / "model_0.pt").write_bytes(b"o")
+    os.utime(old / "train.log", (1_000_000_000, 1_000_000_000))
+    out = tmp_path / "out"
+    out.mkdir()
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "python").symlink_to(sys.executable)
+    env = {"PATH": f"{bin_dir}:/usr/bin:/bin", "OUT": str(out)}
+    done = subprocess.run(
+        ["bash", str(TRAIN_CALL), "staircase", "ppo", "60"], capture_output=True, text=True, cwd=tmp_path, env=env
+    )
+    assert done.returncode == 0, done.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["staircase_ppo_seed0.tgz", "study.log"]
+    with tarfile.open(out / "staircase_ppo_seed0.tgz") as tar:
+        assert "runs/study/staircase/ppo/seed0/train/model_0.pt" in tar.getnames()
+    assert "runs/study/staircase/ppo/seed0: model_0.pt after 1 iterations" in done.stdout
