@@ -5,7 +5,7 @@
         --methods ppo,ppo_finsler,qr_ac,firl,cvar_ppo --seeds 3 --env-steps 16000000
         [--num-envs 4096] [--device cuda] [--parallel 6] [--episodes 200]
         [--results results] [--work runs/study] [--set k=v ...] [--stage all|train|eval]
-        [--checkpoints 250,300,...] [--dry-run]
+        [--checkpoints 250,300,...] [--conditions eval,perturbed,...] [--dry-run]
     python scripts/study.py report [--results results [more ...]] [--out docs/results]
     python scripts/study.py test --results R [more ...] --task T --a METHOD[:SEEDS] [--a ...]
         --b METHOD[:SEEDS] [--b ...] --metric CONDITION.KEY [--given CONDITION.KEY>=X]
@@ -15,7 +15,8 @@
 with the rest (see legged_firl.eval.study); ``--stage train`` stops each run at its final
 checkpoint and ``--stage eval`` evaluates such checkpoints (on ``--device``) without training;
 ``--checkpoints`` evaluates the checkpoints of those iterations too (the eval condition; done runs
-get the ones they lack), for evaluated learning curves.
+get the ones they lack), for evaluated learning curves; ``--conditions`` evaluates only those
+conditions now (when CPU time is short), and a later call without it adds the rest to the done runs.
 ``report`` writes, per task and evaluation condition, compare.md / compare.csv / pareto.png
 normalised to PPO, and the training curves per task.
 ``test`` runs an exact test fixed on its command line between two groups of finished runs (see
@@ -40,6 +41,8 @@ SCRIPTS_DIR = Path(__file__).resolve().parent
 
 def build_parser() -> OneLineArgumentParser:
     """The command line of this script."""
+    from legged_firl.eval.study import CONDITIONS
+
     parser = OneLineArgumentParser(prog="study.py", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="train and evaluate what is not done yet")
@@ -71,6 +74,13 @@ def build_parser() -> OneLineArgumentParser:
         metavar="N,...",
         help="iterations whose saved checkpoints are evaluated too, under the eval condition (train.py saves every"
         " 50 iterations by default), e.g. 250,300,350: an evaluated learning curve in the report",
+    )
+    run.add_argument(
+        "--conditions",
+        default="",
+        metavar="NAME,...",
+        help=f"evaluation conditions of this call (default: all of {', '.join(CONDITIONS)}); a later call"
+        " adds the others to the done runs",
     )
     run.add_argument("--dry-run", action="store_true", help="print the train.py command lines and exit")
     report = sub.add_parser("report", help="tables and figures of the finished runs")
@@ -142,6 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         episodes=args.episodes,
         extra_sets=args.set,
         checkpoints=checkpoints,
+        conditions=_split(args.conditions) or tuple(study.CONDITIONS),
     )
     if args.dry_run:
         for run in runs:

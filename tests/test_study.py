@@ -66,6 +66,8 @@ def test_plan_gives_every_method_the_same_env_steps_rounded_up(tmp_path: Path):
         ({"seeds": []}, "at least one value"),
         ({"checkpoints": [-1]}, r"--checkpoints -1: allowed: iterations 0\.\.1 of this plan's 3"),
         ({"checkpoints": [2]}, r"--checkpoints 2: .*iteration 2 is the final checkpoint"),
+        ({"conditions": ["eval", "rough"]}, "--conditions: 'rough' is not a condition; allowed: eval, harder"),
+        ({"conditions": []}, "--conditions needs at least one of: eval"),
     ],
 )
 def test_plan_refuses_bad_input(tmp_path: Path, change: dict, message: str):
@@ -609,3 +611,32 @@ def test_cli_refuses_checkpoints_that_are_not_iterations(tmp_path: Path):
         done = subprocess.run([*argv, "--checkpoints", value], capture_output=True, text=True, cwd=ROOT)
         assert done.returncode == 2 and message in done.stderr and len(done.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "w").exists()
+
+
+def test_a_run_evaluated_under_some_conditions_gets_the_others_later(tmp_path: Path):
+    """``--conditions``: a call evaluates only those (when CPU time is short); the run is done with
+    them, its run.json lists only what its result folder holds, and a later call adds the rest."""
+    scripts = _fake_scripts(tmp_path)
+    calls = scripts / "calls.log"
+    env = {"card": "cpu", "commit": "x"}
+    plan = dict(tasks=["sloped_hopper_12"], methods=["ppo"], seeds=[0], env_steps=98_304 * 3, num_envs=4096)
+    (first,) = _plan(tmp_path, **plan, conditions=["perturbed", "eval"])
+    assert first.conditions == ("eval", "perturbed")  # in CONDITIONS' order
+    assert study.execute_run(first, scripts, env).status == "ok"
+    assert len(calls.read_text().splitlines()) == 2  # play.py twice
+    assert sorted(p.name for p in first.result_dir.iterdir() if p.is_dir()) == ["eval", "perturbed"]
+    info = json.loads((first.result_dir / study.DONE_FILE).read_text())
+    assert info["conditions"] == {"eval": [], "perturbed": list(study.CONDITIONS["perturbed"])}
+    assert study.execute_run(first, scripts, env).status == "skipped"
+
+    (every,) = _plan(tmp_path, **plan)
+    assert study.planned_training(every, SCRIPTS) == ("done; to evaluate under harder, stochastic", [])
+    outcome = study.execute_run(every, scripts, env)
+    assert outcome.status == "ok" and outcome.message.endswith("added harder, stochastic")
+    assert len(calls.read_text().splitlines()) == 4  # no condition evaluated twice
+    info = json.loads((every.result_dir / study.DONE_FILE).read_text())
+    assert list(info["conditions"]) == list(study.CONDITIONS) and set(info["added_conditions"]) == {
+        "harder",
+        "stochastic",
+    }
+    assert all((every.result_dir / c / "metrics.json").is_file() for c in study.CONDITIONS)

@@ -127,6 +127,9 @@ class StudyRun:
     extra_sets: tuple[str, ...] = field(default=())
     checkpoints: tuple[int, ...] = field(default=())
     """Iterations whose checkpoints are evaluated as well (under :data:`CHECKPOINT_CONDITION`)."""
+    conditions: tuple[str, ...] = field(default=tuple(CONDITIONS))
+    """The :data:`CONDITIONS` this call evaluates (``study.py run --conditions``): a run evaluated under
+    some is done with those, and a later call with the others adds them (``run.json`` lists what is there)."""
 
     @property
     def env_steps(self) -> int:
@@ -171,11 +174,13 @@ def plan_study(
     episodes: int,
     extra_sets: Sequence[str] = (),
     checkpoints: Sequence[int] = (),
+    conditions: Sequence[str] = tuple(CONDITIONS),
 ) -> list[StudyRun]:
     """Every (task, method, seed), task-major then seed then method (so a cut-short study has whole seeds).
 
     ``checkpoints``: iterations ``0 … K-2`` (K = the plan's iterations; K-1 is the final checkpoint,
-    which every condition evaluates anyway) whose checkpoints are evaluated too."""
+    which every condition evaluates anyway) whose checkpoints are evaluated too. ``conditions``: the
+    :data:`CONDITIONS` evaluated now (all by default; the others can be added by a later call)."""
     from legged_firl.envs.task import list_tasks
     from legged_firl.rl.presets import ALGORITHMS
 
@@ -191,6 +196,11 @@ def plan_study(
             raise InputError(f"--methods: {method!r} is not an algorithm; allowed: {', '.join(ALGORITHMS)}")
     if not tasks or not methods or not seeds:
         raise InputError("--tasks, --methods and --seeds each need at least one value")
+    for condition in conditions:
+        if condition not in CONDITIONS:
+            raise InputError(f"--conditions: {condition!r} is not a condition; allowed: {', '.join(CONDITIONS)}")
+    if not conditions:
+        raise InputError(f"--conditions needs at least one of: {', '.join(CONDITIONS)}")
     iterations = iterations_for(env_steps, num_envs)
     ranges.check_int("--env-steps / (--num-envs · 24)", iterations, 1, ranges.MAX_ITERATIONS)
     for checkpoint in checkpoints:
@@ -213,6 +223,7 @@ def plan_study(
             episodes=episodes,
             extra_sets=tuple(extra_sets),
             checkpoints=tuple(sorted(set(checkpoints))),
+            conditions=tuple(c for c in CONDITIONS if c in conditions),
         )
         for task in tasks
         for seed in seeds
@@ -333,7 +344,7 @@ def planned_training(run: StudyRun, scripts_dir: Path) -> tuple[str, list[str]]:
     """What ``study.py run`` would do with ``run`` now, for ``--dry-run``: a state and the train.py
     command line (empty where nothing is left to train)."""
     if (run.result_dir / DONE_FILE).is_file():
-        missing = [c for c in CONDITIONS if not (run.result_dir / c / "metrics.json").is_file()]
+        missing = [c for c in run.conditions if not (run.result_dir / c / "metrics.json").is_file()]
         todo = [f"under {', '.join(missing)}"] if missing else []
         if lacking := missing_checkpoint_evals(run):
             todo.append(f"checkpoints {', '.join(map(str, lacking))}")
@@ -393,7 +404,7 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
                 f"{done_file} was trained for {before.get('env_steps')} env steps at {before.get('num_envs')} worlds; "
                 f"this plan asks {run.env_steps} at {run.num_envs}: use another --results folder or the same budget",
             )
-        missing = [c for c in CONDITIONS if not (run.result_dir / c / "metrics.json").is_file()]
+        missing = [c for c in run.conditions if not (run.result_dir / c / "metrics.json").is_file()]
         if stage == "train" or not (missing or missing_checkpoint_evals(run)):
             return StudyOutcome(run, "skipped", f"done before: {done_file}")
         added = _add_conditions(run, before, missing, scripts_dir, environment) if missing else None
@@ -444,11 +455,11 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
         return StudyOutcome(run, "failed", f"{checkpoint} is not iteration {run.iterations - 1}; see {run.work_dir}")
     if stage == "train":
         return StudyOutcome(run, "trained", str(checkpoint))
-    if (failure := _evaluate(run, checkpoint, list(CONDITIONS), scripts_dir)) is not None:
+    if (failure := _evaluate(run, checkpoint, list(run.conditions), scripts_dir)) is not None:
         return failure
     if run.result_dir.exists():
         shutil.rmtree(run.result_dir)
-    for condition in CONDITIONS:
+    for condition in run.conditions:
         _keep_condition(run, condition)
     shutil.copyfile(run.train_dir / "config.json", run.result_dir / "config.json")
     write_text_atomic(run.result_dir / "scalars.csv", curve_csv(run.train_dir))
@@ -475,7 +486,7 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
         "eval_card": evaluated["card"],
         "versions": environment.get("versions", ""),
         "commit": trained.get("commit", environment.get("commit", "")),
-        "conditions": {name: list(specs) for name, specs in CONDITIONS.items()},
+        "conditions": {name: list(specs) for name, specs in CONDITIONS.items() if name in run.conditions},
     }
     write_text_atomic(run.result_dir / DONE_FILE, json.dumps(done, indent=2) + "\n")
     return _add_checkpoint_evals(run, scripts_dir, environment) or StudyOutcome(run, "ok", str(run.result_dir))
@@ -546,9 +557,10 @@ def _add_conditions(
         return failure
     for condition in missing:
         _keep_condition(run, condition)
-    done["conditions"] = {
+    done["conditions"] = {  # the conditions the result folder holds, a later call's additions among them
         name: list(CONDITIONS[name]) if name in missing else done.get("conditions", {}).get(name, list(specs))
         for name, specs in CONDITIONS.items()
+        if name in missing or (run.result_dir / name / "metrics.json").is_file()
     }
     added = done.setdefault("added_conditions", {})
     for condition in missing:
