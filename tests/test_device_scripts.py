@@ -184,28 +184,38 @@ def test_split_xz_installs_the_wheels_once_and_unpack_restores_the_site(tmp_path
     assert list(w.iterdir()) == []  # the parts and the archive are gone
 
 
-def test_train_call_packs_only_the_runs_it_trained(tmp_path):
-    # a stand-in study.py that "trains" ppo seed 0 (a log and a checkpoint), on a machine that kept an
-    # earlier call's firl run: only the new run comes back, as one tar named after it
-    (tmp_path / "scripts").mkdir()
-    (tmp_path / "scripts" / "study.py").write_text(
-        "import pathlib\n"
-        "d = pathlib.Path('runs/study/staircase/ppo/seed0')\n"
-        "(d / 'train').mkdir(parents=True)\n"
-        "(d / 'train.log').write_text('Learning iteration 0/1\\n')\n"
-        "(d / 'train' / 'model_0.pt').write_bytes(b'm')\n"
-    )
-    old = tmp_path / "runs" / "study" / "staircase" / "firl" / "seed0"
-    (old / "train").mkdir(parents=True)
-    (old / "train.log").write_text("Learning iteration 0/1\n")
-    (old / "train" / "model_0.pt").write_bytes(b"o")
-    os.utime(old / "train.log", (1_000_000_000, 1_000_000_000))
+def _device_side(tmp_path: Path) -> tuple[Path, dict[str, str]]:
+    """An empty $OUT and an environment whose ``python`` is this interpreter, as on the device."""
     out = tmp_path / "out"
     out.mkdir()
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
     (bin_dir / "python").symlink_to(sys.executable)
-    env = {"PATH": f"{bin_dir}:/usr/bin:/bin", "OUT": str(out)}
+    return out, {"PATH": f"{bin_dir}:/usr/bin:/bin", "OUT": str(out)}
+
+
+def _stand_in_study(tmp_path: Path, head: str, tail: str = "") -> None:
+    """scripts/study.py that "trains" the run folder ``d`` which ``head`` names: a log and a checkpoint."""
+    (tmp_path / "scripts").mkdir()
+    (tmp_path / "scripts" / "study.py").write_text(
+        head
+        + "(d / 'train').mkdir(parents=True)\n"
+        + "(d / 'train.log').write_text('Learning iteration 0/1\\n')\n"
+        + "(d / 'train' / 'model_0.pt').write_bytes(b'm')\n"
+        + tail
+    )
+
+
+def test_train_call_packs_only_the_runs_it_trained(tmp_path):
+    # a stand-in study.py that "trains" ppo seed 0 (a log and a checkpoint), on a machine that kept an
+    # earlier call's firl run: only the new run comes back, as one tar named after it
+    _stand_in_study(tmp_path, "import pathlib\nd = pathlib.Path('runs/study/staircase/ppo/seed0')\n")
+    old = tmp_path / "runs" / "study" / "staircase" / "firl" / "seed0"
+    (old / "train").mkdir(parents=True)
+    (old / "train.log").write_text("Learning iteration 0/1\n")
+    (old / "train" / "model_0.pt").write_bytes(b"o")
+    os.utime(old / "train.log", (1_000_000_000, 1_000_000_000))
+    out, env = _device_side(tmp_path)
     done = subprocess.run(
         ["bash", str(TRAIN_CALL), "staircase", "ppo", "60"], capture_output=True, text=True, cwd=tmp_path, env=env
     )
@@ -214,3 +224,63 @@ def test_train_call_packs_only_the_runs_it_trained(tmp_path):
     with tarfile.open(out / "staircase_ppo_seed0.tgz") as tar:
         assert "runs/study/staircase/ppo/seed0/train/model_0.pt" in tar.getnames()
     assert "runs/study/staircase/ppo/seed0: model_0.pt after 1 iterations" in done.stdout
+
+
+def test_train_call_sweep_runs_one_study_per_value_and_packs_their_results(tmp_path):
+    # a stand-in study.py that "trains" (and, as --stage all does, evaluates) seed 0 of its --work and
+    # --results folders, recording the --set it got: each value's run comes back in its own tar, the
+    # result files of both in one results tar, both logs in study.log
+    _stand_in_study(
+        tmp_path,
+        "import pathlib, sys\n"
+        "a = sys.argv\n"
+        "value = a[a.index('--set') + 1]\n"
+        "d = pathlib.Path(a[a.index('--work') + 1]) / 'ramp_climb' / 'firl' / 'seed0'\n",
+        "(d / 'eval' / 'eval').mkdir(parents=True)\n"
+        "(d / 'eval' / 'eval' / 'metrics.json').write_text('{}')\n"
+        "r = pathlib.Path(a[a.index('--results') + 1]) / 'ramp_climb' / 'firl' / 'seed0'\n"
+        "r.mkdir(parents=True)\n"
+        "(r / 'run.json').write_text(value)\n"
+        "print('stage', a[a.index('--stage', a.index('--stage') + 1) + 1], value)\n",
+    )
+    old = tmp_path / "results" / "ramp_climb" / "ppo" / "seed0"  # a result folder of an earlier call
+    old.mkdir(parents=True)
+    (old / "run.json").write_text("{}")
+    os.utime(old / "run.json", (1_000_000_000, 1_000_000_000))
+    out, env = _device_side(tmp_path)
+    argv = ["bash", str(TRAIN_CALL), "ramp_climb", "firl", "60", "--sweep", "algo.alpha=0.5,1.0", "--stage", "all"]
+    done = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert done.returncode == 0, done.stderr
+    assert sorted(p.name for p in out.iterdir()) == [
+        "alpha0.5_ramp_climb_firl_seed0.tgz",
+        "alpha1.0_ramp_climb_firl_seed0.tgz",
+        "results_ramp_climb.tgz",
+        "study.log",
+    ]
+    with tarfile.open(out / "alpha1.0_ramp_climb_firl_seed0.tgz") as tar:
+        names = tar.getnames()
+    assert "runs/study_alpha1.0/ramp_climb/firl/seed0/train/model_0.pt" in names
+    assert "runs/study_alpha1.0/ramp_climb/firl/seed0/eval/eval/metrics.json" in names
+    with tarfile.open(out / "results_ramp_climb.tgz") as tar:
+        assert sorted(tar.getnames()) == [
+            "results/ramp_climb_alpha0.5/ramp_climb/firl/seed0/run.json",
+            "results/ramp_climb_alpha1.0/ramp_climb/firl/seed0/run.json",
+        ]
+    log = (out / "study.log").read_text()
+    assert "== study_alpha0.5.log\nstage all algo.alpha=0.5" in log
+    assert "== study_alpha1.0.log\nstage all algo.alpha=1.0" in log
+
+
+def test_train_call_refuses_a_malformed_sweep(tmp_path):
+    env = {"PATH": "/usr/bin:/bin", "OUT": str(tmp_path)}
+    for bad in ("algo.alpha", "=0.5", "algo.alpha=0.5=1"):
+        done = subprocess.run(
+            ["bash", str(TRAIN_CALL), "ramp_climb", "firl", "60", "--sweep", bad],
+            capture_output=True,
+            text=True,
+            cwd=tmp_path,
+            env=env,
+        )
+        assert done.returncode == 2
+        assert done.stderr.strip() == f"--sweep wants KEY=V1,V2,... (e.g. algo.alpha=0.5,1.0), got '{bad}'"
+    assert list(tmp_path.iterdir()) == []  # nothing written
