@@ -43,3 +43,29 @@ def run_script(name: str, *args: str, timeout: float = 900, env: dict | None = N
         cwd=str(ROOT),
         env=full_env,
     )
+
+
+def run_main(name: str, *args: str):
+    """Run ``scripts/NAME``'s ``__main__`` in this interpreter; a CompletedProcess like :func:`run_script`.
+
+    A fresh interpreter costs seconds of imports (torch, warp, scipy, matplotlib) per call on 2 cores:
+    for the CLIs' argument handling and one-line errors this one is enough; what a shell sees of a
+    few of them (exit status, one stderr line) is checked in fresh processes in test_reliability.py.
+    """
+    import contextlib
+    import io
+    import runpy
+    import subprocess
+
+    out, err = io.StringIO(), io.StringIO()
+    argv = sys.argv
+    sys.argv = [name, *args]
+    try:
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), pytest.raises(SystemExit) as exit_info:
+            runpy.run_path(str(ROOT / "scripts" / name), run_name="__main__")
+    finally:
+        sys.argv = argv
+    code = exit_info.value.code
+    return subprocess.CompletedProcess(
+        [name, *args], code if isinstance(code, int) else 1, out.getvalue(), err.getvalue()
+    )

@@ -2,14 +2,11 @@
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import dataclasses
-import io
 import json
 import math
 import re
-import runpy
 import subprocess
 import sys
 import textwrap
@@ -19,6 +16,7 @@ from typing import Any
 import matplotlib.image
 import numpy as np
 import pytest
+from conftest import run_main
 from scipy import stats
 
 from legged_firl.errors import InputError
@@ -84,23 +82,6 @@ def run_script(name: str, *args: str) -> subprocess.CompletedProcess[str]:
     """Run a CLI as ``python scripts/NAME ARGS`` in a fresh interpreter."""
     return subprocess.run(
         [sys.executable, str(REPO / "scripts" / name), *args], capture_output=True, text=True, timeout=60
-    )
-
-
-def run_main(name: str, *args: str) -> subprocess.CompletedProcess[str]:
-    """Run a CLI's ``__main__`` in this interpreter (the subprocess start-up of scipy and matplotlib
-    would cost seconds per case); returns its exit status and output like :func:`run_script`."""
-    out, err = io.StringIO(), io.StringIO()
-    argv = sys.argv
-    sys.argv = [name, *args]
-    try:
-        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err), pytest.raises(SystemExit) as exit_info:
-            runpy.run_path(str(REPO / "scripts" / name), run_name="__main__")
-    finally:
-        sys.argv = argv
-    code = exit_info.value.code
-    return subprocess.CompletedProcess(
-        [name, *args], code if isinstance(code, int) else 1, out.getvalue(), err.getvalue()
     )
 
 

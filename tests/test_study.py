@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_main
 
 from legged_firl.errors import InputError
 from legged_firl.eval import study
@@ -266,12 +267,12 @@ def test_a_done_run_of_another_budget_is_not_mixed_in(tmp_path: Path):
 
 
 def test_cli_dry_run_and_bad_method_exit_2(tmp_path: Path):
-    common = [sys.executable, str(SCRIPTS / "study.py"), "run", "--tasks", "ramp_climb", "--seeds", "1"]
+    common = ["run", "--tasks", "ramp_climb", "--seeds", "1"]
     common += ["--env-steps", "96", "--num-envs", "4", "--results", str(tmp_path / "r"), "--work", str(tmp_path / "w")]
-    dry = subprocess.run([*common, "--methods", "ppo", "--dry-run"], capture_output=True, text=True, cwd=ROOT)
+    dry = run_main("study.py", *common, "--methods", "ppo", "--dry-run")
     assert dry.returncode == 0, dry.stderr
     assert "# ramp_climb/ppo/seed0 (to do; 1 iterations, 96 env steps)" in dry.stdout
-    bad = subprocess.run([*common, "--methods", "sac"], capture_output=True, text=True, cwd=ROOT)
+    bad = run_main("study.py", *common, "--methods", "sac")
     assert bad.returncode == 2
     assert len(bad.stderr.strip().splitlines()) == 1 and "'sac' is not an algorithm" in bad.stderr
     assert not (tmp_path / "r").exists() and not (tmp_path / "w").exists()
@@ -303,10 +304,12 @@ def test_only_a_work_folder_of_the_same_plan_is_resumed(tmp_path: Path):
 
 
 @pytest.mark.slow
-def test_study_trains_evaluates_resumes_and_reports(tmp_path: Path):
-    """One real run (ramp_climb, 4 worlds, two iterations, 2 s episodes); the same command again:
-    skipped, nothing retrained; then a call cut off after iteration 0 and one evaluation, which
-    the next call continues from the checkpoint; then the report reads the result folder."""
+def test_study_trains_evaluates_skips_and_reports(tmp_path: Path):
+    """One real run (ramp_climb, 4 worlds, two iterations, 2 s episodes) through the real train.py and
+    play.py under every condition; the same command again: skipped; then the report reads the result
+    folder. (What a call cut off in training or evaluation does next is checked with stand-in scripts
+    in test_a_call_cut_off_in_training_or_evaluation_continues_where_it_stopped: each real child
+    costs ~10 s of imports on 2 cores.)"""
     argv = [sys.executable, str(SCRIPTS / "study.py"), "run", "--tasks", "ramp_climb", "--methods", "ppo"]
     argv += ["--seeds", "1", "--env-steps", "192", "--num-envs", "4", "--device", "cpu", "--episodes", "2"]
     argv += ["--results", str(tmp_path / "results"), "--work", str(tmp_path / "work"), "--set", "episode_length_s=2"]
@@ -323,7 +326,7 @@ def test_study_trains_evaluates_resumes_and_reports(tmp_path: Path):
     assert info["checkpoint"] == "model_1.pt" and info["resumed_at_iterations"] == []
     for condition in study.CONDITIONS:
         report = json.loads((result / condition / "metrics.json").read_text())
-        assert report["episodes"] == 2
+        assert report["episodes"] == 2 and report["run"]["iteration"] == 1
         rows = gzip.decompress((result / condition / "episodes.csv.gz").read_bytes()).decode()
         assert rows.count("\n") == 3 and rows.startswith("episode,")  # header + 2 episodes
         played = tmp_path / "work" / "ramp_climb" / "ppo" / "seed0" / "eval" / condition / "episodes.csv"
@@ -331,53 +334,69 @@ def test_study_trains_evaluates_resumes_and_reports(tmp_path: Path):
         assert not (result / condition / "episodes.csv").exists()  # kept compressed only
     harder = json.loads((result / "harder" / "metrics.json").read_text())["evaluation"]["row"]
     assert harder == json.loads((result / "eval" / "metrics.json").read_text())["evaluation"]["row"] + 1
+    assert json.loads((result / "stochastic" / "metrics.json").read_text())["evaluation"]["policy"] == "stochastic"
     assert (result / "config.json").is_file() and (result / "scalars.csv").read_text().startswith("iteration,")
     second = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
     assert second.returncode == 0 and "ramp_climb/ppo/seed0: skipped" in second.stderr
-    assert json.loads((result / "stochastic" / "metrics.json").read_text())["evaluation"]["policy"] == "stochastic"
-
-    # A run finished before a condition existed gets only that one, from its final checkpoint.
-    shutil.rmtree(result / "stochastic")
-    shutil.rmtree(tmp_path / "work" / "ramp_climb" / "ppo" / "seed0" / "eval" / "stochastic")
-    info = json.loads((result / study.DONE_FILE).read_text())
-    del info["conditions"]["stochastic"]
-    (result / study.DONE_FILE).write_text(json.dumps(info))
-    eval_written = (result / "eval" / "metrics.json").stat().st_mtime_ns
-    added = subprocess.run([*argv, "--checkpoints", "0"], capture_output=True, text=True, cwd=ROOT)
-    assert added.returncode == 0 and "added stochastic; " in added.stderr, added.stderr[-2000:]
-    assert "checkpoints 0 evaluated" in added.stderr  # and the checkpoint of iteration 0, by the real play.py
-    assert json.loads((result / "checkpoints" / "it0" / "metrics.json").read_text())["run"]["iteration"] == 0
-    assert (result / "eval" / "metrics.json").stat().st_mtime_ns == eval_written
-    info = json.loads((result / study.DONE_FILE).read_text())
-    assert set(info["conditions"]) == set(study.CONDITIONS) and set(info["added_conditions"]) == {"stochastic"}
-    assert set(info["checkpoint_evals"]) == {"0"}
-    assert json.loads((result / "stochastic" / "metrics.json").read_text())["run"]["iteration"] == 1
-
-    # A call cut off during the evaluations: the final checkpoint and one evaluation are there.
-    work = tmp_path / "work" / "ramp_climb" / "ppo" / "seed0"
-    for condition in ("harder", "perturbed"):
-        (work / "eval" / condition / "metrics.json").unlink()
-    kept_eval = (work / "eval" / "eval" / "metrics.json").read_text()
-    shutil.rmtree(result)
-    third = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
-    assert third.returncode == 0, third.stderr[-2000:]
-    assert not (work / "train_resumed.log").exists()  # nothing trained again
-    assert (work / "eval" / "eval" / "metrics.json").read_text() == kept_eval  # nor evaluated again
-    assert json.loads((result / "perturbed" / "metrics.json").read_text())["run"]["iteration"] == 1
-
-    # A call cut off during iteration 1: only model_0.pt is left; the next call trains iteration 1.
-    (work / "train" / "model_1.pt").unlink()
-    shutil.rmtree(result)
-    evaluated_before = (work / "eval" / "eval" / "metrics.json").stat().st_mtime_ns
-    fourth = subprocess.run(argv, capture_output=True, text=True, cwd=ROOT)
-    assert fourth.returncode == 0, fourth.stderr[-2000:]
-    info = json.loads((result / study.DONE_FILE).read_text())
-    assert info["checkpoint"] == "model_1.pt" and info["resumed_at_iterations"] == [1]
-    command = (work / "train_resumed.log").read_text().splitlines()[0]
-    assert "--resume" in command and "--max-iterations 1 " in command
-    assert (work / "eval" / "eval" / "metrics.json").stat().st_mtime_ns > evaluated_before  # the new checkpoint's
     text = write_report(tmp_path / "results", tmp_path / "docs")
     assert "## ramp_climb: perturbed" in text
+
+
+def test_a_call_cut_off_in_training_or_evaluation_continues_where_it_stopped(tmp_path: Path):
+    """A call stopped during the evaluations keeps the ones finished (metrics.json is written last)
+    and trains nothing; one stopped during training resumes from the last checkpoint for the rest of
+    the budget and evaluates the new final checkpoint under every condition; a done run lacking a
+    condition and a checkpoint evaluation gets both in one call, the rest untouched."""
+    scripts = _fake_scripts(tmp_path)
+    calls = scripts / "calls.log"
+    env = {"card": "cpu", "commit": "x"}
+    plan = dict(tasks=["sloped_hopper_12"], methods=["ppo"], seeds=[0], env_steps=98_304 * 3, num_envs=4096)
+    (run,) = _plan(tmp_path, **plan)
+    n = len(study.CONDITIONS)
+
+    def played() -> list[tuple[str, str]]:  # (checkpoint file, output folder) of each play.py call
+        out = []
+        for line in calls.read_text().splitlines():
+            words = line.split()
+            out.append((Path(words[words.index("--checkpoint") + 1]).name, Path(words[words.index("--out") + 1]).name))
+        return out
+
+    assert study.execute_run(run, scripts, env).status == "ok"
+    assert played() == [("model_2.pt", c) for c in study.CONDITIONS]
+
+    for condition in ("harder", "perturbed"):  # cut off after the eval condition's play.py
+        (run.work_dir / "eval" / condition / "metrics.json").unlink()
+    shutil.rmtree(run.result_dir)
+    assert study.execute_run(run, scripts, env).status == "ok"
+    assert played()[n:] == [("model_2.pt", "harder"), ("model_2.pt", "perturbed")]  # nothing evaluated twice
+    assert not (run.work_dir / "train_resumed.log").exists()  # nor trained again
+    assert all((run.result_dir / c / "metrics.json").is_file() for c in study.CONDITIONS)
+
+    (run.train_dir / "model_2.pt").unlink()  # cut off before the final checkpoint: model_0 is the last
+    shutil.rmtree(run.result_dir)
+    assert study.execute_run(run, scripts, env).status == "ok"
+    info = json.loads((run.result_dir / study.DONE_FILE).read_text())
+    assert info["checkpoint"] == "model_2.pt" and info["resumed_at_iterations"] == [1]
+    command = (run.work_dir / "train_resumed.log").read_text().splitlines()[0].split()
+    assert command[command.index("--resume") + 1] == str(run.train_dir / "model_0.pt")
+    assert command[command.index("--max-iterations") + 1] == "2"  # iterations 1 and 2 of the plan's 3
+    assert played()[n + 2 :] == [("model_2.pt", c) for c in study.CONDITIONS]  # the new one, every condition
+
+    shutil.rmtree(run.result_dir / "stochastic")  # a run finished before a condition existed
+    shutil.rmtree(run.work_dir / "eval" / "stochastic")
+    del info["conditions"]["stochastic"]
+    (run.result_dir / study.DONE_FILE).write_text(json.dumps(info))
+    eval_written = (run.result_dir / "eval" / "metrics.json").stat().st_mtime_ns
+    (more,) = _plan(tmp_path, **plan, checkpoints=[0])
+    outcome = study.execute_run(more, scripts, env)
+    assert outcome.status == "ok" and "added stochastic; " in outcome.message
+    assert outcome.message.endswith("checkpoints 0 evaluated")
+    assert played()[2 * n + 2 :] == [("model_2.pt", "stochastic"), ("model_0.pt", "it0")]
+    assert (run.result_dir / "eval" / "metrics.json").stat().st_mtime_ns == eval_written
+    info = json.loads((run.result_dir / study.DONE_FILE).read_text())
+    assert set(info["conditions"]) == set(study.CONDITIONS) and set(info["added_conditions"]) == {"stochastic"}
+    assert set(info["checkpoint_evals"]) == {"0"}
+    assert json.loads((run.result_dir / "stochastic" / "metrics.json").read_text())["run"]["iteration"] == 2
 
 
 def test_report_flags_runs_of_one_task_with_different_envs(tmp_path: Path):
@@ -526,12 +545,14 @@ def test_the_training_commit_is_read_when_train_py_starts(tmp_path: Path, monkey
     assert trained["commit"] == study.head_commit() != "the study's start"
 
 
-FAKE_TRAIN = (  # saves model_0, model_2 and the final checkpoint, and train.py's config.json
-    "import json, sys, pathlib\n"
+FAKE_TRAIN = (  # a fresh run saves model_0, model_2 and its final checkpoint, a resumed one its final one
+    "import json, re, sys, pathlib\n"
     "a = sys.argv\n"
     "d = pathlib.Path(a[a.index('--run-dir') + 1]); d.mkdir(parents=True, exist_ok=True)\n"
     "(d / 'config.json').write_text(json.dumps({'task': {'slope_deg': 12.0}}))\n"
-    "for n in (0, 2, int(a[a.index('--max-iterations') + 1]) - 1):\n"
+    "start = int(re.search(r'model_(\\d+)', a[a.index('--resume') + 1]).group(1)) + 1 if '--resume' in a else 0\n"
+    "last = start + int(a[a.index('--max-iterations') + 1]) - 1\n"
+    "for n in sorted({0, 2, last} if start == 0 else {last}):\n"
     "    (d / f'model_{n}.pt').write_bytes(b'')\n"
 )
 FAKE_PLAY = (  # a report whose success rate is the checkpoint's iteration / 10; one line per call in calls.log
@@ -605,10 +626,10 @@ def test_checkpoint_evaluations_are_kept_recorded_added_and_reported(tmp_path: P
 
 
 def test_cli_refuses_checkpoints_that_are_not_iterations(tmp_path: Path):
-    argv = [sys.executable, str(SCRIPTS / "study.py"), "run", "--tasks", "sloped_hopper_12", "--methods", "ppo"]
+    argv = ["run", "--tasks", "sloped_hopper_12", "--methods", "ppo"]
     argv += ["--env-steps", str(98_304 * 3), "--num-envs", "4096", "--work", str(tmp_path / "w"), "--dry-run"]
     for value, message in (("250,x", "--checkpoints '250,x' is not allowed"), ("5", "--checkpoints 5: allowed")):
-        done = subprocess.run([*argv, "--checkpoints", value], capture_output=True, text=True, cwd=ROOT)
+        done = run_main("study.py", *argv, "--checkpoints", value)
         assert done.returncode == 2 and message in done.stderr and len(done.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "w").exists()
 
