@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from conftest import run_script
+from conftest import run_main
 
 from legged_firl.calibration import Calibration, measure_terms, toml_line
 
@@ -37,7 +37,7 @@ def test_toml_line_names_the_command_and_what_it_measured() -> None:
 
 
 def test_cli_rejects_bad_input_in_one_line() -> None:
-    result = run_script("calibrate.py", "--task", "nope")
+    result = run_main("calibrate.py", "--task", "nope")
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [result.stderr.strip()]
     assert "unknown task 'nope'" in result.stderr

@@ -1,8 +1,8 @@
 """The paper's MuJoCo tasks (App. K, L.1, L.2): planar Hopper / Walker2d / HalfCheetah on slopes and in wind.
 
 Every hopper env here shares one compiled model's kernels (gravity and wind are data, not code),
-so only the first build pays for warp's compile; Walker2d and HalfCheetah compile in the
-train.py subprocesses.
+so only the first build pays for warp's compile; Walker2d and HalfCheetah compile in their
+one-iteration trainings.
 """
 
 from __future__ import annotations
@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import run_script
 
 from legged_firl.config import from_dict, to_dict
 from legged_firl.cost import beta
@@ -104,29 +103,26 @@ def test_bad_values_are_config_errors():
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["sloped_hopper_12", "sloped_walker2d_5", "sloped_halfcheetah_5", "hopper_wind"])
 def test_task_trains_one_iteration(name: str, tmp_path: Path):
-    run_dir = tmp_path / "run"
-    proc = run_script("train.py", "--task", name, "--num-envs", "8", "--max-iterations", "1", "--run-dir", str(run_dir))
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    """train.py's and play.py's own code paths in this interpreter (a fresh one per task would add
+    ~8 s of imports each; their CLIs are tested in test_train_play.py)."""
+    from legged_firl.evaluation import PlayRequest, play
+    from legged_firl.training import TrainRequest, plan_training, train
+
+    run_dir = train(plan_training(TrainRequest(task=name, num_envs=8, max_iterations=1, run_dir=str(tmp_path / "run"))))
     assert (run_dir / "model_0.pt").is_file()
     config = json.loads((run_dir / "config.json").read_text())
     assert config["task"]["env"] == "planar" and config["task"]["name"] == name
     if name == "sloped_hopper_12":  # play.py reads the same env protocol as the legged tasks
+
+        def two_episodes(checkpoint: Path, folder: str, *overrides: str) -> dict:
+            out = str(tmp_path / folder)
+            return play(
+                PlayRequest(checkpoint=str(checkpoint), episodes=2, out=out, num_envs=2, overrides=[*overrides])
+            )
+
         out = tmp_path / "eval"
-        proc = run_script(
-            "play.py",
-            "--checkpoint",
-            str(run_dir / "model_0.pt"),
-            "--episodes",
-            "2",
-            "--num-envs",
-            "2",
-            "--out",
-            str(out),
-            "--set",
-            "eval.added_mass_frac=0.1",
-        )
-        assert proc.returncode == 0, proc.stderr[-3000:]
-        metrics = json.loads((out / "metrics.json").read_text())
+        metrics = two_episodes(run_dir / "model_0.pt", "eval", "eval.added_mass_frac=0.1")
+        assert metrics == json.loads((out / "metrics.json").read_text())
         assert metrics["episodes"] == 2 and metrics["evaluation"]["difficulty"] == 12.0
         assert 0.3 < metrics["evaluation"]["added_base_mass_kg"] < 0.45  # 10 % of the 3.7-kg torso
         assert math.isfinite(metrics["energy_per_m"]) and metrics["cvar_impact_force"] >= 0.0
@@ -135,14 +131,6 @@ def test_task_trains_one_iteration(name: str, tmp_path: Path):
         assert control["mean"] > 0.0 and control["cvar"] >= control["mean"]
         assert metrics["evaluation"]["policy"] == "mean"
         # The policy as it trained: actions sampled from its Gaussian (init_std 0.5), other episodes.
-        from legged_firl.evaluation import PlayRequest, play
-
-        def two_episodes(checkpoint: Path, folder: str, *overrides: str) -> dict:
-            out = str(tmp_path / folder)
-            return play(
-                PlayRequest(checkpoint=str(checkpoint), episodes=2, out=out, num_envs=2, overrides=[*overrides])
-            )
-
         sampled = two_episodes(run_dir / "model_0.pt", "sampled", "eval.added_mass_frac=0.1", "eval.stochastic=true")
         assert sampled["evaluation"]["policy"] == "stochastic"
         assert (tmp_path / "sampled" / "episodes.csv").read_text() != (out / "episodes.csv").read_text()

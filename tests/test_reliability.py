@@ -39,11 +39,11 @@ def _error_lines(stderr: str) -> list[str]:
 
 @pytest.fixture(scope="module")
 def base_ckpt(tmp_path_factory) -> Path:
+    """train.py's code path in this interpreter (a fresh one costs ~8 s of imports)."""
+    from legged_firl.training import TrainRequest, plan_training, train
+
     run_dir = tmp_path_factory.mktemp("base") / "run"
-    proc = run_script(
-        "train.py", "--task", "flat", "--num-envs", "8", "--max-iterations", "1", "--run-dir", str(run_dir)
-    )
-    assert proc.returncode == 0, proc.stderr[-3000:]
+    train(plan_training(TrainRequest(task="flat", num_envs=8, max_iterations=1, run_dir=str(run_dir))))
     return run_dir / "model_0.pt"
 
 

@@ -5,11 +5,10 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import run_main
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -17,9 +16,6 @@ from legged_firl.errors import InputError
 from legged_firl.eval import study
 from legged_firl.eval.stats import fisher_exact, mann_whitney, mid_ranks
 from legged_firl.eval.study_stats import group_test
-
-ROOT = Path(__file__).resolve().parents[1]
-SCRIPTS = ROOT / "scripts"
 
 
 def _u(a: list[float], b: list[float]) -> float:
@@ -117,14 +113,14 @@ def test_group_test_keeps_the_given_runs_and_reports_what_is_beside_it(results: 
 
 
 def test_cli_prints_writes_json_and_refuses_missing_seeds(results: list[Path], tmp_path: Path):
-    base = [sys.executable, str(SCRIPTS / "study.py"), "test", "--results", *map(str, results), "--task", "hop"]
+    base = ["test", "--results", *map(str, results), "--task", "hop"]
     base += ["--b", "ppo", "--metric", "perturbed.success_rate", "--given", "eval.success_rate >= 0.9"]
     out = tmp_path / "test.json"
-    done = subprocess.run([*base, "--a", "firl:0-1,3", "--out", str(out)], capture_output=True, text=True, cwd=ROOT)
+    done = run_main("study.py", *base, "--a", "firl:0-1,3", "--out", str(out))
     assert done.returncode == 0, done.stderr
     assert "Primary: Mann–Whitney U = 6 of 6 (n = 3 vs 2), p = 0.1000" in done.stdout
     assert json.loads(out.read_text())["primary"]["p_value"] == pytest.approx(0.1)
-    missing = subprocess.run([*base, "--a", "firl:0-5"], capture_output=True, text=True, cwd=ROOT)
+    missing = run_main("study.py", *base, "--a", "firl:0-5")
     assert missing.returncode == 2 and len(missing.stderr.strip().splitlines()) == 1
     assert "hop/firl: seeds [4, 5] not finished; finished: [0, 1, 2, 3]" in missing.stderr
 

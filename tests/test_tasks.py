@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-from conftest import run_script
 
 from legged_firl.envs import curriculum
 from legged_firl.envs.locomotion_env import LocomotionEnv
@@ -83,20 +82,13 @@ def test_randomisation_in_range_and_seeded(flat_env: LocomotionEnv):
 @pytest.mark.slow
 @pytest.mark.parametrize("task", ["ramp_climb", "staircase", "platform_beam"])
 def test_each_task_trains_one_iteration(task: str, tmp_path):
-    args = [
-        "--task",
-        task,
-        "--num-envs",
-        "8",
-        "--max-iterations",
-        "1",
-        "--device",
-        "cpu",
-        "--run-dir",
-        str(tmp_path / task),
-    ]
-    for override in SMALL:
-        args += ["--set", override]
-    proc = run_script("train.py", *args)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    assert (tmp_path / task / "model_0.pt").is_file()
+    """train.py's own code path (plan, env, runner, checkpoint) in this interpreter: a fresh one per
+    task would add ~8 s of imports each; the CLI around it is tested in test_train_play.py."""
+    from legged_firl.training import TrainRequest, plan_training, train
+
+    plan = plan_training(
+        TrainRequest(task=task, num_envs=8, max_iterations=1, run_dir=str(tmp_path / task), overrides=SMALL)
+    )
+    run_dir = train(plan)
+    checkpoint = torch.load(run_dir / "model_0.pt", weights_only=True)
+    assert checkpoint["iter"] == 0 and checkpoint["infos"]["task"] == task

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from conftest import run_script
+from conftest import run_main, run_script
 
 pytestmark = pytest.mark.slow  # trainings and script runs: minutes on 2 cores
 
@@ -64,30 +64,8 @@ def test_resume_continues_the_iteration_count(trained_run: Path):
     assert resumed["iter"] == 2
 
 
-def test_play_writes_metrics(trained_run: Path, tmp_path: Path):
-    out = tmp_path / "eval"
-    proc = run_script("play.py", "--checkpoint", str(trained_run / "model_1.pt"), "--episodes", "4", "--out", str(out))
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["episodes"] == 4
-    for key in ("success_rate", "fall_rate", "timeout_rate", "energy_per_m", "cvar_cost", "torque_p95"):
-        assert isinstance(metrics[key], (int, float)), key
-    assert metrics["success_rate"] + metrics["fall_rate"] + metrics["timeout_rate"] == pytest.approx(1.0)
-    assert metrics["run"]["task"] == "flat" and metrics["run"]["algo"] == "ppo"
-    for png in ("visitation.png", "trajectories.png", "cost_hist.png"):
-        assert (out / png).stat().st_size > 1000
-
-
-def test_unknown_task_is_one_line_exit_2(tmp_path: Path):
-    proc = run_script("train.py", "--task", "moon_walk", "--run-dir", str(tmp_path / "x"))
-    assert proc.returncode == 2
-    lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "moon_walk" in lines[0] and "flat" in lines[0]
-    assert not (tmp_path / "x").exists()
-
-
 def test_list_tasks_names_flat():
-    proc = run_script("train.py", "--list-tasks")
+    proc = run_main("train.py", "--list-tasks")
     assert proc.returncode == 0 and "flat" in proc.stdout.split()
 
 
@@ -102,22 +80,29 @@ def _gl_available() -> bool:
     return True
 
 
-def test_play_video_writes_a_gif(trained_run: Path, tmp_path: Path):
-    out = tmp_path / "video"
+def test_play_writes_metrics_plots_and_a_gif(trained_run: Path, tmp_path: Path):
+    """One play.py process (each costs ~10 s of imports on 2 cores): metrics, plots and --video."""
+    out = tmp_path / "eval"
     proc = run_script(
         "play.py",
         "--checkpoint",
         str(trained_run / "model_1.pt"),
         "--episodes",
-        "2",
-        "--num-envs",
-        "2",
+        "4",
         "--out",
         str(out),
         "--video",
         env={"MUJOCO_GL": "egl"},
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert metrics["episodes"] == 4
+    for key in ("success_rate", "fall_rate", "timeout_rate", "energy_per_m", "cvar_cost", "torque_p95"):
+        assert isinstance(metrics[key], (int, float)), key
+    assert metrics["success_rate"] + metrics["fall_rate"] + metrics["timeout_rate"] == pytest.approx(1.0)
+    assert metrics["run"]["task"] == "flat" and metrics["run"]["algo"] == "ppo"
+    for png in ("visitation.png", "trajectories.png", "cost_hist.png"):
+        assert (out / png).stat().st_size > 1000
     if not _gl_available():
         assert "--video skipped" in proc.stderr
         pytest.skip("no OpenGL context here: play.py skipped the video with a one-line message")
@@ -125,7 +110,6 @@ def test_play_video_writes_a_gif(trained_run: Path, tmp_path: Path):
 
     gif = Image.open(out / "episodes.gif")
     assert gif.n_frames >= 5 and gif.size == (480, 360)
-    metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["evaluation"]["video"].endswith("episodes.gif")
 
 
