@@ -332,6 +332,8 @@ def test_study_trains_evaluates_skips_and_reports(tmp_path: Path):
         played = tmp_path / "work" / "ramp_climb" / "ppo" / "seed0" / "eval" / condition / "episodes.csv"
         assert rows == played.read_text()
         assert not (result / condition / "episodes.csv").exists()  # kept compressed only
+        assert (result / condition / "visitation.png").stat().st_size > 1000  # the route heatmap the report links
+        assert not (result / condition / "trajectories.png").exists() and (played.parent / "trajectories.png").is_file()
     harder = json.loads((result / "harder" / "metrics.json").read_text())["evaluation"]["row"]
     assert harder == json.loads((result / "eval" / "metrics.json").read_text())["evaluation"]["row"] + 1
     assert json.loads((result / "stochastic" / "metrics.json").read_text())["evaluation"]["policy"] == "stochastic"

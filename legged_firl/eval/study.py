@@ -7,8 +7,7 @@ evaluation seed for every method. What is kept, under ``RESULTS/<task>/<method>/
 
 - ``<condition>/metrics.json``: play.py's report (so :mod:`legged_firl.eval.compare` reads it),
   its ``episodes.csv`` (one row per episode; kept gzip-compressed as ``episodes.csv.gz``) and its
-  ``visitation.png`` / ``trajectories.png``
-  (the routes taken); for a study with ``--set``, ``sweep_point.json`` naming them as the variant,
+  ``visitation.png`` (the routes taken); for a study with ``--set``, ``sweep_point.json`` naming them as the variant,
   so compare.py keeps e.g. ``firl [algo.alpha=1.0]`` apart from ``firl``;
 - ``config.json``: the resolved task and training configuration train.py wrote;
 - ``scalars.csv``: the tensorboard scalars of :data:`CURVE_TAGS` per iteration;
@@ -89,10 +88,12 @@ CURVE_TAGS: tuple[str, ...] = (
     "Perf/total_fps",
 )
 """Tensorboard scalars kept per run for the training curves (those a run logs)."""
-KEPT_FILES: tuple[str, ...] = ("episodes.csv", "visitation.png", "trajectories.png")
+KEPT_FILES: tuple[str, ...] = ("episodes.csv", "visitation.png")
 """play.py's outputs kept per condition beside metrics.json (tens of kB each): the per-episode rows
-(so later figures can be computed without the checkpoint) and the route heatmaps of the report.
-A ``.csv`` among them is kept gzip-compressed, as ``<name>.gz`` (see :func:`_keep_file`)."""
+(so later figures can be computed without the checkpoint) and the route heatmap the report links.
+A ``.csv`` among them is kept gzip-compressed, as ``<name>.gz`` (see :func:`_keep_file`).
+``trajectories.png`` stays in the work folder: the tracked tree travels with every device call
+(64 MiB in all), and at 124 runs its copies were 12.6 of the tree's 60.5 MB."""
 DONE_FILE = "run.json"
 PLAN_FILE = "study_plan.json"
 """Written into a run's work folder when it starts: the plan a later call may resume it under."""
