@@ -290,9 +290,9 @@ def train(plan: TrainPlan) -> Path:
 
     The run dir is created only once the env is built and a ``--resume`` checkpoint has been
     checked against it, so a checkpoint of another observation size leaves nothing behind.
-    A SIGINT stops at the end of the current iteration and saves ``model_<that iteration>.pt``
+    A SIGINT or SIGTERM stops at the end of the current iteration and saves ``model_<that iteration>.pt``
     (:class:`TrainingStopped`, a ``KeyboardInterrupt``, carries its path); a second SIGINT stops
-    at once without a new checkpoint (the last periodic one stays valid).
+    at once without a new checkpoint (the last periodic one stays valid). A SIGTERM never does.
     """
     seed_everything(plan.seed)
     env = build_env(plan.task, plan.algo, plan.num_envs, plan.device, plan.seed)
@@ -317,12 +317,19 @@ def train(plan: TrainPlan) -> Path:
         resolved = {"task": to_dict(plan.task), "algo": plan.algo, "train_cfg": plan.train_cfg, "run": runner.run_info}
         write_text_atomic(plan.run_dir / "config.json", json.dumps(resolved, indent=2, default=str))
 
-    def on_sigint(signum, frame):  # noqa: ARG001
-        if runner.stop_requested:
+    received: set[int] = set()
+
+    def on_stop(signum, frame):  # noqa: ARG001
+        if signum == signal.SIGINT and signal.SIGINT in received:
             raise KeyboardInterrupt
+        received.add(signum)
         runner.stop_requested = True
 
-    previous = signal.signal(signal.SIGINT, on_sigint)
+    # SIGTERM stops like the first SIGINT and never escalates: GNU `timeout` (and a scheduler ending a
+    # job) signals the whole process group, so under study.py a train.py gets SIGTERM and, from the
+    # runner's handler, SIGINT too; without this the SIGTERM killed it without a checkpoint
+    # (measured on the device 2026-12-22: two runs cut at iteration 68 kept only model_50.pt).
+    previous = {sig: signal.signal(sig, on_stop) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         runner.learn(plan.max_iterations)
     except TrainingStopped as stop:
@@ -334,7 +341,8 @@ def train(plan: TrainPlan) -> Path:
             raise
         # The time budget ran out: a normal end (final checkpoint saved above, policy exported below).
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if write:
         export_dir = plan.run_dir / "exported"
         runner.export_policy_to_jit(str(export_dir), "policy.pt")

@@ -679,10 +679,15 @@ ALWAYS_LOGGED = (
 """Scalars rsl-rl writes every iteration (others, e.g. Loss/episode_cost_mean, only when an episode ended)."""
 
 
+TIMEOUT = "SIGTERM to the process group, then SIGINT"
+"""What a train.py under ``timeout ... study.py`` gets when the time is up."""
+
+
 def test_kill_9_and_sigint_never_lose_a_run(tmp_path: Path):
-    """Five sessions on one run dir: SIGKILL right after a checkpoint, 0.25 s after one, between
+    """Six sessions on one run dir: SIGKILL right after a checkpoint, 0.25 s after one, between
     checkpoints (a session that saves only at its end, killed once its tensorboard events are past
-    the last checkpoint: its events must be superseded), after two checkpoints, then SIGINT."""
+    the last checkpoint: its events must be superseded), after two checkpoints, then SIGINT, then
+    what `timeout` around study.py sends (SIGTERM to the group, SIGINT from the runner)."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     run = tmp_path / "run"
@@ -694,6 +699,7 @@ def test_kill_9_and_sigint_never_lose_a_run(tmp_path: Path):
         (None, 0.0, signal.SIGKILL, 1000),
         (2, 0.1, signal.SIGKILL, 1),
         (1, 0.0, signal.SIGINT, 1),
+        (1, 0.0, TIMEOUT, 1),
     ]
     resumed_from: list[int] = []
     for new, delay, sig, save_interval in sessions:
@@ -719,14 +725,22 @@ def test_kill_9_and_sigint_never_lose_a_run(tmp_path: Path):
             argv += ["--resume", str(existing[latest])]
             resumed_from.append(latest)
         with open(stderr_path, "w") as err:
-            proc = subprocess.Popen(argv, cwd=str(ROOT), stdout=subprocess.DEVNULL, stderr=err)
+            # its own process group, so that the group can be signalled as GNU `timeout` does
+            proc = subprocess.Popen(argv, cwd=str(ROOT), stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
         if new is not None:
             _wait_for(lambda: len(_checkpoints(run)) >= len(existing) + new, proc)
         else:
             mine = lambda: sorted(set(run.glob("events.out.tfevents.*")) - old_events)  # noqa: E731
             _wait_for(lambda: max(_logged_steps(mine()), default=-1) >= latest + 2, proc)
         time.sleep(delay)
-        proc.send_signal(sig)
+        if sig == TIMEOUT:
+            # `timeout` signals the whole group (study.py and its train.py alike), then study.py's
+            # SIGTERM handler sends SIGINT to its children: a train.py gets both, and must save.
+            os.killpg(proc.pid, signal.SIGTERM)
+            time.sleep(0.05)
+            proc.send_signal(signal.SIGINT)
+        else:
+            proc.send_signal(sig)
         rc = proc.wait(timeout=120)
         after = _checkpoints(run)
         assert {k: after[k].stat().st_mtime_ns for k in existing} == mtimes, "a resumed run rewrote an old checkpoint"
@@ -738,7 +752,7 @@ def test_kill_9_and_sigint_never_lose_a_run(tmp_path: Path):
             lines = _error_lines(stderr_path.read_text())
             assert rc == 130, stderr_path.read_text()[-2000:]
             assert len(lines) == 1 and "interrupted" in lines[0] and "checkpoint saved" in lines[0], lines
-            assert max(after) > max(existing), "SIGINT did not save a new checkpoint"
+            assert max(after) > max(existing), f"{sig} did not save a new checkpoint"
 
     ckpts = {k: torch.load(p, weights_only=True) for k, p in sorted(_checkpoints(run).items())}
     last = max(ckpts)
@@ -751,7 +765,7 @@ def test_kill_9_and_sigint_never_lose_a_run(tmp_path: Path):
     for c in ckpts.values():
         rows = c["curriculum"]["rows"]
         assert rows.shape == (8,) and rows.dtype == torch.long
-    assert len(resumed_from) == 4 and resumed_from == sorted(resumed_from)
+    assert len(resumed_from) == 5 and resumed_from == sorted(resumed_from)
 
     # Raw event files: every iteration was logged, and the between-checkpoints session's
     # iterations were logged twice (by it and by the session that redid them) ...

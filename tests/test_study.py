@@ -415,8 +415,9 @@ def test_report_flags_runs_of_one_task_with_different_envs(tmp_path: Path):
 
 
 def test_sigterm_ends_the_running_children_too(tmp_path: Path):
-    """`timeout` sends SIGTERM to study.py (or sweep.py) only; its train.py / play.py children must not
-    live on. They get SIGINT (train.py's stop: finish the iteration, save a checkpoint) first."""
+    """A SIGTERM to study.py (or sweep.py) alone, e.g. `kill` or `timeout --foreground`: its train.py /
+    play.py children must not live on. They get SIGINT (train.py's stop: finish the iteration, save a
+    checkpoint) first. (Plain `timeout` signals the whole group: test_reliability's kill-9 test.)"""
     import signal
     import time
 
