@@ -1,9 +1,11 @@
 """Subprocesses of the sweep and study runners: logged, and ended with their parent on SIGTERM.
 
-``timeout`` (or a scheduler) signals the runner only; without :func:`stop_children_on_sigterm` its
-train.py / play.py children would go on training, unsupervised, with nothing to collect them.
+A ``kill`` (or ``timeout --foreground``) signals the runner only; without :func:`stop_children_on_sigterm`
+its train.py / play.py children would go on training, unsupervised, with nothing to collect them.
 The children get SIGINT, train.py's own stop: it finishes the iteration in hand and saves its
-checkpoint, so a study cut off by a device call's time limit can go on from there.
+checkpoint, so a study cut off by a device call's time limit can go on from there. (Plain ``timeout``
+and schedulers signal the whole process group: train.py then gets SIGTERM as well, which stops it the
+same way and never escalates.)
 """
 
 from __future__ import annotations
