@@ -226,6 +226,32 @@ def test_train_call_packs_only_the_runs_it_trained(tmp_path):
     assert "runs/study/staircase/ppo/seed0: model_0.pt after 1 iterations" in done.stdout
 
 
+def test_train_call_packs_the_runs_of_every_task_it_was_given(tmp_path):
+    # TASK may be a list (one method on two tasks: six runs a call); each task's run comes back
+    _stand_in_study(
+        tmp_path,
+        "import pathlib, sys\n"
+        "tasks = sys.argv[sys.argv.index('--tasks') + 1].split(',')\n"
+        "for t in tasks[:-1]:\n"
+        "    e = pathlib.Path('runs/study') / t / 'cvar_ppo' / 'seed0'\n"
+        "    (e / 'train').mkdir(parents=True)\n"
+        "    (e / 'train.log').write_text('Learning iteration 0/1\\n')\n"
+        "    (e / 'train' / 'model_0.pt').write_bytes(b'm')\n"
+        "d = pathlib.Path('runs/study') / tasks[-1] / 'cvar_ppo' / 'seed0'\n",
+    )
+    out, env = _device_side(tmp_path)
+    argv = ["bash", str(TRAIN_CALL), "staircase,platform_beam", "cvar_ppo", "60"]
+    done = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert done.returncode == 0, done.stderr
+    assert sorted(p.name for p in out.iterdir()) == [
+        "platform_beam_cvar_ppo_seed0.tgz",
+        "staircase_cvar_ppo_seed0.tgz",
+        "study.log",
+    ]
+    with tarfile.open(out / "staircase_cvar_ppo_seed0.tgz") as tar:
+        assert "runs/study/staircase/cvar_ppo/seed0/train/model_0.pt" in tar.getnames()
+
+
 def test_train_call_sweep_runs_one_study_per_value_and_packs_their_results(tmp_path):
     # a stand-in study.py that "trains" (and, as --stage all does, evaluates) seed 0 of its --work and
     # --results folders, recording the --set it got: each value's run comes back in its own tar, the

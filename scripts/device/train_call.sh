@@ -3,6 +3,7 @@
 # each, six processes on the card, then packs each run's work folder into its own tar under $OUT
 # (a checkpoint is ~5.7 MB; a file over 16 MB does not come back), for evaluation on the CPU here.
 #
+# TASK may be a comma-separated list (e.g. staircase,platform_beam with one method: six runs).
 # Usage, in the last wheel call (see split_wheels.sh):
 #   bash .gpuN/unpack.sh && bash scripts/device/train_call.sh TASK METHODS SECONDS [--sweep KEY=V1,V2,...] [study.py args]
 # SECONDS bounds the call's study.py (SIGTERM then: each train.py saves its checkpoint at the end of
@@ -56,7 +57,7 @@ else
 fi
 for w in "${works[@]}"; do
   prefix=${w#runs/study}; prefix=${prefix#_}
-  for d in "$w/$task"/*/seed*; do
+  for d in $(for t in ${task//,/ }; do echo "$w/$t"/*/seed*; done); do
     [ -d "$d" ] && [ "$d/train.log" -nt "$marker" ] || continue
     last=$(ls -v "$d"/train/model_*.pt 2>/dev/null | tail -1)
     name=$(echo "$d" | cut -d/ -f3-5 | tr / _)
@@ -69,8 +70,8 @@ done
 written=$(mktemp)
 [ -d results ] && find results -type f -newer "$marker" > "$written"
 if [ -s "$written" ]; then
-  tar czf "$out/results_$task.tgz" -T "$written"
-  echo "results_$task.tgz: $(wc -l < "$written") result files"
+  tar czf "$out/results_${task//,/_}.tgz" -T "$written"
+  echo "results_${task//,/_}.tgz: $(wc -l < "$written") result files"
 fi
 rm -f "$marker" "$written"
 for f in "$logs"/*.log; do  # one study.log (a sweep's logs one after another): the files back are few
