@@ -3,7 +3,7 @@
 Means of rsl-rl's per-iteration training statistics (stochastic policy, curriculum rows) over fixed
 iteration windows, per seed, from the scalars.csv files the study keeps — and this folder's, made with
 ``legged_firl.eval.study.curve_csv`` from the runs' tensorboard events, ``Policy/mean_std`` added.
-A window a run did not reach (the diagnostic stopped after iteration 67) reads "–".
+A window a run did not reach (the first diagnostic's runs stopped after iteration 67) reads "–".
 """
 
 from __future__ import annotations
@@ -15,6 +15,8 @@ import statistics
 HERE = "docs/results/ramp_climb_critic_lambda_diagnostic"
 GROUPS = (
     ("FiRL α = 1, critic_lambda 0.95 (diagnostic)", f"{HERE}/alpha1.0_critic_lambda0.95/seed*/scalars.csv"),
+    ("FiRL α = 0.1, critic_lambda 0.95 (diagnostic)", f"{HERE}/alpha0.1_critic_lambda0.95/seed*/scalars.csv"),
+    ("FiRL α = 1, critic_lambda 0.95, first two runs (cut at 68)", f"{HERE}/alpha1.0_critic_lambda0.95_cut_at_68/seed*/scalars.csv"),
     ("FiRL α = 1, critic_lambda 0 (the paper's)", f"{HERE}/alpha1.0_critic_lambda0/seed*/scalars.csv"),
     ("FiRL α = 0.1 (the study's)", "results/ramp_climb/firl/seed*/scalars.csv"),
     ("qr_ac", "results/ramp_climb/qr_ac/seed*/scalars.csv"),
@@ -28,6 +30,9 @@ COLUMNS = (  # (header, first iteration, last iteration, tag)
     ("curriculum row it. 58–67", 58, 67, "Curriculum/mean_row"),
     ("action std it. 58–67", 58, 67, "Policy/mean_std"),
     ("success it. 91–100", 91, 100, "Episode/success_rate"),
+    ("falls it. 91–100", 91, 100, "Episode/fall_rate"),
+    ("curriculum row it. 91–100", 91, 100, "Curriculum/mean_row"),
+    ("action std it. 91–100", 91, 100, "Policy/mean_std"),
 )
 
 
