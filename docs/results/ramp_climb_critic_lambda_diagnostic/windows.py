@@ -16,7 +16,10 @@ HERE = "docs/results/ramp_climb_critic_lambda_diagnostic"
 GROUPS = (
     ("FiRL α = 1, critic_lambda 0.95 (diagnostic)", f"{HERE}/alpha1.0_critic_lambda0.95/seed*/scalars.csv"),
     ("FiRL α = 0.1, critic_lambda 0.95 (diagnostic)", f"{HERE}/alpha0.1_critic_lambda0.95/seed*/scalars.csv"),
-    ("FiRL α = 1, critic_lambda 0.95, first two runs (cut at 68)", f"{HERE}/alpha1.0_critic_lambda0.95_cut_at_68/seed*/scalars.csv"),
+    (
+        "FiRL α = 1, critic_lambda 0.95, first two runs (cut at 68)",
+        f"{HERE}/alpha1.0_critic_lambda0.95_cut_at_68/seed*/scalars.csv",
+    ),
     ("FiRL α = 1, critic_lambda 0 (the paper's)", f"{HERE}/alpha1.0_critic_lambda0/seed*/scalars.csv"),
     ("FiRL α = 0.1 (the study's)", "results/ramp_climb/firl/seed*/scalars.csv"),
     ("qr_ac", "results/ramp_climb/qr_ac/seed*/scalars.csv"),
