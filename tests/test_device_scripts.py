@@ -195,15 +195,18 @@ def _device_side(tmp_path: Path) -> tuple[Path, dict[str, str]]:
 
 
 def _stand_in_study(tmp_path: Path, head: str, tail: str = "") -> None:
-    """scripts/study.py that "trains" the run folder ``d`` which ``head`` names: a log and a checkpoint."""
-    (tmp_path / "scripts").mkdir()
-    (tmp_path / "scripts" / "study.py").write_text(
-        head
-        + "(d / 'train').mkdir(parents=True)\n"
-        + "(d / 'train.log').write_text('Learning iteration 0/1\\n')\n"
-        + "(d / 'train' / 'model_0.pt').write_bytes(b'm')\n"
-        + tail
+    """scripts/study.py that "trains" the run folder ``d`` which ``head`` names: a log and a checkpoint.
+
+    ``head`` may call ``train(folder)`` for more run folders than ``d``.
+    """
+    train = (
+        "def train(d):\n"
+        "    (d / 'train').mkdir(parents=True)\n"
+        "    (d / 'train.log').write_text('Learning iteration 0/1\\n')\n"
+        "    (d / 'train' / 'model_0.pt').write_bytes(b'm')\n"
     )
+    (tmp_path / "scripts").mkdir()
+    (tmp_path / "scripts" / "study.py").write_text(train + head + "train(d)\n" + tail)
 
 
 def test_train_call_packs_only_the_runs_it_trained(tmp_path):
@@ -233,10 +236,7 @@ def test_train_call_packs_the_runs_of_every_task_it_was_given(tmp_path):
         "import pathlib, sys\n"
         "tasks = sys.argv[sys.argv.index('--tasks') + 1].split(',')\n"
         "for t in tasks[:-1]:\n"
-        "    e = pathlib.Path('runs/study') / t / 'cvar_ppo' / 'seed0'\n"
-        "    (e / 'train').mkdir(parents=True)\n"
-        "    (e / 'train.log').write_text('Learning iteration 0/1\\n')\n"
-        "    (e / 'train' / 'model_0.pt').write_bytes(b'm')\n"
+        "    train(pathlib.Path('runs/study') / t / 'cvar_ppo' / 'seed0')\n"
         "d = pathlib.Path('runs/study') / tasks[-1] / 'cvar_ppo' / 'seed0'\n",
     )
     out, env = _device_side(tmp_path)
