@@ -229,6 +229,36 @@ def test_train_call_packs_only_the_runs_it_trained(tmp_path):
     assert "runs/study/staircase/ppo/seed0: model_0.pt after 1 iterations" in done.stdout
 
 
+def test_train_call_packs_a_run_it_resumed_from_the_work_folder_it_was_given(tmp_path):
+    # a run cut off in an earlier call (its train.log and first checkpoint are old) that this call's
+    # stand-in study.py resumes under --work: it comes back with its resumed log and resumes.txt (the
+    # evaluation here lists the resumes in run.json), and only its last checkpoint
+    d = tmp_path / "runs" / "study_3x" / "platform_beam" / "ppo" / "seed1"
+    (d / "train").mkdir(parents=True)
+    (d / "train.log").write_text("Learning iteration 0/2\n")
+    (d / "train" / "model_0.pt").write_bytes(b"m")
+    os.utime(d / "train.log", (1_000_000_000, 1_000_000_000))
+    (tmp_path / "scripts").mkdir()
+    (tmp_path / "scripts" / "study.py").write_text(
+        "import pathlib, sys\n"
+        "d = pathlib.Path(sys.argv[sys.argv.index('--work') + 1]) / 'platform_beam' / 'ppo' / 'seed1'\n"
+        "(d / 'resumes.txt').write_text('1\\n')\n"
+        "(d / 'train_resumed.log').write_text('Learning iteration 1/2\\n')\n"
+        "(d / 'train' / 'model_1.pt').write_bytes(b'n')\n"
+    )
+    out, env = _device_side(tmp_path)
+    argv = ["bash", str(TRAIN_CALL), "platform_beam", "ppo", "60", "--work", "runs/study_3x"]
+    done = subprocess.run(argv, capture_output=True, text=True, cwd=tmp_path, env=env)
+    assert done.returncode == 0, done.stderr
+    assert sorted(p.name for p in out.iterdir()) == ["3x_platform_beam_ppo_seed1.tgz", "study.log"]
+    with tarfile.open(out / "3x_platform_beam_ppo_seed1.tgz") as tar:
+        names = set(tar.getnames())
+    run = "runs/study_3x/platform_beam/ppo/seed1"
+    assert {f"{run}/train.log", f"{run}/train_resumed.log", f"{run}/resumes.txt", f"{run}/train/model_1.pt"} <= names
+    assert f"{run}/train/model_0.pt" not in names
+    assert f"{run}: model_1.pt after 2 iterations" in done.stdout
+
+
 def test_train_call_packs_the_runs_of_every_task_it_was_given(tmp_path):
     # TASK may be a list (one method on two tasks: six runs a call); each task's run comes back
     _stand_in_study(

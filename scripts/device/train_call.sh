@@ -14,6 +14,10 @@
 # `--stage all` among the study.py args evaluates on the card too (play.py, every condition): the
 # result files the call wrote come back in one results_TASK.tgz (untar it in the project root), and
 # the work folders carry play.py's outputs, so a call cut off mid-evaluation is finished here.
+# A run cut off by SECONDS resumes in the next call on the same warm machine (study.py skips what is
+# done): that call packs it too — its train_resumed.log is the new one — with resumes.txt beside it.
+# `--work runs/study_X` among the study.py args (e.g. a 3x budget's own folder) is the folder packed from,
+# its tars named X_TASK_METHOD_seedN.tgz.
 # Only the runs this call trained are packed: a warm machine keeps the work folders of its earlier
 # calls, and a call brings back at most 8 files (2026-12-21: a second ramp_climb call packed the first
 # call's six runs beside its own, and its last five tars stayed behind): keep to six runs a call
@@ -36,12 +40,13 @@ export PYTHONPATH=/tmp/site:$PWD MUJOCO_GL=disable PYTHONUNBUFFERED=1
 out=${OUT:?OUT is not set: this runs on the device machine}
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 start=$(date +%s)
-marker=$(mktemp)  # the runs this call trained have a train.log newer than this
+marker=$(mktemp)  # the runs this call trained have a train.log (resumed: train_resumed.log) newer than this
 logs=$(mktemp -d)
 common=(--tasks "$task" --methods "$methods" --seeds 3 --env-steps 9928704 --num-envs 4096 --device cuda --stage train)
 works=()
 if [ -z "$key" ]; then
   works=(runs/study)
+  for i in "${!args[@]}"; do [ "${args[$i]}" = "--work" ] && works=("${args[$((i + 1))]:-runs/study}"); done
   timeout -s TERM -k 60 "$limit" python scripts/study.py run "${common[@]}" --parallel 6 "${args[@]}" > "$logs/study.log" 2>&1
   echo "study.py exit $? after $(( $(date +%s) - start )) s"
 else
@@ -58,13 +63,13 @@ fi
 for w in "${works[@]}"; do
   prefix=${w#runs/study}; prefix=${prefix#_}
   for d in $(for t in ${task//,/ }; do echo "$w/$t"/*/seed*; done); do
-    [ -d "$d" ] && [ "$d/train.log" -nt "$marker" ] || continue
+    [ -d "$d" ] && { [ "$d/train.log" -nt "$marker" ] || [ "$d/train_resumed.log" -nt "$marker" ]; } || continue
     last=$(ls -v "$d"/train/model_*.pt 2>/dev/null | tail -1)
     name=$(echo "$d" | cut -d/ -f3-5 | tr / _)
     # shellcheck disable=SC2086  # the globs may match nothing; tar is told to skip what is not there
     tar czf "$out/${prefix:+${prefix}_}$name.tgz" --ignore-failed-read "$d"/*.json "$d"/*.log \
-      "$d"/train/config.json "$d"/train/events* $last "$d"/eval 2>/dev/null
-    echo "$d: ${last:+$(basename "$last")} after $(grep -c 'Learning iteration' "$d"/train.log 2>/dev/null || echo 0) iterations"
+      "$d"/resumes.txt "$d"/train/config.json "$d"/train/events* $last "$d"/eval 2>/dev/null
+    echo "$d: ${last:+$(basename "$last")} after $(cat "$d"/train*.log 2>/dev/null | grep -c 'Learning iteration') iterations"
   done
 done
 written=$(mktemp)
