@@ -21,13 +21,13 @@ import numpy as np
 import torch
 
 from legged_firl import ranges
+from legged_firl.atomic import write_text_atomic
 from legged_firl.config import to_dict
 from legged_firl.envs.base import EvalEnv
 from legged_firl.envs.kinds import make_env
 from legged_firl.envs.planar_task import PlanarTaskConfig
 from legged_firl.envs.task import TaskConfig, load_task, split_overrides, task_from_data, yardstick_cost
 from legged_firl.errors import InputError
-from legged_firl.eval._atomic import write_text_atomic
 from legged_firl.rl import presets
 from legged_firl.rl.runner import FirlRunner, TrainingStopped, safe_torch_load
 from legged_firl.sim import resolve_device

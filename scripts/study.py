@@ -124,7 +124,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(write_report(args.results, args.out), end="")
         return 0
     if args.command == "test":
-        from legged_firl.eval._atomic import write_text_atomic
+        from legged_firl.atomic import write_text_atomic
         from legged_firl.eval.study_stats import describe, group_test
 
         result = group_test(args.results, args.task, args.a, args.b, args.metric, args.given, args.alternative)

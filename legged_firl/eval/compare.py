@@ -48,8 +48,8 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
+from legged_firl.atomic import write_text_atomic
 from legged_firl.errors import InputError
-from legged_firl.eval._atomic import write_text_atomic
 from legged_firl.eval.plots import ParetoPoint, SweepPoint, pareto_png, sweep_png
 from legged_firl.rl.presets import setting_value
 

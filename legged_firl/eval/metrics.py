@@ -80,9 +80,9 @@ from typing import Any
 
 import numpy as np
 
+from legged_firl.atomic import write_text_atomic
 from legged_firl.envs.terms import FALL_REASONS
 from legged_firl.errors import InputError
-from legged_firl.eval._atomic import write_text_atomic
 
 SATURATION_TOL = 1e-3
 """A joint counts as saturated when ``|τ| ≥ (1 − SATURATION_TOL)·effort_limit`` (MuJoCo clips at the limit)."""

@@ -17,8 +17,8 @@ import numpy as np
 from matplotlib.colors import LogNorm
 from matplotlib.figure import Figure
 
+from legged_firl.atomic import atomic_path
 from legged_firl.errors import InputError
-from legged_firl.eval._atomic import atomic_path
 from legged_firl.eval.metrics import EpisodeRecord, path_length_m, tail_count, upper_tail_cvar
 
 FIGSIZE_IN: tuple[float, float] = (6.0, 4.5)

@@ -52,8 +52,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from legged_firl import ranges
+from legged_firl.atomic import atomic_path, write_text_atomic
 from legged_firl.errors import InputError
-from legged_firl.eval._atomic import atomic_path, write_text_atomic
 from legged_firl.eval._children import run_logged, stop_children_on_sigterm
 from legged_firl.eval.compare import SWEEP_POINT_FILE
 from legged_firl.eval.sweep import _CHECKPOINT, last_checkpoint

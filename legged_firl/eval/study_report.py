@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from legged_firl.eval._atomic import write_text_atomic
+from legged_firl.atomic import write_text_atomic
 from legged_firl.eval.compare import ITERATION, compare_runs, flatten_metrics, read_json, to_markdown, write_comparison
 from legged_firl.eval.study import (
     CHECKPOINT_CONDITION,

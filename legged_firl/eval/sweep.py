@@ -31,8 +31,8 @@ from pathlib import Path
 from tqdm import tqdm
 
 from legged_firl import ranges
+from legged_firl.atomic import write_text_atomic
 from legged_firl.errors import InputError
-from legged_firl.eval._atomic import write_text_atomic
 from legged_firl.eval._children import run_logged, stop_children_on_sigterm
 from legged_firl.eval.compare import SWEEP_POINT_FILE
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 import os
 import pickle
 import re
-import tempfile
 import time
 import warnings
 from collections import deque
@@ -28,27 +27,10 @@ import torch
 from rsl_rl.runners import OnPolicyRunner
 from tensorboard.compat.proto.event_pb2 import Event, SessionLog
 
+from legged_firl.atomic import atomic_torch_save
 from legged_firl.errors import InputError
 
 CHECKPOINT_FORMAT = "legged_firl/1"
-
-
-def atomic_torch_save(obj: Any, path: str | os.PathLike) -> None:
-    """``torch.save`` to a temporary file in the same folder, fsync, then rename over ``path``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        # mkstemp makes the file private (0600); checkpoints are shared like torch.save's output.
-        os.chmod(tmp, 0o644)
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(obj, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def safe_torch_load(path: str | os.PathLike, map_location: str | None = None) -> dict[str, Any]:
