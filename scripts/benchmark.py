@@ -4,13 +4,10 @@
 from __future__ import annotations
 
 import json
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from legged_firl.eval.cli import OneLineArgumentParser, run_cli  # noqa: E402
+from legged_firl.eval.cli import OneLineArgumentParser, run_cli
 
 
 def main(argv: Sequence[str] | None = None) -> int:

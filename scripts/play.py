@@ -10,9 +10,7 @@ import json
 import os
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 if "--video" in sys.argv and "MUJOCO_GL" not in os.environ:
     # Headless offscreen rendering; must be chosen before mujoco is first imported.
     os.environ["MUJOCO_GL"] = "egl"
@@ -42,7 +40,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--video", action="store_true", help="render 2 episodes of world 0 to OUT/episodes.gif (EGL)")
     args = parser.parse_args(argv)
 
-    from legged_firl.evaluation import PlayRequest, play
+    from legged_firl.eval.evaluate import PlayRequest, play
 
     report = play(
         PlayRequest(

@@ -6,21 +6,27 @@
         [--num-envs 4096] [--device cuda] [--parallel 6] [--episodes 200]
         [--results results] [--work runs/study] [--set k=v ...] [--stage all|train|eval]
         [--checkpoints 250,300,...] [--conditions eval,perturbed,...] [--dry-run]
-    python scripts/study.py report [--results results [more ...]] [--out docs/results]
+    python scripts/study.py report [--no-figures]
+    python scripts/study.py report --results R [more ...] --out DIR [--no-figures]
     python scripts/study.py test --results R [more ...] --task T --a METHOD[:SEEDS] [--a ...]
         --b METHOD[:SEEDS] [--b ...] --metric CONDITION.KEY [--given CONDITION.KEY>=X]
         [--alternative greater|less|two-sided] [--out test.json]
 
 ``run`` skips every run whose ``RESULTS/<task>/<method>/seed<S>/run.json`` exists and continues
-with the rest (see legged_firl.eval.study); ``--stage train`` stops each run at its final
-checkpoint and ``--stage eval`` evaluates such checkpoints (on ``--device``) without training;
+with the rest (see legged_firl.study.plan); by default it evaluates every run in the same call that
+trained it (the raw files stay on that machine, the summary is what git keeps: legged_firl.study.layout);
+``--stage train`` stops each run at its final checkpoint and ``--stage eval`` evaluates such
+checkpoints (on ``--device``) without training;
 ``--checkpoints`` evaluates the checkpoints of those iterations too (the eval condition; done runs
 get the ones they lack), for evaluated learning curves; ``--conditions`` evaluates only those
 conditions now (when CPU time is short), and a later call without it adds the rest to the done runs.
-``report`` writes, per task and evaluation condition, compare.md / compare.csv / pareto.png
-normalised to PPO, and the training curves per task.
+``report`` regenerates every published table of docs/results/study.toml from the committed
+summaries, the claim → verdict table and the generated blocks of docs/RESULTS.md (run it from the
+project root; see legged_firl.study.publish); with ``--results``, one report of those folders into
+``--out`` (per task and condition compare.md / compare.csv / pareto.png, the training curves).
+``--no-figures`` writes the tables only.
 ``test`` runs an exact test fixed on its command line between two groups of finished runs (see
-legged_firl.eval.study_stats): Mann–Whitney of one metric per run, conditional on ``--given``,
+legged_firl.study.stats): Mann–Whitney of one metric per run, conditional on ``--given``,
 with Fisher's test of how many pass ``--given`` beside it; every seed named must be finished.
 """
 
@@ -31,17 +37,15 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from legged_firl.eval.cli import OneLineArgumentParser, run_cli  # noqa: E402
-from legged_firl.eval.stats import ALTERNATIVES  # noqa: E402
+from legged_firl.eval.cli import OneLineArgumentParser, run_cli
+from legged_firl.eval.stats import ALTERNATIVES
 
 SCRIPTS_DIR = Path(__file__).resolve().parent
 
 
 def build_parser() -> OneLineArgumentParser:
     """The command line of this script."""
-    from legged_firl.eval.study import CONDITIONS
+    from legged_firl.study.layout import CONDITIONS
 
     parser = OneLineArgumentParser(prog="study.py", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -83,11 +87,12 @@ def build_parser() -> OneLineArgumentParser:
         " adds the others to the done runs",
     )
     run.add_argument("--dry-run", action="store_true", help="print the train.py command lines and exit")
-    report = sub.add_parser("report", help="tables and figures of the finished runs")
+    report = sub.add_parser("report", help="tables, figures and verdicts of the finished runs")
     report.add_argument(
-        "--results", nargs="+", default=["results"], help="results folder(s); several are reported as one"
+        "--results", nargs="+", default=[], help="results folder(s), reported as one into --out (default: the spec's)"
     )
-    report.add_argument("--out", default="docs/results")
+    report.add_argument("--out", default="", help="where a --results report goes")
+    report.add_argument("--no-figures", action="store_true", help="write the tables only")
     test = sub.add_parser("test", help="an exact test between two groups of finished runs")
     test.add_argument("--results", nargs="+", required=True, help="results folder(s), pooled")
     test.add_argument("--task", required=True)
@@ -115,17 +120,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Run or report; returns the exit status (1 if a run failed or nothing is finished)."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    from legged_firl.eval import study
-    from legged_firl.eval.sweep import parse_seeds
+    from legged_firl.study import layout, plan, runner
+    from legged_firl.study.sweep import parse_seeds
 
     if args.command == "report":
-        from legged_firl.eval.study_report import write_report
+        if not args.results:
+            from legged_firl.study.publish import publish
 
-        print(write_report(args.results, args.out), end="")
+            print(publish(Path.cwd(), figures=not args.no_figures), end="")
+            return 0
+        if not args.out:
+            parser.error("--results needs --out (the spec's reports go to docs/results/)")
+        from legged_firl.study.report import write_report
+
+        print(write_report(args.results, args.out, figures=not args.no_figures), end="")
         return 0
     if args.command == "test":
         from legged_firl.atomic import write_text_atomic
-        from legged_firl.eval.study_stats import describe, group_test
+        from legged_firl.study.stats import describe, group_test
 
         result = group_test(args.results, args.task, args.a, args.b, args.metric, args.given, args.alternative)
         if args.out:
@@ -140,7 +152,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(
             f"--checkpoints {args.checkpoints!r} is not allowed; allowed: comma-separated iterations, e.g. 250,300"
         )
-    runs = study.plan_study(
+    runs = plan.plan_study(
         tasks=_split(args.tasks),
         methods=_split(args.methods),
         seeds=parse_seeds(args.seeds),
@@ -152,16 +164,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         episodes=args.episodes,
         extra_sets=args.set,
         checkpoints=checkpoints,
-        conditions=_split(args.conditions) or tuple(study.CONDITIONS),
+        conditions=_split(args.conditions) or tuple(layout.CONDITIONS),
     )
     if args.dry_run:
         for run in runs:
-            state, argv = study.planned_training(run, SCRIPTS_DIR)
+            state, argv = plan.planned_training(run, SCRIPTS_DIR)
             print(f"# {run.name} ({state}; {run.iterations} iterations, {run.env_steps} env steps)")
             if argv:
                 print(shlex.join(argv))
         return 0
-    outcomes = study.execute_study(runs, SCRIPTS_DIR, parallel=args.parallel, stage=args.stage)
+    outcomes = runner.execute_study(runs, SCRIPTS_DIR, parallel=args.parallel, stage=args.stage)
     failed = [o for o in outcomes if o.status == "failed"]
     done = sum(o.status in ("ok", "skipped") for o in outcomes)
     trained = sum(o.status == "trained" for o in outcomes)

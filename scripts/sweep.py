@@ -18,7 +18,7 @@ from pathlib import Path
 
 from legged_firl.eval.cli import OneLineArgumentParser, run_cli
 from legged_firl.eval.compare import compare_runs, write_comparison
-from legged_firl.eval.sweep import (
+from legged_firl.study.sweep import (
     dry_run_lines,
     execute_sweep,
     parse_grid,

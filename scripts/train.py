@@ -5,12 +5,9 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from legged_firl.eval.cli import OneLineArgumentParser, run_cli  # noqa: E402
-from legged_firl.rl import presets  # noqa: E402
+from legged_firl.eval.cli import OneLineArgumentParser, run_cli
+from legged_firl.rl import presets
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -161,7 +161,7 @@ def test_anf_indicator_is_not_homogeneous() -> None:
 
 
 def test_anf_indicator_needs_a_slope_above_the_threshold() -> None:
-    """The estimator's sub-degree tilt on flat ground is no "uphill" (issue 13: 1.009 instead of 0.5)."""
+    """The estimator's sub-degree tilt on flat ground is no "uphill" (it once gave 1.009 instead of 0.5)."""
     cfg = CostConfig(kind="anf")
     for slope_deg, expected in ((0.3, 0.5), (1.9, 0.5), (2.5, 1.5)):
         inp = ramp_state(slope_deg)

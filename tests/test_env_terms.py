@@ -46,7 +46,7 @@ def test_step_reward_is_the_sum_of_the_logged_terms(fresh_flat_env: LocomotionEn
         0.3 * torch.randn(env.num_envs, env.num_actions, generator=torch.Generator().manual_seed(0))
     )
     assert not done.any()
-    # Reward/cost_share (issue 13) is a ratio of two terms, not a term.
+    # Reward/cost_share is a ratio of two terms, not a term.
     log = extras["log"]
     assert "Reward/cost_share" in log
     logged = {

@@ -20,8 +20,9 @@ from conftest import run_main
 from scipy import stats
 
 from legged_firl.errors import InputError
-from legged_firl.eval import compare, metrics, plots, sweep
-from legged_firl.eval.metrics import EpisodeRecord
+from legged_firl.eval import compare, metrics, plots
+from legged_firl.eval.episode import EpisodeRecord
+from legged_firl.study import sweep
 
 REPO = Path(__file__).resolve().parents[1]
 PNG_SHAPE = (round(plots.FIGSIZE_IN[1] * plots.DPI), round(plots.FIGSIZE_IN[0] * plots.DPI), 4)

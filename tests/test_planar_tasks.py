@@ -105,7 +105,7 @@ def test_bad_values_are_config_errors():
 def test_task_trains_one_iteration(name: str, tmp_path: Path):
     """train.py's and play.py's own code paths in this interpreter (a fresh one per task would add
     ~8 s of imports each; their CLIs are tested in test_train_play.py)."""
-    from legged_firl.evaluation import PlayRequest, play
+    from legged_firl.eval.evaluate import PlayRequest, play
     from legged_firl.training import TrainRequest, plan_training, train
 
     run_dir = train(plan_training(TrainRequest(task=name, num_envs=8, max_iterations=1, run_dir=str(tmp_path / "run"))))
@@ -376,7 +376,7 @@ def test_env_state_round_trip_continues_bit_for_bit():
 
 
 def test_added_mass_fraction_loads_the_torso_at_reset(hopper_slope: PlanarEnv):
-    from legged_firl.evaluation import load_base_mass_fraction
+    from legged_firl.eval.evaluate import load_base_mass_fraction
 
     torso = hopper_slope.torso_body
     nominal = float(hopper_slope.sim.body_mass[0, torso])
@@ -398,7 +398,7 @@ def test_evaluation_returns_are_the_rewards_the_learner_sees(cost_kind: str):
     """play.py's episode returns are the sums of env.step's rewards per episode, in its episode
     order; the Finsler-cost return equals them where the reward charges the Finsler cost (the planar
     cost sees the true slope, as the yardstick does) and differs where it charges another."""
-    from legged_firl.evaluation import _rollout
+    from legged_firl.eval.evaluate import _rollout
 
     env = PlanarEnv(
         load_task("sloped_hopper_12", [("episode_steps", 160)]), num_envs=N, device="cpu", seed=3, cost_kind=cost_kind
@@ -450,7 +450,7 @@ def test_the_yardstick_is_the_task_files_cost_whatever_the_run_trained_with():
 
 
 def test_stochastic_evaluation_takes_true_or_false():
-    from legged_firl.evaluation import _perturbed_task
+    from legged_firl.eval.evaluate import _perturbed_task
 
     hopper = to_dict(load_task("sloped_hopper_12"))
     assert _perturbed_task(hopper, [("eval.stochastic", True)])[1]["stochastic"] is True
@@ -459,7 +459,7 @@ def test_stochastic_evaluation_takes_true_or_false():
 
 
 def test_added_mass_in_kg_and_as_a_fraction_is_refused():
-    from legged_firl.evaluation import _perturbed_task
+    from legged_firl.eval.evaluate import _perturbed_task
 
     hopper = to_dict(load_task("sloped_hopper_12"))
     with pytest.raises(ConfigError, match="give one of them"):

@@ -1,4 +1,4 @@
-"""Issue 8, reliability: every bad input one clear line and exit 2, NaN worlds reset, ``kill -9``
+"""Reliability: every bad input one clear line and exit 2, NaN worlds reset, ``kill -9``
 never loses a run, shared checkpoints run no code, same seed same result.
 
 Cost control: the bad-input table runs the real ``scripts/train.py`` / ``scripts/play.py`` code
@@ -609,12 +609,19 @@ def test_nan_worlds_reset_during_training_and_never_reach_the_optimiser(tmp_path
 
 
 def test_env_can_be_reset_after_training():
+    """rsl-rl's rollout runs under inference mode; the env's buffers still reset (and step) outside it."""
     from legged_firl.rl.presets import make_train_cfg
     from legged_firl.rl.runner import FirlRunner
 
     env = _own_flat_env()
     FirlRunner(env, make_train_cfg("ppo", num_steps_per_env=2), log_dir=None).learn(1)
-    env.reset()
+    assert int(env.episode_length_buf.max()) > 0, "the rollout moved no episode timer (nothing to reset)"
+    obs = env.reset()
+    assert (env.episode_length_buf == 0).all()
+    assert all(torch.isfinite(v).all() for v in obs.values())
+    obs, reward, done, _ = env.step(torch.zeros(env.num_envs, env.num_actions))
+    assert torch.isfinite(reward).all() and all(torch.isfinite(v).all() for v in obs.values())
+    assert ((env.episode_length_buf == 1) | (done > 0)).all()
 
 
 def test_resume_continues_the_random_streams_instead_of_replaying_them(tmp_path: Path):
@@ -684,25 +691,31 @@ TIMEOUT = "SIGTERM to the process group, then SIGINT"
 
 
 def test_kill_9_and_sigint_never_lose_a_run(tmp_path: Path):
-    """Six sessions on one run dir: SIGKILL right after a checkpoint, 0.25 s after one, between
-    checkpoints (a session that saves only at its end, killed once its tensorboard events are past
-    the last checkpoint: its events must be superseded), after two checkpoints, then SIGINT, then
-    what `timeout` around study.py sends (SIGTERM to the group, SIGINT from the runner)."""
+    """Six sessions on one run dir: SIGKILL right after a checkpoint; again, leaving what a kill during
+    a checkpoint write leaves (a partial temporary file, which the next session must delete and never
+    load); between checkpoints (a session that saves only at its end, killed once its tensorboard
+    events are past the last checkpoint: its events must be superseded); after two checkpoints; then
+    SIGINT; then what `timeout` around study.py sends (SIGTERM to the group, SIGINT from the runner).
+
+    Every signal is sent on a file handshake (a new checkpoint on disk, or tensorboard events past
+    one), never after a sleep, so where each session stops does not depend on the machine's speed."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     run = tmp_path / "run"
     stderr_path = tmp_path / "stderr.txt"
-    # (new checkpoints to wait for, or None: wait for tensorboard steps instead; delay; signal; save interval)
+    # (new checkpoints to wait for, or None: wait for tensorboard steps instead; signal; save interval;
+    # leave a partial checkpoint write behind)
     sessions = [
-        (1, 0.0, signal.SIGKILL, 1),
-        (1, 0.25, signal.SIGKILL, 1),
-        (None, 0.0, signal.SIGKILL, 1000),
-        (2, 0.1, signal.SIGKILL, 1),
-        (1, 0.0, signal.SIGINT, 1),
-        (1, 0.0, TIMEOUT, 1),
+        (1, signal.SIGKILL, 1, False),
+        (1, signal.SIGKILL, 1, True),
+        (None, signal.SIGKILL, 1000, False),
+        (2, signal.SIGKILL, 1, False),
+        (1, signal.SIGINT, 1, False),
+        (1, TIMEOUT, 1, False),
     ]
     resumed_from: list[int] = []
-    for new, delay, sig, save_interval in sessions:
+    partial: Path | None = None
+    for new, sig, save_interval, leave_partial in sessions:
         existing = _checkpoints(run)
         latest = max(existing) if existing else None
         mtimes = {k: p.stat().st_mtime_ns for k, p in existing.items()}
@@ -732,12 +745,15 @@ def test_kill_9_and_sigint_never_lose_a_run(tmp_path: Path):
         else:
             mine = lambda: sorted(set(run.glob("events.out.tfevents.*")) - old_events)  # noqa: E731
             _wait_for(lambda: max(_logged_steps(mine()), default=-1) >= latest + 2, proc)
-        time.sleep(delay)
+        if partial is not None:  # the session started after the partial write has cleaned it up
+            assert not partial.exists(), "a partial checkpoint write survived the next session's start"
+            partial = None
         if sig == TIMEOUT:
             # `timeout` signals the whole group (study.py and its train.py alike), then study.py's
             # SIGTERM handler sends SIGINT to its children: a train.py gets both, and must save.
+            # Sent back to back, the kernel may deliver them in either order; either way it is one
+            # stop request (SIGINT escalates only after a SIGINT), so the outcome is the same.
             os.killpg(proc.pid, signal.SIGTERM)
-            time.sleep(0.05)
             proc.send_signal(signal.SIGINT)
         else:
             proc.send_signal(sig)
@@ -746,6 +762,10 @@ def test_kill_9_and_sigint_never_lose_a_run(tmp_path: Path):
         assert {k: after[k].stat().st_mtime_ns for k in existing} == mtimes, "a resumed run rewrote an old checkpoint"
         if latest is not None and new is not None:
             assert min(set(after) - set(existing)) == latest + 1
+        if leave_partial:
+            # What a kill during torch.save of the next checkpoint leaves: its temporary file, cut short.
+            partial = run / f".model_{max(after) + 1}.pt.killed.tmp"
+            partial.write_bytes(after[max(after)].read_bytes()[:4096])
         if sig == signal.SIGKILL:
             assert rc == -signal.SIGKILL
         else:

@@ -1,4 +1,4 @@
-"""Issue 14: a resumed run is the same run — config, schedules and env state carried.
+"""Resume: a resumed run is the same run — config, schedules and env state carried.
 
 Cost control: three short in-process CPU runs of FiRL on ``flat`` (8 worlds, 24 steps per
 iteration; the policy export is skipped) are shared by the module: one of 4 iterations, one planned
@@ -36,12 +36,12 @@ def runs(tmp_path_factory) -> dict[str, Any]:
     from legged_firl.rl.runner import FirlRunner, TrainingStopped
     from legged_firl.training import TrainRequest, plan_training, train
 
-    log_and_maybe_stop = FirlRunner._log_and_maybe_stop
+    iteration_logged = FirlRunner.iteration_logged
 
-    def stop_after_iteration_1(self, *args, **kwargs):
-        if int(kwargs["it"] if "it" in kwargs else args[0]) == 1:
+    def stop_after_iteration_1(self, it: int) -> None:
+        if it == 1:
             self.stop_requested = True  # what train.py's SIGINT handler sets
-        log_and_maybe_stop(self, *args, **kwargs)
+        iteration_logged(self, it)
 
     base = tmp_path_factory.mktemp("resume")
     with pytest.MonkeyPatch.context() as mp:
@@ -49,7 +49,7 @@ def runs(tmp_path_factory) -> dict[str, Any]:
         mp.setattr(FirlRunner, "export_policy_to_onnx", lambda *a, **k: None)
         train(plan_training(TrainRequest(**COMMON, max_iterations=4, run_dir=str(base / "whole"))))
         with mp.context() as stop_mp:
-            stop_mp.setattr(FirlRunner, "_log_and_maybe_stop", stop_after_iteration_1)
+            stop_mp.setattr(FirlRunner, "iteration_logged", stop_after_iteration_1)
             with pytest.raises(TrainingStopped):
                 train(plan_training(TrainRequest(**COMMON, max_iterations=4, run_dir=str(base / "split"))))
         # What a user types after a kill -9: the checkpoint and how many more iterations, nothing else.
@@ -185,13 +185,6 @@ def test_the_seed_cannot_change_on_resume(runs):
 def test_resume_with_another_world_count_starts_fresh_worlds_and_says_so(runs, tmp_path, capsys):
     from legged_firl.rl.runner import FirlRunner
     from legged_firl.training import TrainRequest, plan_training, train
-
-    log_and_maybe_stop = FirlRunner._log_and_maybe_stop
-
-    def stop_after_iteration_1(self, *args, **kwargs):
-        if int(kwargs["it"] if "it" in kwargs else args[0]) == 1:
-            self.stop_requested = True  # what train.py's SIGINT handler sets
-        log_and_maybe_stop(self, *args, **kwargs)
 
     plan = plan_training(
         TrainRequest(

@@ -1,4 +1,4 @@
-"""Risky vs safe: the algorithms' objectives, tested by the choice they learn (issue 13).
+"""Risky vs safe: the algorithms' objectives, tested by the choice they learn.
 
 Each case trains an algorithm from its preset with the real rsl-rl ``OnPolicyRunner`` on
 :class:`~rl_fake_env.RiskyChoiceEnv` (risky action: reward 7 ± 4, better in mean; safe: 5, better

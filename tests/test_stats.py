@@ -13,9 +13,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from legged_firl.errors import InputError
-from legged_firl.eval import study
 from legged_firl.eval.stats import fisher_exact, mann_whitney, mid_ranks
-from legged_firl.eval.study_stats import group_test
+from legged_firl.study import layout as study
+from legged_firl.study.stats import group_test
 
 
 def _u(a: list[float], b: list[float]) -> float:

@@ -1,5 +1,5 @@
-"""The study runner (scripts/study.py, legged_firl.eval.study) and its report: planning, resuming,
-the result folders, and the tables and curves built from them."""
+"""The study harness (scripts/study.py, legged_firl.study): planning, resuming, the result folders'
+summaries, the tables, curves and verdicts built from them, and the published tables regenerated."""
 
 from __future__ import annotations
 
@@ -9,21 +9,22 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 from conftest import run_main
 
 from legged_firl.errors import InputError
-from legged_firl.eval import study
 from legged_firl.eval.compare import SWEEP_POINT_FILE
-from legged_firl.eval.study_report import write_report
+from legged_firl.study import children, layout, plan, runner
+from legged_firl.study.report import write_report
 
 ROOT = Path(__file__).resolve().parents[1]
 SCRIPTS = ROOT / "scripts"
 
 
-def _plan(tmp_path: Path, **kw) -> list[study.StudyRun]:
+def _plan(tmp_path: Path, **kw) -> list[plan.StudyRun]:
     args = dict(
         tasks=["ramp_climb", "staircase"],
         methods=["ppo", "firl"],
@@ -36,7 +37,7 @@ def _plan(tmp_path: Path, **kw) -> list[study.StudyRun]:
         episodes=10,
     )
     args.update(kw)
-    return study.plan_study(**args)
+    return plan.plan_study(**args)
 
 
 def test_plan_gives_every_method_the_same_env_steps_rounded_up(tmp_path: Path):
@@ -52,7 +53,7 @@ def test_plan_gives_every_method_the_same_env_steps_rounded_up(tmp_path: Path):
         ("ramp_climb", 1, "firl"),
     ]
     assert runs[0].result_dir == tmp_path / "results" / "ramp_climb" / "ppo" / "seed0"
-    argv = study.train_argv(runs[0], SCRIPTS)
+    argv = plan.train_argv(runs[0], SCRIPTS)
     assert argv[argv.index("--max-iterations") + 1] == "11"
     assert argv[argv.index("--run-dir") + 1] == str(tmp_path / "work" / "ramp_climb" / "ppo" / "seed0" / "train")
     assert "--resume" not in argv
@@ -84,17 +85,17 @@ def _config(tmp_path: Path, task: dict) -> Path:
 
 def test_harder_condition_is_one_row_up_and_stays_on_the_terrain(tmp_path: Path):
     rows = {"terrain": {"num_rows": 5}, "curriculum": {"eval_row": 2}}
-    assert study.harder_override(_config(tmp_path, rows)) == "eval.row=3"
+    assert plan.harder_override(_config(tmp_path, rows)) == "eval.row=3"
     rows["curriculum"]["eval_row"] = 4
-    assert study.harder_override(_config(tmp_path, rows)) == "eval.row=4"
+    assert plan.harder_override(_config(tmp_path, rows)) == "eval.row=4"
     rows["curriculum"]["eval_row"] = -1  # the last row
-    assert study.harder_override(_config(tmp_path, rows)) == "eval.row=4"
+    assert plan.harder_override(_config(tmp_path, rows)) == "eval.row=4"
     run = _plan(tmp_path)[0]
-    harder = study.play_argv(run, Path("m.pt"), "harder", "eval.row=3", SCRIPTS)
+    harder = plan.play_argv(run, Path("m.pt"), "harder", "eval.row=3", SCRIPTS)
     assert harder[harder.index("--set") + 1] == "eval.row=3"
-    perturbed = study.play_argv(run, Path("m.pt"), "perturbed", "eval.row=3", SCRIPTS)
+    perturbed = plan.play_argv(run, Path("m.pt"), "perturbed", "eval.row=3", SCRIPTS)
     sets = [perturbed[i + 1] for i, arg in enumerate(perturbed) if arg == "--set"]
-    assert sets == list(study.CONDITIONS["perturbed"])
+    assert sets == list(layout.CONDITIONS["perturbed"])
     # the same evaluation seed for every method
     assert perturbed[perturbed.index("--seed") + 1] == "1"
 
@@ -102,19 +103,19 @@ def test_harder_condition_is_one_row_up_and_stays_on_the_terrain(tmp_path: Path)
 def test_harder_planar_slope_is_three_degrees_steeper_and_play_builds_it(tmp_path: Path):
     from legged_firl.config import to_dict
     from legged_firl.envs.task import load_task
-    from legged_firl.evaluation import _perturbed_task
+    from legged_firl.eval.evaluate import _perturbed_task
 
     hopper = to_dict(load_task("sloped_hopper_12"))
-    spec = study.harder_override(_config(tmp_path, hopper))
+    spec = plan.harder_override(_config(tmp_path, hopper))
     assert spec == "slope_deg=15"  # the paper's 15° test of its 12° Hopper (App. M)
     key, value = spec.split("=")
     task, _ = _perturbed_task(hopper, [(key, float(value))])
     assert task.slope_deg == 15.0 and task.goal_distance_m == hopper["goal_distance_m"]
-    assert study.harder_override(_config(tmp_path, {**hopper, "slope_deg": -5.0})) == "slope_deg=-8"
+    assert plan.harder_override(_config(tmp_path, {**hopper, "slope_deg": -5.0})) == "slope_deg=-8"
     # nothing harder to set on the flat (the wind tasks): the eval course itself, no --set
-    assert study.harder_override(_config(tmp_path, {**hopper, "slope_deg": 0.0})) is None
+    assert plan.harder_override(_config(tmp_path, {**hopper, "slope_deg": 0.0})) is None
     run = _plan(tmp_path)[0]
-    assert "--set" not in study.play_argv(run, Path("m.pt"), "harder", None, SCRIPTS)
+    assert "--set" not in plan.play_argv(run, Path("m.pt"), "harder", None, SCRIPTS)
 
 
 def test_curve_csv_reads_the_tensorboard_scalars(tmp_path: Path):
@@ -126,9 +127,20 @@ def test_curve_csv_reads_the_tensorboard_scalars(tmp_path: Path):
         if it > 0:
             writer.add_scalar("Cost/yardstick", 1.0 + it, it)
     writer.close()
-    lines = study.curve_csv(tmp_path).splitlines()
+    lines = layout.curve_csv(tmp_path).splitlines()
     assert lines[0] == "iteration,Episode/success_rate,Cost/yardstick"
-    assert lines[1:] == ["0,0.0,", "1,0.25,2.0", "2,0.5,3.0"]
+    assert lines[1:] == ["0,0,", "1,0.25,2", "2,0.5,3"]
+
+
+def test_a_summary_keeps_only_the_plotted_scalars_rounded(tmp_path: Path):
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(log_dir=str(tmp_path))
+    writer.add_scalar("Episode/success_rate", 1.0 / 3.0, 0)
+    writer.add_scalar("Perf/total_fps", 40059.0, 0)  # logged by every run, plotted by no report
+    writer.close()
+    assert "Perf/total_fps" not in layout.CURVE_TAGS
+    assert layout.curve_csv(tmp_path).splitlines() == ["iteration,Episode/success_rate", "0,0.333333"]
 
 
 def _fake_result(root: Path, method: str, seed: int, cvar: float, energy: float, env_steps: int = 98_304) -> Path:
@@ -154,7 +166,7 @@ def _fake_result(root: Path, method: str, seed: int, cvar: float, energy: float,
     (run / "eval" / "metrics.json").write_text(json.dumps(report))
     (run / "scalars.csv").write_text("iteration,Episode/success_rate,Cost/yardstick\n0,0.0,0.02\n1,0.5,0.03\n")
     info = {"task": "ramp_climb", "method": method, "seed": seed, "num_envs": 4096, "env_steps": env_steps}
-    (run / study.DONE_FILE).write_text(json.dumps(info))
+    (run / layout.DONE_FILE).write_text(json.dumps(info))
     return run
 
 
@@ -167,12 +179,12 @@ def test_kept_csv_is_compressed_reproducibly_and_figures_are_copied(tmp_path: Pa
     (source / "visitation.png").write_bytes(b"\x89PNG not really")
     (target / "episodes.csv").write_text("stale rows kept before compression")
     for name in ("episodes.csv", "visitation.png"):
-        study._keep_file(source / name, target / name)
+        layout.keep_raw_file(source / name, target / name)
     packed = (target / "episodes.csv.gz").read_bytes()
     assert gzip.decompress(packed).decode() == rows and len(packed) < len(rows)
     assert not (target / "episodes.csv").exists()  # the stale uncompressed copy goes
     assert (target / "visitation.png").read_bytes() == b"\x89PNG not really"
-    study._keep_file(source / "episodes.csv", target / "episodes.csv")
+    layout.keep_raw_file(source / "episodes.csv", target / "episodes.csv")
     assert (target / "episodes.csv.gz").read_bytes() == packed  # no name or time in the header
     assert sorted(p.name for p in target.iterdir()) == ["episodes.csv.gz", "visitation.png"]  # no temp files
 
@@ -210,8 +222,8 @@ def test_report_lists_every_run_with_its_variant_and_checkpoints(tmp_path: Path)
     results = tmp_path / "results"
     plain = _fake_result(results, "firl", 0, cvar=3.0, energy=330.0)
     swept = _fake_result(results, "firl", 1, cvar=3.0, energy=330.0)
-    info = json.loads((swept / study.DONE_FILE).read_text())
-    (swept / study.DONE_FILE).write_text(json.dumps(info | {"extra_sets": ["algo.cvar_alpha=0.5"]}))
+    info = json.loads((swept / layout.DONE_FILE).read_text())
+    (swept / layout.DONE_FILE).write_text(json.dumps(info | {"extra_sets": ["algo.cvar_alpha=0.5"]}))
     report = json.loads((plain / "eval" / "metrics.json").read_text())
     report["run"]["iteration"] = 100  # play.py names the evaluated checkpoint's iteration
     (plain / "eval" / "metrics.json").write_text(json.dumps(report))
@@ -260,10 +272,10 @@ def test_a_done_run_of_another_budget_is_not_mixed_in(tmp_path: Path):
     results = tmp_path / "results"
     _fake_result(results, "ppo", 0, cvar=6.0, energy=300.0, env_steps=98_304)
     (run,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["ppo"], seeds=[0], env_steps=98_304 * 2)
-    outcome = study.execute_run(run, SCRIPTS, {})
+    outcome = runner.execute_run(run, SCRIPTS, {})
     assert outcome.status == "failed" and "use another --results folder" in outcome.message
     (same,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["ppo"], seeds=[0], env_steps=98_304, num_envs=4096)
-    assert study.execute_run(same, SCRIPTS, {}).status == "skipped"
+    assert runner.execute_run(same, SCRIPTS, {}).status == "skipped"
 
 
 def test_cli_dry_run_and_bad_method_exit_2(tmp_path: Path):
@@ -282,25 +294,25 @@ def test_only_a_work_folder_of_the_same_plan_is_resumed(tmp_path: Path):
     """A checkpoint left by a cut-off call is continued only under the plan it was started with."""
     (run,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["firl"], seeds=[0])  # 11 iterations
     run.train_dir.mkdir(parents=True)
-    assert study.resumable_checkpoint(run) is None  # nothing saved yet
+    assert plan.resumable_checkpoint(run) is None  # nothing saved yet
     (run.train_dir / "model_5.pt").write_bytes(b"")
-    assert study.resumable_checkpoint(run) is None  # no plan file: not the study's folder
-    (run.work_dir / study.PLAN_FILE).write_text(json.dumps(study._plan_of(run)))
-    assert study.resumable_checkpoint(run) == run.train_dir / "model_5.pt"
-    argv = study.train_argv(run, SCRIPTS, resume=run.train_dir / "model_5.pt", iterations=5)
+    assert plan.resumable_checkpoint(run) is None  # no plan file: not the study's folder
+    (run.work_dir / plan.PLAN_FILE).write_text(json.dumps(plan.plan_of(run)))
+    assert plan.resumable_checkpoint(run) == run.train_dir / "model_5.pt"
+    argv = plan.train_argv(run, SCRIPTS, resume=run.train_dir / "model_5.pt", iterations=5)
     assert argv[argv.index("--resume") + 1] == str(run.train_dir / "model_5.pt")
     assert argv[argv.index("--max-iterations") + 1] == "5"
     (alpha,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["firl"], seeds=[0], extra_sets=["algo.alpha=0.25"])
-    assert study.resumable_checkpoint(alpha) is None  # same folder, another --set
+    assert plan.resumable_checkpoint(alpha) is None  # same folder, another --set
     (longer,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["firl"], seeds=[0], env_steps=2_000_000)
-    assert study.resumable_checkpoint(longer) is None  # another budget
-    outcome = study.execute_run(run, SCRIPTS, {}, stage="eval")  # model_5 is not the final model_10
+    assert plan.resumable_checkpoint(longer) is None  # another budget
+    outcome = runner.execute_run(run, SCRIPTS, {}, stage="eval")  # model_5 is not the final model_10
     assert outcome.status == "failed" and "model_10.pt (this plan's final checkpoint) is not there" in outcome.message
     assert (run.train_dir / "model_5.pt").is_file()  # and nothing was trained or removed
     (run.train_dir / "model_11.pt").write_bytes(b"")
-    assert study.resumable_checkpoint(run) is None  # past the budget's last iteration (10)
+    assert plan.resumable_checkpoint(run) is None  # past the budget's last iteration (10)
     with pytest.raises(InputError, match="--stage 'both' is not allowed"):
-        study.execute_run(run, SCRIPTS, {}, stage="both")
+        runner.execute_run(run, SCRIPTS, {}, stage="both")
 
 
 @pytest.mark.slow
@@ -320,11 +332,11 @@ def test_study_trains_evaluates_skips_and_reports(tmp_path: Path):
     first = subprocess.run([*argv, "--stage", "eval"], capture_output=True, text=True, cwd=ROOT)
     assert first.returncode == 0, first.stderr[-2000:]
     assert not (tmp_path / "work" / "ramp_climb" / "ppo" / "seed0" / "train_resumed.log").exists()
-    info = json.loads((result / study.DONE_FILE).read_text())
+    info = json.loads((result / layout.DONE_FILE).read_text())
     assert info["device"] == info["eval_device"] == "cpu" and info["train_wall_s"] > 0
     assert (info["iterations"], info["env_steps"], info["num_envs"]) == (2, 192, 4)
     assert info["checkpoint"] == "model_1.pt" and info["resumed_at_iterations"] == []
-    for condition in study.CONDITIONS:
+    for condition in layout.CONDITIONS:
         report = json.loads((result / condition / "metrics.json").read_text())
         assert report["episodes"] == 2 and report["run"]["iteration"] == 1
         rows = gzip.decompress((result / condition / "episodes.csv.gz").read_bytes()).decode()
@@ -352,9 +364,9 @@ def test_a_call_cut_off_in_training_or_evaluation_continues_where_it_stopped(tmp
     scripts = _fake_scripts(tmp_path)
     calls = scripts / "calls.log"
     env = {"card": "cpu", "commit": "x"}
-    plan = dict(tasks=["sloped_hopper_12"], methods=["ppo"], seeds=[0], env_steps=98_304 * 3, num_envs=4096)
-    (run,) = _plan(tmp_path, **plan)
-    n = len(study.CONDITIONS)
+    budget = dict(tasks=["sloped_hopper_12"], methods=["ppo"], seeds=[0], env_steps=98_304 * 3, num_envs=4096)
+    (run,) = _plan(tmp_path, **budget)
+    n = len(layout.CONDITIONS)
 
     def played() -> list[tuple[str, str]]:  # (checkpoint file, output folder) of each play.py call
         out = []
@@ -363,40 +375,40 @@ def test_a_call_cut_off_in_training_or_evaluation_continues_where_it_stopped(tmp
             out.append((Path(words[words.index("--checkpoint") + 1]).name, Path(words[words.index("--out") + 1]).name))
         return out
 
-    assert study.execute_run(run, scripts, env).status == "ok"
-    assert played() == [("model_2.pt", c) for c in study.CONDITIONS]
+    assert runner.execute_run(run, scripts, env).status == "ok"
+    assert played() == [("model_2.pt", c) for c in layout.CONDITIONS]
 
     for condition in ("harder", "perturbed"):  # cut off after the eval condition's play.py
         (run.work_dir / "eval" / condition / "metrics.json").unlink()
     shutil.rmtree(run.result_dir)
-    assert study.execute_run(run, scripts, env).status == "ok"
+    assert runner.execute_run(run, scripts, env).status == "ok"
     assert played()[n:] == [("model_2.pt", "harder"), ("model_2.pt", "perturbed")]  # nothing evaluated twice
     assert not (run.work_dir / "train_resumed.log").exists()  # nor trained again
-    assert all((run.result_dir / c / "metrics.json").is_file() for c in study.CONDITIONS)
+    assert all((run.result_dir / c / "metrics.json").is_file() for c in layout.CONDITIONS)
 
     (run.train_dir / "model_2.pt").unlink()  # cut off before the final checkpoint: model_0 is the last
     shutil.rmtree(run.result_dir)
-    assert study.execute_run(run, scripts, env).status == "ok"
-    info = json.loads((run.result_dir / study.DONE_FILE).read_text())
+    assert runner.execute_run(run, scripts, env).status == "ok"
+    info = json.loads((run.result_dir / layout.DONE_FILE).read_text())
     assert info["checkpoint"] == "model_2.pt" and info["resumed_at_iterations"] == [1]
     command = (run.work_dir / "train_resumed.log").read_text().splitlines()[0].split()
     assert command[command.index("--resume") + 1] == str(run.train_dir / "model_0.pt")
     assert command[command.index("--max-iterations") + 1] == "2"  # iterations 1 and 2 of the plan's 3
-    assert played()[n + 2 :] == [("model_2.pt", c) for c in study.CONDITIONS]  # the new one, every condition
+    assert played()[n + 2 :] == [("model_2.pt", c) for c in layout.CONDITIONS]  # the new one, every condition
 
     shutil.rmtree(run.result_dir / "stochastic")  # a run finished before a condition existed
     shutil.rmtree(run.work_dir / "eval" / "stochastic")
     del info["conditions"]["stochastic"]
-    (run.result_dir / study.DONE_FILE).write_text(json.dumps(info))
+    (run.result_dir / layout.DONE_FILE).write_text(json.dumps(info))
     eval_written = (run.result_dir / "eval" / "metrics.json").stat().st_mtime_ns
-    (more,) = _plan(tmp_path, **plan, checkpoints=[0])
-    outcome = study.execute_run(more, scripts, env)
+    (more,) = _plan(tmp_path, **budget, checkpoints=[0])
+    outcome = runner.execute_run(more, scripts, env)
     assert outcome.status == "ok" and "added stochastic; " in outcome.message
     assert outcome.message.endswith("checkpoints 0 evaluated")
     assert played()[2 * n + 2 :] == [("model_2.pt", "stochastic"), ("model_0.pt", "it0")]
     assert (run.result_dir / "eval" / "metrics.json").stat().st_mtime_ns == eval_written
-    info = json.loads((run.result_dir / study.DONE_FILE).read_text())
-    assert set(info["conditions"]) == set(study.CONDITIONS) and set(info["added_conditions"]) == {"stochastic"}
+    info = json.loads((run.result_dir / layout.DONE_FILE).read_text())
+    assert set(info["conditions"]) == set(layout.CONDITIONS) and set(info["added_conditions"]) == {"stochastic"}
     assert set(info["checkpoint_evals"]) == {"0"}
     assert json.loads((run.result_dir / "stochastic" / "metrics.json").read_text())["run"]["iteration"] == 2
 
@@ -414,98 +426,106 @@ def test_report_flags_runs_of_one_task_with_different_envs(tmp_path: Path):
     assert "num_envs" not in text.split("settings differ")[1].split("##")[0]
 
 
+def _wait_for_files(parent: subprocess.Popen, *paths: Path) -> None:
+    """Until every path holds text: a handshake with the runner's children (fails if the runner died first)."""
+    while not all(path.is_file() and path.read_text() for path in paths):
+        assert parent.poll() is None, f"the runner exited with {parent.returncode} before its children were up"
+        time.sleep(0.01)  # a polling interval only: nothing below depends on how long this took
+
+
 def test_sigterm_ends_the_running_children_too(tmp_path: Path):
     """A SIGTERM to study.py (or sweep.py) alone, e.g. `kill` or `timeout --foreground`: its train.py /
     play.py children must not live on. They get SIGINT (train.py's stop: finish the iteration, save a
     checkpoint) first. (Plain `timeout` signals the whole group: test_reliability's kill-9 test.)"""
     import signal
-    import time
 
     pid_file, marker = tmp_path / "child.pid", tmp_path / "child.signal"
     child_code = (
-        "import os, signal, sys, time\n"
+        "import os, signal, sys\n"
         f"signal.signal(signal.SIGINT, lambda *a: (open({str(marker)!r}, 'w').write('SIGINT'), sys.exit(0)))\n"
         f"open({str(pid_file)!r}, 'w').write(str(os.getpid()))\n"
-        "time.sleep(120)\n"
+        "while True: signal.pause()\n"
     )
     script = f"""
 import sys, threading
 from pathlib import Path
-from legged_firl.eval import _children
-_children.stop_children_on_sigterm()
+from legged_firl.study import children
+children.stop_children_on_sigterm()
 child = [sys.executable, "-c", {child_code!r}]
-threading.Thread(target=_children.run_logged, args=(child, Path({str(tmp_path / "child.log")!r}))).start()
-threading.Event().wait(120)
+threading.Thread(target=children.run_logged, args=(child, Path({str(tmp_path / "child.log")!r}))).start()
+threading.Event().wait()
 """
     parent = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT)
-    deadline = time.monotonic() + 60
-    while not (pid_file.is_file() and pid_file.read_text()) and time.monotonic() < deadline:
-        time.sleep(0.1)
+    _wait_for_files(parent, pid_file)
     child_pid = int(pid_file.read_text())
     parent.send_signal(signal.SIGTERM)
     assert parent.wait(timeout=60) == 128 + signal.SIGTERM
     assert marker.read_text() == "SIGINT"
-    with pytest.raises(ProcessLookupError):
-        for _ in range(100):  # reaped by the parent's wait(); give the kernel a moment
-            os.kill(child_pid, 0)
-            time.sleep(0.05)
+    with pytest.raises(ProcessLookupError):  # the runner reaped it (child.wait) before it exited
+        os.kill(child_pid, 0)
 
 
 def test_dry_run_says_what_a_work_folder_will_get(tmp_path: Path):
     (run,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["ppo"], seeds=[0], env_steps=98_304 * 3)
-    assert study.planned_training(run, SCRIPTS)[0] == "to do"
+    assert plan.planned_training(run, SCRIPTS)[0] == "to do"
     run.train_dir.mkdir(parents=True)
-    (run.work_dir / study.PLAN_FILE).write_text(json.dumps(study._plan_of(run)))
+    (run.work_dir / plan.PLAN_FILE).write_text(json.dumps(plan.plan_of(run)))
     (run.train_dir / "model_0.pt").write_bytes(b"")
-    state, argv = study.planned_training(run, SCRIPTS)
+    state, argv = plan.planned_training(run, SCRIPTS)
     assert state == "resumes after iteration 0"
     assert argv[argv.index("--resume") + 1].endswith("model_0.pt") and argv[argv.index("--max-iterations") + 1] == "2"
     (run.train_dir / "model_2.pt").write_bytes(b"")
-    assert study.planned_training(run, SCRIPTS) == ("trained; to evaluate", [])
-    for condition in [c for c in study.CONDITIONS if c != "stochastic"]:
+    assert plan.planned_training(run, SCRIPTS) == ("trained; to evaluate", [])
+    for condition in [c for c in layout.CONDITIONS if c != "stochastic"]:
         (run.result_dir / condition).mkdir(parents=True)
         (run.result_dir / condition / "metrics.json").write_text("{}")
-    (run.result_dir / study.DONE_FILE).write_text("{}")
-    assert study.planned_training(run, SCRIPTS) == ("done; to evaluate under stochastic", [])
+    (run.result_dir / layout.DONE_FILE).write_text("{}")
+    assert plan.planned_training(run, SCRIPTS) == ("done; to evaluate under stochastic", [])
     (run.result_dir / "stochastic").mkdir()
     (run.result_dir / "stochastic" / "metrics.json").write_text("{}")
-    assert study.planned_training(run, SCRIPTS) == ("done", [])
+    assert plan.planned_training(run, SCRIPTS) == ("done", [])
 
 
 def test_no_child_starts_while_the_runner_stops(tmp_path: Path):
     """A worker whose child stops first must not start the next run's child while the handler waits for
-    the others: the exiting runner would leave that one orphaned (seen: two train.py in one folder)."""
-    import signal
-    import time
+    the others: the exiting runner would leave that one orphaned (seen: two train.py in one folder).
 
-    def child(name: str, stop_s: float) -> str:
+    A file handshake orders it: the slow child stops only once the quick worker has tried its next run
+    (``worker.done``); had that run's child started, it would never stop, so worker.done would never come
+    and next.pid would be there."""
+    import signal
+
+    done = tmp_path / "worker.done"
+
+    def child(name: str, wait_for: Path | None) -> str:
+        wait = f"    while not os.path.exists({str(wait_for)!r}): time.sleep(0.01)\n" if wait_for else ""
         return (
             "import os, signal, sys, time\n"
-            f"signal.signal(signal.SIGINT, lambda *a: (time.sleep({stop_s}), sys.exit(0)))\n"
+            f"def stop(*args):\n{wait}    sys.exit(0)\n"
+            "signal.signal(signal.SIGINT, stop)\n"
             f"open({str(tmp_path / name)!r}, 'w').write(str(os.getpid()))\n"
-            "time.sleep(120)\n"
+            "while True: signal.pause()\n"
         )
 
     script = f"""
 import sys, threading
 from pathlib import Path
-from legged_firl.eval import _children
-_children.stop_children_on_sigterm()
-def worker(runs):
-    for name, code in runs:
-        _children.run_logged([sys.executable, "-c", code], Path({str(tmp_path)!r}) / (name + ".log"))
-threading.Thread(target=worker, args=([("slow", {child("slow.pid", 2.0)!r})],)).start()
-threading.Thread(target=worker, args=([("quick", {child("quick.pid", 0.0)!r}), ("next", {child("next.pid", 0.0)!r})],)).start()
-threading.Event().wait(120)
+from legged_firl.study import children
+children.stop_children_on_sigterm()
+def worker(runs, done=None):
+    codes = [children.run_logged([sys.executable, "-c", code], Path({str(tmp_path)!r}) / (name + ".log")) for name, code in runs]
+    if done:
+        Path(done).write_text(" ".join(map(str, codes)))
+threading.Thread(target=worker, args=([("slow", {child("slow.pid", done)!r})],)).start()
+quick = [("quick", {child("quick.pid", None)!r}), ("next", {child("next.pid", None)!r})]
+threading.Thread(target=worker, args=(quick, {str(done)!r})).start()
+threading.Event().wait()
 """
     parent = subprocess.Popen([sys.executable, "-c", script], cwd=ROOT)
-    deadline = time.monotonic() + 60
-    while not all((tmp_path / f).is_file() and (tmp_path / f).read_text() for f in ("slow.pid", "quick.pid")):
-        assert time.monotonic() < deadline
-        time.sleep(0.1)
+    _wait_for_files(parent, tmp_path / "slow.pid", tmp_path / "quick.pid")
     parent.send_signal(signal.SIGTERM)
     assert parent.wait(timeout=60) == 128 + signal.SIGTERM
-    time.sleep(0.5)
+    assert done.read_text() == f"0 {children.STOPPED_CODE}"  # the quick child stopped, the next was refused
     assert not (tmp_path / "next.pid").exists()  # the quick worker's next child never started
 
 
@@ -521,7 +541,7 @@ def test_runs_of_a_set_study_are_their_own_variant_in_compare(tmp_path: Path):
         source.mkdir(parents=True)
         metrics = {"run": {"task": "ramp_climb", "algo": "firl", "seed": 0}, "success_rate": 1.0 if sets else 0.0}
         (source / "metrics.json").write_text(json.dumps(metrics))
-        study._keep_condition(run, "eval")
+        runner._keep_condition(run, "eval")
         assert (run.result_dir / "eval" / SWEEP_POINT_FILE).is_file() == bool(sets)
         dirs.append(run.result_dir / "eval")
     groups = compare_runs(dirs, metrics=["success_rate"]).groups
@@ -542,10 +562,10 @@ def test_the_training_commit_is_read_when_train_py_starts(tmp_path: Path, monkey
     )
     monkeypatch.chdir(ROOT)
     (run,) = _plan(tmp_path, tasks=["ramp_climb"], methods=["ppo"], seeds=[0], env_steps=4096 * 24 * 2)
-    outcome = study.execute_run(run, scripts, {"card": "cpu", "commit": "the study's start"}, stage="train")
+    outcome = runner.execute_run(run, scripts, {"card": "cpu", "commit": "the study's start"}, stage="train")
     assert outcome.status == "trained", outcome.message
-    trained = json.loads((run.work_dir / study.TRAINED_ON_FILE).read_text())
-    assert trained["commit"] == study.head_commit() != "the study's start"
+    trained = json.loads((run.work_dir / plan.TRAINED_ON_FILE).read_text())
+    assert trained["commit"] == runner.head_commit() != "the study's start"
 
 
 FAKE_TRAIN = (  # a fresh run saves model_0, model_2 and its final checkpoint, a resumed one its final one
@@ -587,35 +607,35 @@ def test_checkpoint_evaluations_are_kept_recorded_added_and_reported(tmp_path: P
     scripts = _fake_scripts(tmp_path)
     calls = scripts / "calls.log"
     env = {"card": "cpu", "commit": "x"}
-    plan = dict(tasks=["sloped_hopper_12"], methods=["ppo"], seeds=[0], env_steps=98_304 * 4, num_envs=4096)
-    (run,) = _plan(tmp_path, **plan, checkpoints=[2])
-    assert study.execute_run(run, scripts, env).status == "ok"
+    budget = dict(tasks=["sloped_hopper_12"], methods=["ppo"], seeds=[0], env_steps=98_304 * 4, num_envs=4096)
+    (run,) = _plan(tmp_path, **budget, checkpoints=[2])
+    assert runner.execute_run(run, scripts, env).status == "ok"
     lines = calls.read_text().splitlines()
-    assert len(lines) == len(study.CONDITIONS) + 1 and "model_2.pt" in lines[-1]
+    assert len(lines) == len(layout.CONDITIONS) + 1 and "model_2.pt" in lines[-1]
     assert "--set" not in lines[-1] and lines[-1].endswith(str(run.work_dir / "eval" / "checkpoints" / "it2"))
     kept = json.loads((run.result_dir / "checkpoints" / "it2" / "metrics.json").read_text())
     assert kept["run"]["iteration"] == 2 and kept["success_rate"] == 0.2
-    info = json.loads((run.result_dir / study.DONE_FILE).read_text())
+    info = json.loads((run.result_dir / layout.DONE_FILE).read_text())
     assert info["checkpoint_evals"] == {
-        "2": {"condition": "eval", "device": "cpu", "card": "cpu", "commit": study.head_commit()}
+        "2": {"condition": "eval", "device": "cpu", "card": "cpu", "commit": runner.head_commit()}
     }
-    assert study.execute_run(run, scripts, env).status == "skipped"  # nothing evaluated twice
-    assert len(calls.read_text().splitlines()) == len(study.CONDITIONS) + 1
+    assert runner.execute_run(run, scripts, env).status == "skipped"  # nothing evaluated twice
+    assert len(calls.read_text().splitlines()) == len(layout.CONDITIONS) + 1
 
-    (more,) = _plan(tmp_path, **plan, checkpoints=[0, 2])
-    assert study.planned_training(more, SCRIPTS) == ("done; to evaluate checkpoints 0", [])
-    outcome = study.execute_run(more, scripts, env)
+    (more,) = _plan(tmp_path, **budget, checkpoints=[0, 2])
+    assert plan.planned_training(more, SCRIPTS) == ("done; to evaluate checkpoints 0", [])
+    outcome = runner.execute_run(more, scripts, env)
     assert outcome.status == "ok" and outcome.message.endswith("checkpoints 0 evaluated")
     assert [line.split()[1].rsplit("/", 1)[-1] for line in calls.read_text().splitlines()[-1:]] == ["model_0.pt"]
-    info = json.loads((run.result_dir / study.DONE_FILE).read_text())
+    info = json.loads((run.result_dir / layout.DONE_FILE).read_text())
     assert set(info["checkpoint_evals"]) == {"0", "2"} and info["checkpoint"] == "model_3.pt"
 
-    (unsaved,) = _plan(tmp_path, **plan, checkpoints=[1])
-    outcome = study.execute_run(unsaved, scripts, env)
+    (unsaved,) = _plan(tmp_path, **budget, checkpoints=[1])
+    outcome = runner.execute_run(unsaved, scripts, env)
     assert outcome.status == "failed" and outcome.message.startswith("--checkpoints 1: not saved in")
     assert outcome.message.endswith("saved: 0, 2, 3")
     shutil.rmtree(run.train_dir)
-    outcome = study.execute_run(unsaved, scripts, env)
+    outcome = runner.execute_run(unsaved, scripts, env)
     assert outcome.status == "skipped" and "checkpoints 1 not evaluated" in outcome.message
 
     text = write_report(tmp_path / "results", tmp_path / "docs")
@@ -643,24 +663,112 @@ def test_a_run_evaluated_under_some_conditions_gets_the_others_later(tmp_path: P
     scripts = _fake_scripts(tmp_path)
     calls = scripts / "calls.log"
     env = {"card": "cpu", "commit": "x"}
-    plan = dict(tasks=["sloped_hopper_12"], methods=["ppo"], seeds=[0], env_steps=98_304 * 3, num_envs=4096)
-    (first,) = _plan(tmp_path, **plan, conditions=["perturbed", "eval"])
+    budget = dict(tasks=["sloped_hopper_12"], methods=["ppo"], seeds=[0], env_steps=98_304 * 3, num_envs=4096)
+    (first,) = _plan(tmp_path, **budget, conditions=["perturbed", "eval"])
     assert first.conditions == ("eval", "perturbed")  # in CONDITIONS' order
-    assert study.execute_run(first, scripts, env).status == "ok"
+    assert runner.execute_run(first, scripts, env).status == "ok"
     assert len(calls.read_text().splitlines()) == 2  # play.py twice
     assert sorted(p.name for p in first.result_dir.iterdir() if p.is_dir()) == ["eval", "perturbed"]
-    info = json.loads((first.result_dir / study.DONE_FILE).read_text())
-    assert info["conditions"] == {"eval": [], "perturbed": list(study.CONDITIONS["perturbed"])}
-    assert study.execute_run(first, scripts, env).status == "skipped"
+    info = json.loads((first.result_dir / layout.DONE_FILE).read_text())
+    assert info["conditions"] == {"eval": [], "perturbed": list(layout.CONDITIONS["perturbed"])}
+    assert runner.execute_run(first, scripts, env).status == "skipped"
 
-    (every,) = _plan(tmp_path, **plan)
-    assert study.planned_training(every, SCRIPTS) == ("done; to evaluate under harder, stochastic", [])
-    outcome = study.execute_run(every, scripts, env)
+    (every,) = _plan(tmp_path, **budget)
+    assert plan.planned_training(every, SCRIPTS) == ("done; to evaluate under harder, stochastic", [])
+    outcome = runner.execute_run(every, scripts, env)
     assert outcome.status == "ok" and outcome.message.endswith("added harder, stochastic")
     assert len(calls.read_text().splitlines()) == 4  # no condition evaluated twice
-    info = json.loads((every.result_dir / study.DONE_FILE).read_text())
-    assert list(info["conditions"]) == list(study.CONDITIONS) and set(info["added_conditions"]) == {
+    info = json.loads((every.result_dir / layout.DONE_FILE).read_text())
+    assert list(info["conditions"]) == list(layout.CONDITIONS) and set(info["added_conditions"]) == {
         "harder",
         "stochastic",
     }
-    assert all((every.result_dir / c / "metrics.json").is_file() for c in study.CONDITIONS)
+    assert all((every.result_dir / c / "metrics.json").is_file() for c in layout.CONDITIONS)
+
+
+def _claim_results(root: Path) -> Path:
+    for seed in range(3):
+        _fake_result(root / "results", "ppo", seed, cvar=6.0 + seed, energy=300.0)
+        _fake_result(root / "results", "firl", seed, cvar=3.0 + seed / 10, energy=330.0 + seed)
+    return root
+
+
+@pytest.mark.parametrize(
+    ("check", "gate", "verdict"),
+    [
+        ({"metric": "eval.cvar_cost", "better": "lower", "b": "ppo"}, None, "holds"),  # 3.1 vs 7, the CI below 0
+        ({"metric": "eval.energy_per_m", "better": "lower", "b": "ppo"}, None, "does not hold"),  # 331 vs 300
+        ({"metric": "eval.success_rate", "better": "not_lower", "b": "ppo"}, None, "holds"),  # 1 vs 1
+        ({"metric": "eval.success_rate", "better": "higher", "b": "ppo"}, None, "inconclusive"),  # equal: unclear
+        ({"metric": "eval.success_rate", "better": "higher", "paper_value": 0.98}, None, "holds"),
+        ({"metric": "eval.cvar_cost", "better": "lower", "paper_value": 1.0}, None, "does not hold"),
+        ({"metric": "eval.cvar_cost", "better": "lower", "paper_value": 3.1}, None, "inconclusive"),  # inside the CI
+        ({"metric": "eval.cvar_cost", "better": "lower", "b": "ppo"}, {"value": 1.0}, "inconclusive"),  # gate fails
+    ],
+)
+def test_a_claims_verdict_follows_its_rule(tmp_path: Path, check: dict, gate: dict | None, verdict: str):
+    from legged_firl.study.claims import evaluate_claim
+
+    root = _claim_results(tmp_path)
+    groups = {name: {"results": ["results"], "method": name} for name in ("firl", "ppo")}
+    claim = {"id": "c", "task": "ramp_climb", "groups": groups, "check": [{"a": "firl", **check}]}
+    if gate is not None:
+        claim["gate"] = [{"group": "ppo", "metric": "eval.success_rate", "op": ">", "why": "no one arrives", **gate}]
+    result = evaluate_claim(root, claim)
+    assert result.verdict == verdict, result.checks
+    assert result.budget == "0.0983M env steps, 3 seeds"
+    if gate is not None:
+        assert result.reason == "no one arrives: ppo's `eval.success_rate` is 1"
+
+
+def test_welch_difference_matches_its_closed_form():
+    from legged_firl.study.claims import welch_difference
+
+    difference, low, high = welch_difference([1.0, 2.0, 3.0], [0.0, 1.0, 2.0])
+    # va = vb = 1/3, df = (2/3)^2 / (2 · (1/3)^2 / 2) = 4, t(0.975, 4) = 2.776445
+    assert difference == pytest.approx(1.0)
+    assert (low, high) == pytest.approx((1.0 - 2.776445 * (2.0 / 3.0) ** 0.5, 1.0 + 2.776445 * (2.0 / 3.0) ** 0.5))
+    assert welch_difference([1.0, 1.0], [0.0, 0.0]) == (1.0, 1.0, 1.0)  # no spread: a point
+
+
+def test_generated_blocks_are_replaced_and_unknown_ones_refused():
+    from legged_firl.study.publish import fill_blocks
+
+    text = "prose\n<!-- generated: verdicts -->\nold table\n<!-- end generated -->\nmore prose\n"
+    assert fill_blocks(text, {"verdicts": "| new |\n"}) == text.replace("old table\n", "| new |\n")
+    with pytest.raises(InputError, match=r"generated blocks \['runs'\] are not made"):
+        fill_blocks(text.replace("verdicts", "runs"), {"verdicts": ""})
+
+
+def test_the_published_tables_regenerate_byte_for_byte(tmp_path: Path):
+    """Every table under docs/results/ and every generated block of docs/RESULTS.md is what
+    `study.py report` makes from the committed summaries now, and no other table is there."""
+    from legged_firl.study.publish import OUT_DIR, RESULTS_DOC, fill_blocks, regenerate
+
+    blocks = regenerate(ROOT, tmp_path, figures=False)
+    made = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.suffix in (".md", ".csv"))
+    published = sorted(
+        p.relative_to(ROOT / OUT_DIR) for p in (ROOT / OUT_DIR).rglob("*") if p.suffix in (".md", ".csv")
+    )
+    assert made == published
+    for path in made:
+        assert (tmp_path / path).read_bytes() == (ROOT / OUT_DIR / path).read_bytes(), path
+    doc = (ROOT / RESULTS_DOC).read_text(encoding="utf-8")
+    first_screen = "\n".join(doc.splitlines()[:60])
+    assert "<!-- generated: verdicts -->" in first_screen and "<!-- end generated -->" in first_screen
+    assert fill_blocks(doc, blocks) == doc
+
+
+def test_every_figure_the_docs_cite_is_committed_and_small():
+    """Figures under docs/results/ are ignored unless a doc cites them (.gitignore lets those through)."""
+    import re
+
+    cited = {
+        m for doc in (ROOT / "docs").glob("*.md") for m in re.findall(r"\((results/[^)]+\.png)\)", doc.read_text())
+    }
+    assert cited
+    for figure in sorted(cited):
+        path = ROOT / "docs" / figure
+        assert path.is_file() and path.stat().st_size <= 300_000, figure
+        ignored = subprocess.run(["git", "check-ignore", "-q", str(path)], cwd=ROOT)
+        assert ignored.returncode == 1, f"{figure} is cited but ignored by .gitignore"

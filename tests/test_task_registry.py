@@ -58,7 +58,7 @@ def test_tasks_from_an_installed_package_are_found(tmp_path: Path):
     (dist / "entry_points.txt").write_text("[legged_firl.tasks]\nmylab = mylab_tasks:TASK_DIR\n")
     code = textwrap.dedent(
         f"""
-        import sys; sys.path.insert(0, {str(site)!r}); sys.path.insert(0, {str(ROOT)!r})
+        import sys; sys.path.insert(0, {str(site)!r})
         from legged_firl.envs.task import list_tasks, load_task
         assert "mylab_flat" in list_tasks(), list_tasks()
         assert "flat" in list_tasks()

@@ -153,9 +153,12 @@ def test_single_rank_torchrun_launch(tmp_path: Path):
     assert not stale.exists()
 
 
-def test_time_limit_ends_the_run_normally_after_the_iteration_that_crosses_it(tmp_path: Path):
+def test_time_limit_ends_the_run_normally_after_the_iteration_that_crosses_it(tmp_path: Path, monkeypatch):
+    from legged_firl.rl.runner import FirlRunner
     from legged_firl.training import TrainRequest, plan_training, train
 
+    ticks = iter(range(1000))  # an injected clock: 1 s passes between two readings, however fast the machine
+    monkeypatch.setattr(FirlRunner, "clock", staticmethod(lambda: float(next(ticks))))
     run_dir = tmp_path / "timed"
     plan = plan_training(
         TrainRequest(

@@ -100,7 +100,7 @@ class CourseMap:
 
 @runtime_checkable
 class EvalEnv(Protocol):
-    """What ``training.py`` and ``evaluation.py`` read of an env (both envs satisfy it)."""
+    """What ``training.py`` and ``eval/evaluate.py`` read of an env (both envs satisfy it)."""
 
     num_envs: int
     num_actions: int

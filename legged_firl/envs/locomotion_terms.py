@@ -15,7 +15,7 @@ import torch
 from torch import Tensor
 
 from legged_firl.envs.math_utils import quat_rotate_inverse
-from legged_firl.envs.terms import FallTerm, ObsTerm, RewardTerm, State
+from legged_firl.envs.terms import COST_PENALTY, FALL_PENALTY, FallTerm, ObsTerm, RewardTerm, State
 from legged_firl.errors import InputError
 
 
@@ -35,16 +35,6 @@ def progress(env: Any, s: State) -> Tensor:
 def success(env: Any, s: State) -> Tensor:
     """1 on reaching the goal disc."""
     return s["success"].float()
-
-
-def fall(env: Any, s: State) -> Tensor:
-    """1 on a fall (the paper's failure penalty M is the weight)."""
-    return s["fall"].float()
-
-
-def cost(env: Any, s: State) -> Tensor:
-    """The cost rate the algorithm asks for (isotropic, finsler or anf)."""
-    return s["cost"]
 
 
 def toward_goal(env: Any, s: State) -> Tensor:
@@ -214,8 +204,8 @@ def _state(key: str):
 REWARDS: dict[str, RewardTerm] = {
     "progress": RewardTerm(progress, weight="progress"),
     "success": RewardTerm(success, weight="success_bonus"),
-    "fall": RewardTerm(fall, weight="fall_penalty", sign=-1.0),
-    "cost": RewardTerm(cost, weight="cost_weight", sign=-1.0, dt_power=1),
+    "fall": FALL_PENALTY,
+    "cost": COST_PENALTY,
     "goal_heading": RewardTerm(toward_goal, weight="goal_heading_shaping", dt_power=1, schedule=shaping_anneal),
     "action_rate": RewardTerm(action_rate, weight="action_rate", sign=-1.0, dt_power=1),
     "torque": RewardTerm(torque_sq, weight="torque", sign=-1.0, dt_power=1),

@@ -19,9 +19,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
 
-from legged_firl.cost import CostConfig
+from legged_firl.envs.task_base import TaskBase
 from legged_firl.errors import ConfigError
 from legged_firl.validation import check_interval, check_number
 
@@ -187,13 +186,10 @@ class PlanarRandomizationConfig:
 
 
 @dataclass(kw_only=True)
-class PlanarTaskConfig:
+class PlanarTaskConfig(TaskBase):
     """A planar MuJoCo goal-distance task: model, slope, horizon, goal, healthy limits, reward, cost, wind."""
 
-    name: str
     env: str = "planar"
-    """Env kind (see :mod:`legged_firl.envs.kinds`)."""
-    description: str = ""
     model: str = "hopper"
     """One of :data:`PLANAR_MODELS`."""
     slope_deg: float = 0.0
@@ -204,19 +200,14 @@ class PlanarTaskConfig:
     """Physics steps per control step (gymnasium: 4 for Hopper/Walker2d at 2 ms, 5 for HalfCheetah at 10 ms)."""
     goal_distance_m: float = 8.0
     """x of the goal line along the slope surface; crossing it healthy is a success."""
-    num_envs: int = 4096
-    """Default world count (train.py's --num-envs overrides it)."""
     reset_noise_scale: float = 5e-3
     """Gymnasium's ``reset_noise_scale``: qpos0 + U(−s, s), qvel + U(−s, s) or s·N(0, 1)."""
     reset_qvel_noise: str = "uniform"
     """Distribution of the initial velocity noise: ``uniform`` (Hopper, Walker2d) or ``normal`` (HalfCheetah)."""
     healthy: HealthyConfig = field(default_factory=HealthyConfig)
     reward: PlanarRewardConfig = field(default_factory=PlanarRewardConfig)
-    cost: CostConfig = field(default_factory=CostConfig)
     wind: WindConfig = field(default_factory=WindConfig)
     randomization: PlanarRandomizationConfig = field(default_factory=PlanarRandomizationConfig)
-    algo: dict[str, Any] = field(default_factory=dict)
-    """Algorithm overrides this task prefers (``--set algo.KEY=VALUE`` wins over them)."""
 
     def validate(self) -> None:
         """Top-level values."""

@@ -12,7 +12,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from legged_firl.envs.terms import FallTerm, ObsTerm, RewardTerm, State
+from legged_firl.envs.terms import COST_PENALTY, FALL_PENALTY, FallTerm, ObsTerm, RewardTerm, State
 
 
 # ------------------------------------------------------------------------------------ reward
@@ -40,16 +40,6 @@ def success_with_credit(env: Any, s: State) -> Tensor:
     steps_left = (env.max_episode_length - env.episode_length_buf).clamp(min=0).float()
     credit = rc.healthy_reward * steps_left if rc.credit_healthy_on_success else torch.zeros_like(steps_left)
     return (rc.success_bonus + credit) * s["success"].float()
-
-
-def fall(env: Any, s: State) -> Tensor:
-    """1 on leaving the healthy range."""
-    return s["fall"].float()
-
-
-def cost(env: Any, s: State) -> Tensor:
-    """The cost rate the algorithm asks for."""
-    return s["cost"]
 
 
 # ------------------------------------------------------------------------------------- falls
@@ -101,8 +91,8 @@ REWARDS: dict[str, RewardTerm] = {
     "healthy": RewardTerm(healthy, weight="healthy_reward"),
     "control": RewardTerm(control_sq, weight="ctrl_cost_weight", sign=-1.0),
     "success": RewardTerm(success_with_credit, weight=None),
-    "fall": RewardTerm(fall, weight="fall_penalty", sign=-1.0),
-    "cost": RewardTerm(cost, weight="cost_weight", sign=-1.0, dt_power=1),
+    "fall": FALL_PENALTY,
+    "cost": COST_PENALTY,
 }
 """Per-step reward = Σ of these, in this order."""
 

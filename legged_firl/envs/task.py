@@ -18,6 +18,7 @@ from typing import Any
 
 from legged_firl.config import from_dict, load_toml, parse_value, set_path
 from legged_firl.cost import CostConfig
+from legged_firl.envs.task_base import TaskBase
 from legged_firl.errors import ConfigError, LeggedFirlError
 from legged_firl.paths import data_dir
 from legged_firl.ranges import check_task_ranges
@@ -189,28 +190,20 @@ class CurriculumConfig:
 
 
 @dataclass(kw_only=True)
-class TaskConfig:
+class TaskConfig(TaskBase):
     """A goal-reaching locomotion task: robot, terrain, start/goal, terminations, reward, cost, randomisation."""
 
-    name: str
     env: str = "locomotion"
-    """Env kind (see :mod:`legged_firl.envs.kinds`)."""
-    description: str = ""
     robot: str = "anymal_c"
     episode_length_s: float = 20.0
-    num_envs: int = 4096
-    """Default world count (train.py's --num-envs overrides it)."""
     control_decimation: int = 4
     terrain: TerrainConfig = field(default_factory=TerrainConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     termination: TerminationConfig = field(default_factory=TerminationConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
-    cost: CostConfig = field(default_factory=CostConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
-    algo: dict[str, Any] = field(default_factory=dict)
-    """Algorithm overrides this task prefers (``--set algo.KEY=VALUE`` wins over them)."""
 
     def validate(self) -> None:
         """Top-level numbers."""
@@ -270,8 +263,8 @@ COST_KIND_BY_ALGO_HINT = "firl, ppo_finsler: finsler; anf: anf; ppo, cvar_ppo, q
 def check_no_cost_kind(cost_section: dict[str, Any], where: str) -> None:
     """``cost.kind`` is the algorithm's choice: a task file or ``--set`` naming it is an error.
 
-    Before issue 13 a task's ``cost.kind`` was silently replaced by the algorithm's cost, so
-    ``--set cost.kind=anf`` trained with the isotropic cost under ``--algo ppo``.
+    Silently replacing a task's ``cost.kind`` by the algorithm's cost (as earlier versions did) made
+    ``--set cost.kind=anf`` train with the isotropic cost under ``--algo ppo``.
     """
     if "kind" in cost_section:
         raise ConfigError(

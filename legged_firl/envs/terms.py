@@ -78,6 +78,23 @@ class ObsTerm:
     """Half-width of the actor's uniform noise in ``func``'s own units (rad/s, m, …), before ``scale``."""
 
 
+def fall(env: Any, s: State) -> Tensor:
+    """1 on a fall, whatever the env's fall terms count as one (weighted by the paper's failure penalty M)."""
+    return s["fall"].float()
+
+
+def cost(env: Any, s: State) -> Tensor:
+    """The cost rate the algorithm asks for (isotropic, finsler or anf)."""
+    return s["cost"]
+
+
+FALL_PENALTY = RewardTerm(fall, weight="fall_penalty", sign=-1.0)
+"""The reward's fall term, the same in every env: ``−fall_penalty`` on the step of a fall."""
+
+COST_PENALTY = RewardTerm(cost, weight="cost_weight", sign=-1.0, dt_power=1)
+"""The reward's cost term, the same in every env: ``−cost_weight · c · dt``, the cost rate integrated over the step."""
+
+
 class RewardTerms:
     """The reward terms of one env, with their per-world memory; ``compute`` sums them in declaration order."""
 

@@ -1,4 +1,4 @@
-"""Terrain-normal estimation from what the robot senses (DESIGN §6): footholds or contact normals.
+"""Terrain-normal estimation from what the robot senses: footholds or contact normals.
 
 Batched over worlds with pure tensor ops (loops only over feet), no host synchronisation, so it
 can run inside a captured GPU rollout.

@@ -10,7 +10,7 @@ from typing import NoReturn
 from legged_firl.errors import LeggedFirlError
 
 EXIT_BAD_INPUT = 2
-"""Exit status for bad input (DESIGN §8)."""
+"""Exit status for bad input (the convention of argparse usage errors)."""
 
 
 class OneLineArgumentParser(argparse.ArgumentParser):

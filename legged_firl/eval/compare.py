@@ -1,35 +1,21 @@
 """Multi-seed comparison of evaluated runs: mean ± 95% CI tables (Markdown, CSV), a Pareto plot, sweeps.
 
-Input, per run directory ``RUN_DIR``: ``RUN_DIR/metrics.json`` or, when the run's evaluation
-was written below it, ``RUN_DIR/eval/metrics.json`` (play.py's report, see
-:mod:`legged_firl.eval.metrics`). Its ``"run"`` field identifies the run::
-
-    "run": {"task": "ramp_climb", "algo": "firl", "seed": 0,        # required
-            "variant": "alpha=0.1",                                # optional free text, or
-            "overrides": {"algo.alpha": 0.1}}                      # optional --set overrides
-
-An optional ``RUN_DIR/sweep_point.json`` (written by :mod:`legged_firl.eval.sweep`) holds the same
-keys; the report's ``"run"`` field wins where both give one. Runs are grouped by
-(task, algo, variant): ``variant`` when given, else the overrides as ``k=v,k=v`` sorted by key,
-else empty. So the points of a hyper-parameter sweep stay apart while seeds pool.
-
-Every numeric metric is flattened (``estimator_error_deg.mean``, ``failures.height``; the ``"run"``
-and ``"evaluation"`` settings fields are not metrics) and
-summarised over seeds as ``mean ± t₀.₉₇₅(n−1)·s/√n`` (``s`` the sample standard deviation); with
-one seed the CI is NaN, shown as ``–``. With a baseline algorithm, every metric except rates and
-counts (:data:`RAW_METRICS`, which are already on a common scale) is also divided, per task, by
-the baseline's mean, as the paper reports it; the CI divides the same way (the baseline mean is
-treated as a constant). A baseline mean of zero makes that metric's normalised value NaN (``–``).
+Runs (read by :mod:`legged_firl.eval.runs`, where the report format is described) are grouped by
+(task, algo, variant) and every metric is summarised over seeds as ``mean ± t₀.₉₇₅(n−1)·s/√n``
+(``s`` the sample standard deviation); with one seed the CI is NaN, shown as ``–``. With a
+baseline algorithm, every metric except rates and counts (:data:`RAW_METRICS`, which are already
+on a common scale) is also divided, per task, by the baseline's mean, as the paper reports it; the
+CI divides the same way (the baseline mean is treated as a constant). A baseline mean of zero
+makes that metric's normalised value NaN (``–``).
 
 With ``sweep`` (a ``--set`` key such as ``algo.alpha`` or ``cost.eta``), each run's value of that
-setting is read from train.py's ``config.json`` (beside the report, one folder up — the study's
-and the sweep's layout — or beside the run's checkpoint), so the runs trained with the default
-count as the default's point. Each method (task, algo) becomes one line over the values, drawn
-per metric as ``sweep_<metric>.png`` (raw values: mean ± 95% CI and every seed) and written out
-per seed in ``sweep.csv``; two groups of one method at the same value are refused (a grid over
-two settings: compare one slice at a time). ``sweep="iteration"`` sweeps the checkpoint instead:
-the value is the report's ``run.iteration``, and the evaluations of one run's checkpoints become
-the groups ``algo [iteration=N]`` — an evaluated learning curve.
+setting is read from train.py's ``config.json`` (:func:`~legged_firl.eval.runs.swept_value`), so
+the runs trained with the default count as the default's point. Each method (task, algo) becomes
+one line over the values, drawn per metric as ``sweep_<metric>.png`` (raw values: mean ± 95% CI
+and every seed) and written out per seed in ``sweep.csv``; two groups of one method at the same
+value are refused (a grid over two settings: compare one slice at a time). ``sweep="iteration"``
+sweeps the checkpoint instead: the value is the report's ``run.iteration``, and the evaluations of
+one run's checkpoints become the groups ``algo [iteration=N]`` — an evaluated learning curve.
 """
 
 from __future__ import annotations
@@ -37,7 +23,6 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-import json
 import math
 import os
 from collections.abc import Sequence
@@ -51,7 +36,40 @@ from scipy import stats
 from legged_firl.atomic import write_text_atomic
 from legged_firl.errors import InputError
 from legged_firl.eval.plots import ParetoPoint, SweepPoint, pareto_png, sweep_png
-from legged_firl.rl.presets import setting_value
+from legged_firl.eval.runs import (
+    ITERATION,
+    SWEEP_POINT_FILE,
+    RunResult,
+    flatten_metrics,
+    load_run,
+    read_json,
+    swept_value,
+)
+
+__all__ = [
+    # defined in legged_firl.eval.runs, importable from here too (the study reads runs through this module)
+    "ITERATION",
+    "SWEEP_POINT_FILE",
+    "RunResult",
+    "flatten_metrics",
+    "load_run",
+    "read_json",
+    # comparing them
+    "DEFAULT_METRICS",
+    "RAW_METRICS",
+    "PARETO_AXES",
+    "MetricStat",
+    "GroupSummary",
+    "Comparison",
+    "mean_ci95",
+    "compare_runs",
+    "to_markdown",
+    "to_csv",
+    "pareto_points",
+    "sweep_csv",
+    "sweep_lines",
+    "write_comparison",
+]
 
 DEFAULT_METRICS: tuple[str, ...] = (
     "success_rate",
@@ -73,47 +91,6 @@ RAW_METRICS: frozenset[str] = frozenset({"episodes", "alpha", "success_rate", "f
 
 PARETO_AXES: tuple[str, str] = ("energy_per_m", "cvar_cost")
 """Metrics on the Pareto plot's x and y axes."""
-
-RUN_KEYS: tuple[str, ...] = ("task", "algo", "seed")
-"""Keys the ``"run"`` field must have."""
-
-NON_METRIC_FIELDS: frozenset[str] = frozenset({"run", "evaluation"})
-"""Top-level report fields that describe the run or the evaluation settings, not its results."""
-
-SWEEP_POINT_FILE = "sweep_point.json"
-"""Optional run-info file next to the report, written by the sweep."""
-
-CONFIG_FILE = "config.json"
-"""train.py's resolved configuration of a run, where a swept setting's value is read."""
-
-ITERATION = "iteration"
-"""The ``sweep`` over checkpoints: the training iteration of the evaluated checkpoint (``run.iteration``)."""
-
-
-@dataclass(frozen=True)
-class RunResult:
-    """One evaluated run: its identity and its flattened numeric metrics."""
-
-    path: Path
-    """The ``metrics.json`` read."""
-    task: str
-    algo: str
-    seed: int
-    variant: str
-    """Hyper-parameter variant within (task, algo); ``""`` when there is none."""
-    metrics: dict[str, float]
-    """Numeric metrics, nested dicts flattened with dots."""
-    yardstick: dict[str, Any] | None = None
-    """The cost table the yardstick figures were measured with; None in reports from before it was recorded."""
-    checkpoint: str | None = None
-    """The evaluated checkpoint's path (the report's ``run.checkpoint``), where given."""
-    iteration: int | None = None
-    """Training iteration of the evaluated checkpoint (the report's ``run.iteration``), where given."""
-
-    @property
-    def label(self) -> str:
-        """Method name in tables and plots: ``algo`` or ``algo [variant]``."""
-        return f"{self.algo} [{self.variant}]" if self.variant else self.algo
 
 
 @dataclass(frozen=True)
@@ -168,126 +145,6 @@ def mean_ci95(values: Sequence[float]) -> MetricStat:
         return MetricStat(float(array[0]), math.nan, 1)
     half_width = stats.t.ppf(0.975, n - 1) * np.std(array, ddof=1) / math.sqrt(n)
     return MetricStat(float(array.mean()), float(half_width), n)
-
-
-def flatten_metrics(report: dict[str, Any], prefix: str = "") -> dict[str, float]:
-    """Numeric leaves of ``report`` keyed by dotted path; :data:`NON_METRIC_FIELDS` and text are skipped."""
-    flat: dict[str, float] = {}
-    for key, value in report.items():
-        name = f"{prefix}{key}"
-        if not prefix and key in NON_METRIC_FIELDS:
-            continue
-        if isinstance(value, dict):
-            flat.update(flatten_metrics(value, f"{name}."))
-        elif isinstance(value, (int, float)) and not isinstance(value, bool):
-            flat[name] = float(value)
-    return flat
-
-
-def read_json(path: Path) -> Any:
-    """``path``'s JSON; a missing or broken file is an :class:`InputError` naming it."""
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise InputError(f"{path}: not readable JSON ({err})") from err
-
-
-def _variant(run: dict[str, Any], where: Path) -> str:
-    """The run's variant text: ``variant``, else sorted ``overrides`` as ``k=v,k=v``, else ``""``."""
-    if run.get("variant") not in (None, ""):
-        return str(run["variant"])
-    overrides = run.get("overrides")
-    if not overrides:
-        return ""
-    if isinstance(overrides, dict):
-        pairs = [f"{key}={value}" for key, value in overrides.items()]
-    elif isinstance(overrides, list) and all(isinstance(item, str) for item in overrides):
-        pairs = list(overrides)
-    else:
-        raise InputError(f"{where}: run.overrides {overrides!r}; allowed: a {{key: value}} table or a list of 'k=v'")
-    return ",".join(sorted(pairs))
-
-
-def find_report(run_dir: str | os.PathLike[str]) -> Path:
-    """``RUN_DIR/metrics.json``, else ``RUN_DIR/eval/metrics.json``; InputError naming both if neither exists."""
-    root = Path(run_dir)
-    for candidate in (root / "metrics.json", root / "eval" / "metrics.json"):
-        if candidate.is_file():
-            return candidate
-    raise InputError(f"{root}: no metrics.json; allowed: a run dir holding metrics.json or eval/metrics.json")
-
-
-def load_run(run_dir: str | os.PathLike[str]) -> RunResult:
-    """Read one run's report and identity (see the module docstring for the file format)."""
-    path = find_report(run_dir)
-    report = read_json(path)
-    if not isinstance(report, dict):
-        raise InputError(f"{path}: top level is {type(report).__name__}; allowed: a JSON object")
-    run: dict[str, Any] = {}
-    sweep_point = Path(run_dir) / SWEEP_POINT_FILE
-    if sweep_point.is_file():
-        point = read_json(sweep_point)
-        if isinstance(point, dict):
-            run.update(point)
-    reported = report.get("run")
-    if reported is not None and not isinstance(reported, dict):
-        raise InputError(f"{path}: run field is {reported!r}; allowed: an object with {', '.join(RUN_KEYS)}")
-    run.update(reported or {})
-    missing = [key for key in RUN_KEYS if key not in run]
-    if missing:
-        raise InputError(f"{path}: run field lacks {', '.join(missing)}; required: {', '.join(RUN_KEYS)}")
-    seed = run["seed"]
-    if isinstance(seed, bool) or not isinstance(seed, int):
-        raise InputError(f"{path}: run.seed {seed!r}; allowed: an integer")
-    return RunResult(
-        path=path,
-        task=str(run["task"]),
-        algo=str(run["algo"]),
-        seed=seed,
-        variant=_variant(run, path),
-        metrics=flatten_metrics(report),
-        yardstick=_yardstick(report),
-        checkpoint=run["checkpoint"] if isinstance(run.get("checkpoint"), str) and run["checkpoint"] else None,
-        iteration=run["iteration"] if isinstance(run.get("iteration"), int) and run["iteration"] >= 0 else None,
-    )
-
-
-def _find_config(run: RunResult) -> Path | None:
-    """train.py's config.json of ``run``: beside its report, one folder up, or beside its checkpoint."""
-    candidates = [run.path.parent / CONFIG_FILE, run.path.parent.parent / CONFIG_FILE]
-    if run.checkpoint is not None:
-        candidates.append(Path(run.checkpoint).parent / CONFIG_FILE)
-    return next((path for path in candidates if path.is_file()), None)
-
-
-def _swept_value(run: RunResult, key: str) -> float:
-    """The run's value of the ``--set`` key ``key`` (default or overridden), from its config.json;
-    for :data:`ITERATION`, its checkpoint's iteration."""
-    if key == ITERATION:
-        if run.iteration is None:
-            raise InputError(f"--sweep {ITERATION}: {run.path} names no run.iteration; allowed: play.py's reports")
-        return float(run.iteration)
-    config_path = _find_config(run)
-    if config_path is None:
-        raise InputError(
-            f"{run.path}: no {CONFIG_FILE} beside it, one folder up or at its checkpoint to read --sweep {key} from"
-        )
-    config = read_json(config_path)
-    task_config = config.get("task") if isinstance(config, dict) else None
-    if not isinstance(task_config, dict):
-        raise InputError(f"{config_path}: no 'task' table; allowed: the config.json train.py writes")
-    value = setting_value(task_config, str(config.get("algo", run.algo)), key)
-    if value is None:
-        raise InputError(f"--sweep {key}: run {config_path.parent} has no such setting; allowed: a --set key it has")
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise InputError(f"--sweep {key}: run {config_path.parent} has {value!r}; allowed: a setting with a number")
-    return float(value)
-
-
-def _yardstick(report: dict[str, Any]) -> dict[str, Any] | None:
-    ruler = report.get("yardstick")
-    cost = ruler.get("cost") if isinstance(ruler, dict) else None
-    return cost if isinstance(cost, dict) else None
 
 
 def _check_one_ruler(runs: list[RunResult]) -> None:
@@ -352,7 +209,7 @@ def _sweep_values(key: str, groups: dict[tuple[str, str, str], list[RunResult]])
     values: dict[tuple[str, str, str], float] = {}
     taken: dict[tuple[str, str, float], str] = {}
     for group_key, runs in groups.items():
-        found = {run.path: _swept_value(run, key) for run in runs}
+        found = {run.path: swept_value(run, key) for run in runs}
         if len(set(found.values())) > 1:
             listed = ", ".join(f"{path}: {value:g}" for path, value in found.items())
             raise InputError(
@@ -389,7 +246,7 @@ def compare_runs(
     if sweep == ITERATION:  # each checkpoint its own group, its seeds pooled
         runs = [
             dataclasses.replace(
-                run, variant=",".join(filter(None, [run.variant, f"{ITERATION}={_swept_value(run, sweep):g}"]))
+                run, variant=",".join(filter(None, [run.variant, f"{ITERATION}={swept_value(run, sweep):g}"]))
             )
             for run in runs
         ]

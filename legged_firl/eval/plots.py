@@ -19,7 +19,8 @@ from matplotlib.figure import Figure
 
 from legged_firl.atomic import atomic_path
 from legged_firl.errors import InputError
-from legged_firl.eval.metrics import EpisodeRecord, path_length_m, tail_count, upper_tail_cvar
+from legged_firl.eval.episode import EpisodeRecord
+from legged_firl.eval.metrics import path_length_m, tail_count, upper_tail_cvar
 
 FIGSIZE_IN: tuple[float, float] = (6.0, 4.5)
 """Width and height of every figure (inches)."""

@@ -76,7 +76,7 @@ class PPOSettings:
     init_std: float = 0.5
     """Initial action standard deviation of the Gaussian policy (same for all algorithms). At 1.0 the
     README's CPU job (flat, 128 worlds, 300 iterations) learnt to move by its action noise: 77-92 %
-    stochastic success, 0-0.5 % deterministic; at 0.5, 96 % deterministic (issue 17)."""
+    stochastic success, 0-0.5 % deterministic; at 0.5, 96 % deterministic."""
     obs_normalization: bool = True
     """Empirical observation normalisation in actor and critic."""
 

@@ -1,4 +1,4 @@
-"""Quantile (distributional) critic as an rsl-rl model (paper §4, App. C, K; DESIGN §7).
+"""Quantile (distributional) critic as an rsl-rl model (Finslerian RL §4, App. C, K).
 
 rsl-rl builds every critic with output size 1 and uses ``critic(obs)`` as the value. This model
 keeps that contract: ``forward`` returns the scalar ``V_α(x) = CVaR_α`` ``[B, 1]`` computed from its

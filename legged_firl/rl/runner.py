@@ -19,16 +19,16 @@ import pickle
 import re
 import time
 import warnings
-from collections import deque
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import torch
 from rsl_rl.runners import OnPolicyRunner
-from tensorboard.compat.proto.event_pb2 import Event, SessionLog
 
 from legged_firl.atomic import atomic_torch_save
 from legged_firl.errors import InputError
+from legged_firl.rl.logger import FirlLogger
 
 CHECKPOINT_FORMAT = "legged_firl/1"
 
@@ -74,6 +74,8 @@ class FirlRunner(OnPolicyRunner):
     """
 
     run_info: dict[str, Any]
+    clock: Callable[[], float] = staticmethod(time.monotonic)
+    """Seconds on a monotonic clock, what :attr:`time_limit_s` is measured with (a test injects its own)."""
 
     def __init__(self, env, train_cfg: dict, log_dir: str | None = None, device: str = "cpu", run_info=None) -> None:
         """Construct like OnPolicyRunner; ``run_info`` is written into every checkpoint."""
@@ -83,27 +85,24 @@ class FirlRunner(OnPolicyRunner):
         """Set (e.g. by a SIGINT handler) to stop at the end of the current iteration."""
         self.time_limit_s: float | None = None
         """Wall-clock budget of :meth:`learn` (s): the first iteration that ends past it is the last."""
-        self._learn_started = time.monotonic()
+        self._learn_started = self.clock()
         self.last_finished_iteration: int | None = None
         """Index of the last iteration whose update and logging finished in this process."""
-        self._restart_step: int | None = None
         self.resume_notes: list[str] = []
         """What :meth:`load` could not continue exactly (empty: the run continues bit for bit)."""
-        # rsl-rl's loop has no per-iteration hook; Logger.log runs exactly once per finished
-        # iteration (after the update, before the periodic save), so it is the boundary we use.
-        self._log_iteration = self.logger.log
-        self.logger.log = self._log_and_maybe_stop  # type: ignore[method-assign]
-        # rsl-rl's Logger moves finished episodes to Python lists every step (a host sync per
-        # step, which stalls a GPU rollout); ours sums them on the device and hands the
-        # iteration's means to the logger once per iteration. Its "Mean reward" / "Mean episode
-        # length" are then the means over the episodes that finished in that iteration.
-        self._rsl_process_env_step = self.logger.process_env_step
-        self.logger.process_env_step = self._process_env_step_on_device  # type: ignore[method-assign]
-        self.logger.rewbuffer = deque(maxlen=1)
-        self.logger.lenbuffer = deque(maxlen=1)
-        self._episodes_done = torch.zeros((), device=self.device)
-        self._episodes_reward = torch.zeros((), device=self.device)
-        self._episodes_length = torch.zeros((), device=self.device)
+        # rsl-rl builds its own Logger in OnPolicyRunner.__init__ (no factory to pass); ours takes its place
+        # before anything was logged, built from the same arguments.
+        self.logger = FirlLogger(
+            log_dir=log_dir,
+            cfg=self.cfg,
+            env_cfg=self.env.cfg,
+            num_envs=self.env.num_envs,
+            is_distributed=self.is_distributed,
+            gpu_world_size=self.gpu_world_size,
+            gpu_global_rank=self.gpu_global_rank,
+            device=self.device,
+            on_iteration_logged=self.iteration_logged,
+        )
 
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
         """rsl-rl's loop, plus: a restart marker for tensorboard on resume, a stop at an iteration
@@ -116,55 +115,17 @@ class FirlRunner(OnPolicyRunner):
         start = self.current_learning_iteration
         if hasattr(self.alg, "plan_iterations"):
             self.alg.plan_iterations(start + num_learning_iterations)  # the KL anneal is a fraction of the run
-        self._restart_step = start if start > 0 else None
-        self._learn_started = time.monotonic()
+        self.logger.restart_step = start if start > 0 else None
+        self._learn_started = self.clock()
         try:
             super().learn(num_learning_iterations, init_at_random_ep_len)
         finally:
             self.close_writer()
 
-    def _process_env_step_on_device(
-        self, rewards: torch.Tensor, dones: torch.Tensor, extras: dict, intrinsic_rewards: torch.Tensor | None = None
-    ) -> None:
-        lg = self.logger
-        if lg.writer is None:
-            return
-        if intrinsic_rewards is not None:  # RND bookkeeping: leave it to rsl-rl
-            self._rsl_process_env_step(rewards, dones, extras, intrinsic_rewards)
-            return
-        if "episode" in extras:
-            lg.ep_extras.append(extras["episode"])
-        elif "log" in extras:
-            lg.ep_extras.append(extras["log"])
-        lg.cur_reward_sum += rewards
-        lg.cur_episode_length += 1
-        done = (dones > 0).float()  # [N]
-        self._episodes_done += done.sum()
-        self._episodes_reward += (lg.cur_reward_sum * done).sum()
-        self._episodes_length += (lg.cur_episode_length * done).sum()
-        lg.cur_reward_sum *= 1.0 - done
-        lg.cur_episode_length *= 1.0 - done
-
-    def _flush_episode_stats(self) -> None:
-        count = float(self._episodes_done)
-        if count > 0:
-            self.logger.rewbuffer.append(float(self._episodes_reward) / count)
-            self.logger.lenbuffer.append(float(self._episodes_length) / count)
-        self._episodes_done.zero_()
-        self._episodes_reward.zero_()
-        self._episodes_length.zero_()
-
-    def _log_and_maybe_stop(self, *args: Any, **kwargs: Any) -> None:
-        self._flush_episode_stats()
-        writer = self.logger.writer
-        if self._restart_step is not None and getattr(writer, "file_writer", None) is not None:
-            # What SummaryWriter(purge_step=) writes: readers drop earlier events with step >= this.
-            writer.file_writer.add_event(
-                Event(step=self._restart_step, session_log=SessionLog(status=SessionLog.START))
-            )
-            self._restart_step = None
-        self._log_iteration(*args, **kwargs)
-        self.last_finished_iteration = int(kwargs["it"] if "it" in kwargs else args[0])
+    def iteration_logged(self, it: int) -> None:
+        """Called by the logger once iteration ``it`` is logged (before rsl-rl's periodic save): record it
+        as finished, then stop here if :attr:`stop_requested` is set or :attr:`time_limit_s` ran out."""
+        self.last_finished_iteration = int(it)
         if self.stop_requested:
             raise TrainingStopped(self.last_finished_iteration)
         if self.time_limit_s is not None and self._time_is_up():
@@ -173,7 +134,7 @@ class FirlRunner(OnPolicyRunner):
     def _time_is_up(self) -> bool:
         """Past :attr:`time_limit_s`? Under ``--distributed`` every rank stops if any rank's clock says
         so (one all-reduce per iteration), so no rank waits in a collective the others left."""
-        up = time.monotonic() - self._learn_started >= self.time_limit_s
+        up = self.clock() - self._learn_started >= self.time_limit_s
         if self.is_distributed:
             flag = torch.tensor(float(up), device=self.device)
             torch.distributed.all_reduce(flag, op=torch.distributed.ReduceOp.MAX)

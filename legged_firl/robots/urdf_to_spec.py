@@ -73,7 +73,8 @@ def _clean_urdf(text: str) -> str:
         keys = (("ixx", "ixy", "ixz"), ("ixy", "iyy", "iyz"), ("ixz", "iyz", "izz"))
         matrix = np.array([[float(inertia.get(k, 0.0)) for k in row] for row in keys])
         if np.linalg.eigvalsh(matrix).min() <= 0.0:
-            # Keep the body's mass and rough inertia rather than deleting it (DESIGN §3).
+            # Keep the body's mass and rough inertia rather than deleting it: MuJoCo refuses a
+            # degenerate inertia, and a deleted body would lose its mass.
             for key in ("ixy", "ixz", "iyz"):
                 inertia.set(key, "0")
             for key in ("ixx", "iyy", "izz"):

@@ -14,7 +14,7 @@ touch the reward alone regenerates only that group:
     python tests/data/make_env_regression.py --groups rewards
 
 When regenerating is legitimate: only for an intentional change of what an env computes — a new
-or re-weighted reward term (e.g. issue 17's task reward: ``--groups rewards``), a new observation
+or re-weighted reward term (e.g. the shared task reward: ``--groups rewards``), a new observation
 channel (``--groups observations``), a changed termination — and the commit says which. Never to
 make a refactor pass: a refactor must reproduce the reference as it is. Regenerating on another
 torch, warp or mujoco version may also change the digests; the reference was made with those
@@ -159,7 +159,6 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--groups", nargs="+", choices=GROUPS, default=None)
     args = parser.parse_args(argv)
-    sys.path.insert(0, str(ROOT))
     references = json.loads(REFERENCE.read_text()) if REFERENCE.exists() else {}
     label = machine_label()
     if args.groups is not None and label not in references:

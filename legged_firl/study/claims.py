@@ -1,0 +1,267 @@
+"""The paper's claims judged from the committed run summaries: a verdict per claim, by a rule fixed in a spec.
+
+A claim (``[[claim]]`` in the study's spec, see :mod:`legged_firl.study.publish`) names groups of
+finished runs (results folders, task, method, optional seeds and ``--set`` variant), **checks** on them
+and, optionally, **gates**. Each check compares one number per run, ``CONDITION.KEY`` of its
+``metrics.json``:
+
+- ``a`` against ``b`` (``better = "higher" | "lower"``): the difference of the group means with its 95 %
+  Welch CI; *for* where the CI lies on the paper's side of 0, *against* where it lies on the other side;
+- ``a`` against ``b`` with ``better = "not_lower" | "not_higher"`` (the claim presumes the method is not
+  worse, e.g. still reaches the goal): *against* where the CI lies on the worse side, *for* otherwise;
+- ``a`` against the paper's own number (``paper_value``): the group mean's 95 % Student-t CI; *against*
+  where all of it is worse than the paper's number, *for* where none of it is;
+- a test fixed before its runs (``test = {...}``, :func:`legged_firl.study.stats.group_test`): *for*
+  where its primary p is below ``alpha``, unclear otherwise (a test that does not confirm refutes nothing).
+
+A gate says when the claim can be tested at all (``ppo``'s success above 0 for a claim about the
+energy of a crossing): a failed gate makes the verdict **inconclusive**. Otherwise any *against* makes it
+**does not hold**, all *for* **holds**, and anything else **inconclusive**.
+"""
+
+from __future__ import annotations
+
+import math
+import operator
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy import stats as scipy_stats
+
+from legged_firl.errors import InputError
+from legged_firl.eval.compare import read_json
+from legged_firl.study.layout import DONE_FILE, pooled_runs, variant_name
+from legged_firl.study.stats import group_test, read_metric
+
+VERDICTS: tuple[str, ...] = ("holds", "does not hold", "inconclusive")
+BETTER: tuple[str, ...] = ("higher", "lower", "not_lower", "not_higher")
+_GATE_OPS: dict[str, Callable[[float, float], bool]] = {">": operator.gt, ">=": operator.ge, "<": operator.lt}
+
+
+@dataclass(frozen=True)
+class Group:
+    """Finished runs of one method: one value per run (seed order)."""
+
+    name: str
+    seeds: tuple[int, ...]
+    values: tuple[float, ...]
+    env_steps: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """One check of a claim: what was compared, the numbers, and for / against / unclear."""
+
+    text: str
+    ours: str
+    ci: str
+    outcome: str
+
+
+@dataclass(frozen=True)
+class ClaimResult:
+    """A claim's verdict and the checks (and gates) it rests on."""
+
+    claim: Mapping[str, Any]
+    verdict: str
+    reason: str
+    checks: tuple[CheckResult, ...]
+    budget: str
+
+
+def _fmt(value: float) -> str:
+    return "–" if not math.isfinite(value) else f"{value:.3g}"
+
+
+def _groups(claim: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
+    groups = claim.get("groups")
+    if not isinstance(groups, dict) or not groups:
+        raise InputError(f"claim {claim.get('id')!r}: needs [claim.groups] of NAME = {{results, method}}")
+    return groups
+
+
+def load_group(root: Path, claim: Mapping[str, Any], name: str, metric: str) -> Group:
+    """The runs of group ``name`` of ``claim`` and their ``metric`` (``CONDITION.KEY``)."""
+    spec = _groups(claim).get(name)
+    if spec is None:
+        raise InputError(f"claim {claim['id']!r}: group {name!r} is not defined; defined: {', '.join(claim['groups'])}")
+    runs = pooled_runs([root / path for path in spec["results"]])
+    wanted = spec.get("seeds")
+    variant = spec.get("variant", "")
+    chosen: list[tuple[int, Path]] = []
+    for (task, method, seed_name), path in sorted(runs.items()):
+        seed = int(seed_name.removeprefix("seed"))
+        if task != claim["task"] or method != spec["method"] or (wanted is not None and seed not in wanted):
+            continue
+        if variant_name(read_json(path / DONE_FILE).get("extra_sets") or []) != variant:
+            continue
+        chosen.append((seed, path))
+    if not chosen:
+        raise InputError(f"claim {claim['id']!r}: group {name!r} has no finished run ({spec})")
+    chosen.sort()
+    return Group(
+        name=spec.get("label", spec["method"]),
+        seeds=tuple(seed for seed, _ in chosen),
+        values=tuple(read_metric(path, metric) for _, path in chosen),
+        env_steps=tuple(int(read_json(path / DONE_FILE)["env_steps"]) for _, path in chosen),
+    )
+
+
+def mean_ci(values: Sequence[float]) -> tuple[float, float, float]:
+    """Mean and 95 % Student-t CI (NaN bounds for one value)."""
+    array = np.asarray(values, dtype=np.float64)
+    mean = float(array.mean())
+    if array.size < 2:
+        return mean, math.nan, math.nan
+    half = float(scipy_stats.t.ppf(0.975, array.size - 1) * array.std(ddof=1) / math.sqrt(array.size))
+    return mean, mean - half, mean + half
+
+
+def welch_difference(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
+    """``mean(a) − mean(b)`` and its 95 % Welch CI (NaN bounds where a group has one value)."""
+    x, y = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
+    difference = float(x.mean() - y.mean())
+    if x.size < 2 or y.size < 2:
+        return difference, math.nan, math.nan
+    va, vb = x.var(ddof=1) / x.size, y.var(ddof=1) / y.size
+    if va + vb == 0.0:
+        return difference, difference, difference
+    df = (va + vb) ** 2 / (va**2 / (x.size - 1) + vb**2 / (y.size - 1))
+    half = float(scipy_stats.t.ppf(0.975, df) * math.sqrt(va + vb))
+    return difference, difference - half, difference + half
+
+
+def _outcome(better: str, low: float, high: float, paper: bool = False) -> str:
+    """for / against / unclear of the CI ``[low, high]`` of (ours − reference), in the paper's direction.
+
+    ``higher`` / ``lower``: for where the whole CI is better (``paper``: at least as good as the paper's
+    number), against where it is all worse. ``not_lower`` / ``not_higher``: against where all worse, else for."""
+    if not (math.isfinite(low) and math.isfinite(high)):
+        return "unclear"
+    sign = 1.0 if better in ("higher", "not_lower") else -1.0
+    low, high = sorted((sign * low, sign * high))
+    if high < 0.0:
+        return "against"
+    if better in ("not_lower", "not_higher"):
+        return "for"
+    return "for" if low > 0.0 or (paper and low >= 0.0) else "unclear"
+
+
+def _seeds(group: Group) -> str:
+    return f"{group.name} ({len(group.values)} seeds)"
+
+
+def run_check(root: Path, claim: Mapping[str, Any], check: Mapping[str, Any]) -> CheckResult:
+    """Evaluate one ``[[claim.check]]``."""
+    if "test" in check:
+        return _run_test(root, claim, check)
+    metric = check["metric"]
+    better = check.get("better", "")
+    if better not in BETTER:
+        raise InputError(f"claim {claim['id']!r}: better {better!r} is not allowed; allowed: {', '.join(BETTER)}")
+    a = load_group(root, claim, check["a"], metric)
+    if "paper_value" in check:
+        paper = float(check["paper_value"])
+        mean, low, high = mean_ci(a.values)
+        outcome = _outcome(better, low - paper, high - paper, paper=True)
+        text = f"`{metric}` of {_seeds(a)} vs the paper's {_fmt(paper)} ({better})"
+        ours = f"{a.name} {_fmt(mean)} vs paper {_fmt(paper)}"
+        return CheckResult(text, ours, f"[{_fmt(low)}, {_fmt(high)}]", outcome)
+    b = load_group(root, claim, check["b"], metric)
+    difference, low, high = welch_difference(a.values, b.values)
+    outcome = _outcome(better, low, high)
+    text = f"`{metric}`: {_seeds(a)} − {_seeds(b)} ({better.replace('_', ' ')})"
+    ours = f"{a.name} {_fmt(float(np.mean(a.values)))} vs {b.name} {_fmt(float(np.mean(b.values)))}"
+    return CheckResult(text, ours, f"{_fmt(difference)} [{_fmt(low)}, {_fmt(high)}]", outcome)
+
+
+def _run_test(root: Path, claim: Mapping[str, Any], check: Mapping[str, Any]) -> CheckResult:
+    spec = check["test"]
+    result = group_test(
+        [root / path for path in spec["results"]],
+        claim["task"],
+        spec["a"],
+        spec["b"],
+        spec["metric"],
+        spec.get("given", ""),
+        spec.get("alternative", "greater"),
+    )
+    alpha = float(spec.get("alpha", 0.05))
+    kept_a = sum(r.given for r in result.group_a)
+    kept_b = sum(r.given for r in result.group_b)
+    given = f" given `{result.given}`" if result.given else ""
+    text = f"fixed-before test: `{result.metric}`{given}, {' + '.join(spec['a'])} > {' + '.join(spec['b'])}"
+    if result.primary is None:
+        return CheckResult(text, f"kept {kept_a} vs {kept_b}: not testable", "–", "unclear")
+    p = result.primary.p_value
+    ours = f"kept {kept_a}/{len(result.group_a)} vs {kept_b}/{len(result.group_b)}, p = {p:.3f}"
+    return CheckResult(text, ours, f"one-sided exact, α = {alpha:g}", "for" if p < alpha else "unclear")
+
+
+def _gate(root: Path, claim: Mapping[str, Any], gate: Mapping[str, Any]) -> str | None:
+    """None where ``gate`` passes; else why the claim cannot be tested."""
+    group = load_group(root, claim, gate["group"], gate["metric"])
+    op = gate.get("op", ">")
+    if op not in _GATE_OPS:
+        raise InputError(f"claim {claim['id']!r}: gate op {op!r} is not allowed; allowed: {', '.join(_GATE_OPS)}")
+    mean = float(np.mean(group.values))
+    if _GATE_OPS[op](mean, float(gate["value"])):
+        return None
+    return f"{gate.get('why', 'not testable')}: {group.name}'s `{gate['metric']}` is {_fmt(mean)}"
+
+
+def evaluate_claim(root: Path, claim: Mapping[str, Any]) -> ClaimResult:
+    """The verdict of one claim by the module's rule."""
+    checks = tuple(run_check(root, claim, check) for check in claim.get("check", []))
+    if not checks:
+        raise InputError(f"claim {claim['id']!r}: needs at least one [[claim.check]]")
+    failed = [why for gate in claim.get("gate", []) if (why := _gate(root, claim, gate)) is not None]
+    outcomes = [check.outcome for check in checks]
+    if failed:
+        verdict, reason = "inconclusive", "; ".join(failed)
+    elif "against" in outcomes:
+        verdict, reason = "does not hold", "a check is against the claim"
+    elif all(outcome == "for" for outcome in outcomes):
+        verdict, reason = "holds", "every check is for the claim"
+    else:
+        verdict, reason = "inconclusive", "no check is against it, not every check is for it"
+    first = claim["check"][0]
+    if "test" in first:
+        budget = claim.get("budget", "")
+    else:
+        group = load_group(root, claim, first["a"], first["metric"])
+        steps = sorted(set(group.env_steps))
+        budget = f"{', '.join(f'{s / 1e6:.3g}M' for s in steps)} env steps, {len(group.values)} seeds"
+    return ClaimResult(claim, verdict, reason, checks, budget)
+
+
+def verdict_table(results: Sequence[ClaimResult]) -> str:
+    """The claim → verdict table (Markdown): one row per claim, its first check's numbers."""
+    lines = [
+        "| claim | paper | ours | 95 % CI | budget | verdict | evidence |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for result in results:
+        claim, first = result.claim, result.checks[0]
+        evidence = claim.get("evidence", "")
+        label = Path(evidence).parent.as_posix().removeprefix("results/").removeprefix("results")
+        link = f"[{label or evidence}]({evidence})" if evidence else "–"
+        lines.append(
+            f"| {claim['claim']} | {claim['paper']} | {first.ours} | {first.ci} | {result.budget} |"
+            f" **{result.verdict}** | {link} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def checks_table(results: Sequence[ClaimResult]) -> str:
+    """Every check (and failed gate) of every claim (Markdown)."""
+    lines = ["| claim | check | ours | difference or CI | outcome |", "|---|---|---|---|---|"]
+    for result in results:
+        for check in result.checks:
+            lines.append(f"| {result.claim['id']} | {check.text} | {check.ours} | {check.ci} | {check.outcome} |")
+        if result.verdict == "inconclusive" and "check" not in result.reason:
+            lines.append(f"| {result.claim['id']} | gate | {result.reason} | – | not testable |")
+    return "\n".join(lines) + "\n"
