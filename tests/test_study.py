@@ -743,7 +743,7 @@ def test_generated_blocks_are_replaced_and_unknown_ones_refused():
 def test_the_published_tables_regenerate_byte_for_byte(tmp_path: Path):
     """Every table under docs/results/ and every generated block of docs/RESULTS.md is what
     `study.py report` makes from the committed summaries now, and no other table is there."""
-    from legged_firl.study.publish import OUT_DIR, RESULTS_DOC, fill_blocks, regenerate
+    from legged_firl.study.publish import OUT_DIR, README, RESULTS_DOC, fill_blocks, regenerate
 
     blocks = regenerate(ROOT, tmp_path, figures=False)
     made = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*") if p.suffix in (".md", ".csv"))
@@ -757,6 +757,8 @@ def test_the_published_tables_regenerate_byte_for_byte(tmp_path: Path):
     first_screen = "\n".join(doc.splitlines()[:60])
     assert "<!-- generated: verdicts -->" in first_screen and "<!-- end generated -->" in first_screen
     assert fill_blocks(doc, blocks) == doc
+    readme = (ROOT / README).read_text(encoding="utf-8")
+    assert "<!-- generated: readme_verdicts -->" in readme and fill_blocks(readme, blocks) == readme
 
 
 def test_every_figure_the_docs_cite_is_committed_and_small():

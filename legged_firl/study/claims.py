@@ -256,6 +256,17 @@ def verdict_table(results: Sequence[ClaimResult]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def readme_table(results: Sequence[ClaimResult]) -> str:
+    """The claim → verdict table in short (Markdown) for the README: claim, verdict, budget, evidence link."""
+    lines = ["| paper claim | verdict | budget | evidence |", "|---|---|---|---|"]
+    for result in results:
+        claim = result.claim
+        evidence = claim.get("evidence", "")
+        link = f"[→](docs/{evidence})" if evidence else "–"
+        lines.append(f"| {claim['claim']} | **{result.verdict}** | {result.budget} | {link} |")
+    return "\n".join(lines) + "\n"
+
+
 def checks_table(results: Sequence[ClaimResult]) -> str:
     """Every check (and failed gate) of every claim (Markdown)."""
     lines = ["| claim | check | ours | difference or CI | outcome |", "|---|---|---|---|---|"]
