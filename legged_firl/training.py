@@ -11,6 +11,7 @@ import json
 import os
 import random
 import re
+import shlex
 import signal
 import time
 from dataclasses import dataclass, field
@@ -35,6 +36,10 @@ from legged_firl.sim import resolve_device
 DEFAULT_TASK = "flat"
 DEFAULT_CPU_NUM_ENVS = 128
 DEFAULT_CPU_ITERATIONS = 300
+PROGRESS_LINES = 30
+"""About how many progress lines a run prints when ``--progress-every`` is not given."""
+EVAL_EPISODES = 200
+"""Episodes of the ``play.py`` command train.py suggests at the end of a run."""
 _RUN_NAME_RE = re.compile(r"^[A-Za-z0-9_.-]+$")
 
 
@@ -58,6 +63,10 @@ class TrainRequest:
     save_interval: int | None = None
     time_limit_min: float | None = None
     """Stop after the first iteration that ends this many minutes into learning (None: no limit)."""
+    progress_every: int | None = None
+    """Iterations between two progress lines (None: about :data:`PROGRESS_LINES` lines a run)."""
+    full_summary: bool = False
+    """Also print rsl-rl's per-iteration summary (some 40 lines an iteration)."""
 
 
 @dataclass
@@ -76,6 +85,8 @@ class TrainPlan:
     rank: int
     world_size: int
     time_limit_s: float | None = None
+    progress_every: int = 1
+    full_summary: bool = False
     changed_on_resume: dict[str, tuple[Any, Any]] = field(default_factory=dict)
     """``key: (old, new)`` for every setting this resumed run changes (see :func:`resume_notice`)."""
 
@@ -122,6 +133,8 @@ def _check_numbers(req: TrainRequest) -> None:
         ranges.check_int("--max-iterations", req.max_iterations, 0, ranges.MAX_ITERATIONS)
     if req.save_interval is not None:
         ranges.check_int("--save-interval", req.save_interval, 1, ranges.MAX_ITERATIONS)
+    if req.progress_every is not None:
+        ranges.check_int("--progress-every", req.progress_every, 1, ranges.MAX_ITERATIONS)
     if req.time_limit_min is not None:
         ranges.check_float("--time-limit-min", req.time_limit_min, 0.0, ranges.MAX_MINUTES, low_open=True)
 
@@ -242,6 +255,8 @@ def plan_training(req: TrainRequest) -> TrainPlan:
         rank=rank,
         world_size=world_size,
         time_limit_s=time_limit_s,
+        progress_every=req.progress_every or max(1, round(max_iterations / PROGRESS_LINES)),
+        full_summary=req.full_summary,
         changed_on_resume=changed,
     )
 
@@ -300,6 +315,8 @@ def train(plan: TrainPlan) -> Path:
     runner = FirlRunner(env, plan.train_cfg, log_dir=str(plan.run_dir) if write else None, device=plan.device)
     runner.run_info = run_info(plan, env)
     runner.time_limit_s = plan.time_limit_s
+    runner.logger.progress_every = plan.progress_every
+    runner.logger.full_summary = plan.full_summary
     if plan.resume is not None:
         runner.load(str(plan.resume))
         if "algo.learning_rate" in plan.changed_on_resume:
@@ -314,7 +331,14 @@ def train(plan: TrainPlan) -> Path:
         # A kill -9 during a checkpoint write leaves its temporary file; it is never loadable.
         for stale in plan.run_dir.glob(".model_*.pt.*.tmp"):
             stale.unlink(missing_ok=True)
-        resolved = {"task": to_dict(plan.task), "algo": plan.algo, "train_cfg": plan.train_cfg, "run": runner.run_info}
+        resolved = {
+            "task": to_dict(plan.task),
+            "algo": plan.algo,
+            "train_cfg": plan.train_cfg,
+            "run": runner.run_info,
+            # Same-seed CPU runs are bit-identical on one kind of CPU (docs/reliability.md); what torch ran with.
+            "torch_threads": torch.get_num_threads(),
+        }
         write_text_atomic(plan.run_dir / "config.json", json.dumps(resolved, indent=2, default=str))
 
     received: set[int] = set()
@@ -348,3 +372,16 @@ def train(plan: TrainPlan) -> Path:
         runner.export_policy_to_jit(str(export_dir), "policy.pt")
         runner.export_policy_to_onnx(str(export_dir), "policy.onnx")
     return plan.run_dir
+
+
+def final_checkpoint(run_dir: Path) -> Path | None:
+    """The run dir's checkpoint of the highest iteration (None: it holds none)."""
+    found = [
+        (int(m.group(1)), p) for p in run_dir.glob("model_*.pt") if (m := re.fullmatch(r"model_(\d+)\.pt", p.name))
+    ]
+    return max(found)[1] if found else None
+
+
+def play_command(checkpoint: Path, episodes: int = EVAL_EPISODES) -> str:
+    """The shell command that evaluates ``checkpoint`` (what train.py prints as the next step)."""
+    return f"python scripts/play.py --checkpoint {shlex.quote(str(checkpoint))} --episodes {episodes}"

@@ -54,6 +54,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         " iteration that ends past it is the last, then the run ends normally (checkpoint, export)",
     )
     parser.add_argument(
+        "--progress-every",
+        type=int,
+        default=None,
+        metavar="N",
+        help="print one progress line every N iterations (and after the first and last); default: about 30 a run",
+    )
+    parser.add_argument(
+        "--full-summary", action="store_true", help="also print rsl-rl's per-iteration summary (some 40 lines each)"
+    )
+    parser.add_argument(
         "--distributed", action="store_true", help="multi-GPU through torchrun (one cuda:LOCAL_RANK per rank)"
     )
     parser.add_argument("--list-tasks", action="store_true", help="print the known tasks and exit")
@@ -64,7 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.list_tasks:
         print("\n".join(list_tasks()))
         return 0
-    from legged_firl.training import TrainRequest, plan_training, resume_notice, train
+    from legged_firl.training import TrainRequest, final_checkpoint, plan_training, play_command, resume_notice, train
 
     plan = plan_training(
         TrainRequest(
@@ -80,6 +90,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             distributed=args.distributed,
             save_interval=args.save_interval,
             time_limit_min=args.time_limit_min,
+            progress_every=args.progress_every,
+            full_summary=args.full_summary,
         )
     )
     notice = resume_notice(plan)
@@ -99,6 +111,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("train.py: interrupted; stopped without a new checkpoint", file=sys.stderr)
         return 130
     print(f"run written to {run_dir}")
+    checkpoint = final_checkpoint(run_dir) if plan.rank == 0 else None
+    if checkpoint is not None:
+        print(f"final checkpoint: {checkpoint}")
+        print(f"evaluate it with: {play_command(checkpoint)}")
     return 0
 
 

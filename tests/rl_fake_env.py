@@ -9,7 +9,7 @@ an "uphill" +y penalty) and ``metric_scale``. Episodes end on reaching the goal,
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 
 import pytest
 import torch
@@ -175,6 +175,85 @@ class RiskyChoiceEnv(VecEnv):
         extras = {"time_outs": torch.zeros_like(dones), "log": {}}
         self._reset(dones)
         return self.get_observations(), rewards, dones, extras
+
+
+class GoalOrStayEnv(VecEnv):
+    """A walk on a line to a goal ``goal_distance`` up, where every step up costs and only arrival pays.
+
+    Observation (``"actor"`` = ``"critic"``): ``[x / goal_distance, t / horizon]`` (``x`` reads 0 without
+    ``observe_position``). Action ``[N, 1]``: the move, clipped to ``[−1, 1]``. Reward per step:
+    ``−move_cost·max(move, 0)`` (climbing costs, standing and stepping down are free), plus
+    ``goal_reward`` on arriving (``x ≥ goal_distance``), which ends the episode; it also ends (a
+    termination: the time is observed) after ``horizon`` steps. Deterministic: all randomness is the
+    policy's. Defaults: going straight up (4 steps) returns 10 − 0.35 = 9.65 with certainty, staying
+    put 0, so the CVaR-optimal policy goes. A zero-mean policy with std 0.5 arrives in about 7 % of
+    its episodes (fewer than α = 0.1), so the worst 10 % are episodes that climbed and did not arrive,
+    and the per-episode CVaR_0.1 gradient says: climb less. Staying put is a local optimum of that
+    gradient: a small step up costs and arrives nowhere.
+    """
+
+    def __init__(
+        self,
+        num_envs: int = 64,
+        goal_distance: float = 3.5,
+        horizon: int = 20,
+        move_cost: float = 0.1,
+        goal_reward: float = 10.0,
+        observe_position: bool = True,
+        device: str = "cpu",
+    ) -> None:
+        """All envs start at ``x = 0``; without ``observe_position`` the observed ``x`` is always 0."""
+        self.observe_position = observe_position
+        self.num_envs = num_envs
+        self.num_actions = 1
+        self.max_episode_length = horizon
+        self.device = device
+        self.cfg = {"name": "goal_or_stay"}
+        self.goal_distance, self.horizon = goal_distance, horizon
+        self.move_cost, self.goal_reward = move_cost, goal_reward
+        self.episode_length_buf = torch.zeros(num_envs, dtype=torch.long, device=device)
+        self.x = torch.zeros(num_envs, device=device)  # [N]
+
+    def get_observations(self) -> TensorDict:
+        """Current observations (no step)."""
+        x = self.x / self.goal_distance if self.observe_position else torch.zeros_like(self.x)
+        obs = torch.stack([x, self.episode_length_buf / self.horizon], dim=-1)  # [N, 2]
+        return TensorDict({"actor": obs, "critic": obs}, batch_size=[self.num_envs], device=self.device)
+
+    def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
+        """Move, pay, end and reset (functional updates, as :class:`PointGoalEnv`)."""
+        move = actions[:, 0].clamp(-1.0, 1.0)  # [N]
+        self.x = self.x + move
+        self.episode_length_buf = self.episode_length_buf + 1
+        arrived = self.x >= self.goal_distance
+        dones = arrived | (self.episode_length_buf >= self.horizon)
+        rewards = -self.move_cost * move.clamp(min=0.0) + self.goal_reward * arrived.float()
+        extras = {"time_outs": torch.zeros_like(dones), "log": {}, "arrived": arrived}
+        self.x = torch.where(dones, torch.zeros_like(self.x), self.x)
+        self.episode_length_buf = torch.where(dones, torch.zeros_like(self.episode_length_buf), self.episode_length_buf)
+        return self.get_observations(), rewards, dones, extras
+
+    def state_dict(self) -> dict[str, object]:
+        """The episode state, as FirlRunner saves an env's (so a resumed run continues these episodes)."""
+        return {"episode_length_buf": self.episode_length_buf.clone(), "x": self.x.clone(), "device_type": "cpu"}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Continue the episodes of :meth:`state_dict`."""
+        self.episode_length_buf = state["episode_length_buf"].clone()
+        self.x = state["x"].clone()
+
+    def arrival_share(self, policy: Callable[[TensorDict], torch.Tensor]) -> float:
+        """Share of ``num_envs`` fresh episodes, one per env, in which ``policy`` arrives."""
+        self.x = torch.zeros_like(self.x)
+        self.episode_length_buf = torch.zeros_like(self.episode_length_buf)
+        arrived = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        running = torch.ones_like(arrived)
+        with torch.no_grad():
+            for _ in range(self.horizon):
+                _, _, dones, extras = self.step(policy(self.get_observations()))
+                arrived |= running & extras["arrived"]
+                running &= ~dones
+        return arrived.float().mean().item()
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -1,7 +1,20 @@
-"""Bit-identical env behaviour on CPU: fixed rollouts of flat, ramp_climb and sloped_hopper_12
-against the digests in ``tests/data/env_regression.json``, one reference per kind of CPU (torch's
-kernels differ between them); see ``tests/data/make_env_regression.py`` for what is recorded and
-when regenerating it is legitimate."""
+"""Env regression on CPU: fixed rollouts of flat, ramp_climb and sloped_hopper_12 (see
+``tests/data/make_env_regression.py`` for what is recorded and when regenerating it is legitimate).
+
+Three checks per case, on one env build:
+
+- on this machine, bit for bit: the rollout replayed from the env's saved state (what a checkpoint
+  carries) gives the same digests at every step;
+- against the record, bit for bit where this kind of CPU has a reference of its own in
+  ``tests/data/env_regression.json`` (torch's kernels differ between kinds of CPU, so another kind
+  differs in the last bits without anything being wrong);
+- on a kind of CPU with no reference of its own, within :data:`TOLERANCE` of the trajectory stored in
+  ``tests/data/env_regression_trajectory.npz`` (its first ``TRAJECTORY_STEPS`` steps); a failure names
+  the largest deviation and where it is.
+
+``test_a_changed_timestep_is_caught_by_the_tolerance`` shows that the tolerance still catches a change
+of the physics.
+"""
 
 from __future__ import annotations
 
@@ -9,12 +22,18 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 _GENERATOR = Path(__file__).with_name("data") / "make_env_regression.py"
 _spec = importlib.util.spec_from_file_location("make_env_regression", _GENERATOR)
 regression = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(regression)
+
+TOLERANCE = 1e-3
+"""Largest allowed ``|got − stored| / (1 + |stored|)`` of an actor observation or reward: 30 times what
+torch's portable kernels (another summation order) gave, and far below a 2 % longer physics step
+(measured: the generator's docstring)."""
 
 
 def _first_difference(expected: dict[str, str], got: dict[str, list[str]]) -> str | None:
@@ -39,15 +58,61 @@ def _problems(reference: dict, digests: dict[str, dict[str, list[str]]]) -> dict
     return problems
 
 
+def largest_deviation(stored: dict[str, np.ndarray], got: dict[str, np.ndarray], name: str) -> tuple[float, str]:
+    """The largest ``|got − stored| / (1 + |stored|)`` over the case's stored actor observations (from step 0)
+    and rewards (from step 1), and where it is; a done flag that differs counts as infinite."""
+    flips = np.argwhere(stored[f"{name}/done"] != got[f"{name}/done"])  # [k, 2]: step - 1, world
+    if len(flips):
+        return float("inf"), f"done flag at step {int(flips[0][0]) + 1}, world {int(flips[0][1])}"
+    worst, where = 0.0, "nowhere"
+    for quantity, first_step in (("actor", 0), ("reward", 1)):
+        want, have = stored[f"{name}/{quantity}"], got[f"{name}/{quantity}"]
+        deviation = np.abs(have - want) / (1.0 + np.abs(want))
+        index = np.unravel_index(int(np.argmax(deviation)), deviation.shape)
+        if deviation[index] > worst:
+            worst = float(deviation[index])
+            channel = f", channel {int(index[2])}" if len(index) > 2 else ""
+            where = f"{quantity} at step {int(index[0]) + first_step}, world {int(index[1])}{channel}"
+    return worst, where
+
+
 @pytest.mark.parametrize("name", list(regression.CASES))
-def test_rollout_matches_the_reference_bit_for_bit(name: str):
+def test_rollout_replays_bit_for_bit_and_matches_the_reference(name: str):
     references = json.loads(regression.REFERENCE.read_text())  # one per kind of CPU (see the generator)
     assert references, "no reference recorded"
-    digests, counts = regression.rollout(regression.make_env(name), name)
+    env = regression.make_env(name)
+    saved = env.state_dict()
+    digests, counts, trajectory = regression.rollout(env, name)
     # The rollout must reach what the reference is for: resets after successes, falls and time-outs.
     assert counts["resets"] > 0 and counts["fall"] > 0 and counts["time_out"] > 0
-    problems = {label: _problems(reference[name], digests) for label, reference in references.items()}
-    assert any(not p for p in problems.values()), (
-        f"{name} matches no recorded machine's reference bit for bit (this machine: {regression.machine_label()!r};"
-        f" counts now {counts}): {problems}"
+
+    env.load_state_dict(saved)
+    replayed, _, _ = regression.rollout(env, name)
+    assert _problems({g: {k: " ".join(v) for k, v in d.items()} for g, d in digests.items()}, replayed) == {}
+
+    label = regression.machine_label()
+    problems = {kind: _problems(reference[name], digests) for kind, reference in references.items()}
+    if any(not p for p in problems.values()):
+        return
+    assert label not in references, (
+        f"{name} no longer matches this kind of CPU's reference bit for bit ({label!r}; counts now {counts}):"
+        f" {problems[label]}"
     )
+    with np.load(regression.TRAJECTORY) as stored:
+        worst, where = largest_deviation(dict(stored), trajectory, name)
+    assert worst <= TOLERANCE, (
+        f"{name}: this kind of CPU ({label!r}) has no reference of its own, and its rollout deviates from the"
+        f" stored trajectory by {worst:.3g} (tolerance {TOLERANCE}) at {where}"
+    )
+
+
+@pytest.mark.slow
+def test_a_changed_timestep_is_caught_by_the_tolerance(monkeypatch):
+    """A 2 % longer physics step (the same code otherwise) must deviate beyond the tolerance."""
+    changed = {**regression.CASES["flat"]}
+    changed["overrides"] = [*changed["overrides"], ("physics.timestep_s", 0.0051)]
+    monkeypatch.setitem(regression.CASES, "flat", changed)
+    _, _, trajectory = regression.rollout(regression.make_env("flat"), "flat")
+    with np.load(regression.TRAJECTORY) as stored:
+        worst, where = largest_deviation(dict(stored), trajectory, "flat")
+    assert worst > 10 * TOLERANCE, f"a changed timestep deviates by only {worst:.3g} (at {where})"

@@ -152,7 +152,8 @@ def _rollout(runner: OnPolicyRunner) -> object:
 
 def test_alpha_one_firl_targets_are_risk_neutral() -> None:
     env = PointGoalEnv(num_envs=6, max_episode_length=4, seed=3)
-    cfg = make_train_cfg("firl", {"alpha": 1.0, "hidden_dims": [16]}, num_steps_per_env=5)
+    # The one-step atom targets (λ = 0) are checked in closed form below; TD(λ) ones by hand above.
+    cfg = make_train_cfg("firl", {"alpha": 1.0, "hidden_dims": [16], "critic_lambda": 0.0}, num_steps_per_env=5)
     with contextlib.redirect_stdout(io.StringIO()):
         runner = OnPolicyRunner(env, cfg, log_dir=None)
     alg: FiRLAC = runner.alg  # type: ignore[assignment]

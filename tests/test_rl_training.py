@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
+from rl_fake_env import GoalOrStayEnv, PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 from rsl_rl.runners import OnPolicyRunner
 
 from legged_firl.errors import ConfigError
@@ -22,12 +22,12 @@ STEPS = 8
 OWN_TERMS = {
     "ppo": {"value", "surrogate", "entropy"},
     "ppo_finsler": {"value", "surrogate", "entropy"},
-    "cvar_ppo": {"value", "surrogate", "entropy", "return_cap"},
+    "cvar_ppo": {"value", "surrogate", "kl", "kl_coef", "entropy", "return_cap", "alpha"},
     "riemannian_ppo": {"value", "surrogate", "entropy"},
     "qrl": {"value", "triangle", "surrogate", "kl", "entropy"},
-    "firl": {"value", "surrogate", "kl", "kl_coef", "entropy"},
-    "anf": {"value", "surrogate", "kl", "kl_coef", "entropy"},
-    "qr_ac": {"value", "surrogate", "kl", "kl_coef", "entropy"},
+    "firl": {"value", "surrogate", "kl", "kl_coef", "entropy", "alpha"},
+    "anf": {"value", "surrogate", "kl", "kl_coef", "entropy", "alpha"},
+    "qr_ac": {"value", "surrogate", "kl", "kl_coef", "entropy", "alpha"},
 }
 TAIL_TERMS = {"episode_cost_mean", "episode_cost_cvar10"}
 
@@ -207,6 +207,13 @@ def test_presets_shape_and_matched_networks() -> None:
     assert cfgs["firl"]["algorithm"]["kl_coef_start"] == 0.1
     assert (cost_kind("firl"), cost_kind("anf"), cost_kind("ppo")) == ("finsler", "anf", "isotropic")
     assert make_train_cfg("firl", {"algo.alpha": 0.2})["algorithm"]["alpha"] == 0.2
+    for algo in ("firl", "anf", "qr_ac"):  # TD(λ) atom targets and soft risk by default, both switchable
+        assert cfgs[algo]["algorithm"]["critic_lambda"] == 0.95
+        assert make_train_cfg(algo, {"critic_lambda": 0.0})["algorithm"]["critic_lambda"] == 0.0
+    for algo in ("firl", "anf", "qr_ac", "cvar_ppo"):
+        assert cfgs[algo]["algorithm"]["soft_risk_fraction"] == 0.8
+    assert all(cfg["algorithm"]["max_std"] is None for cfg in cfgs.values())
+    assert cfgs["ppo"]["algorithm"]["entropy_coef"] == 0.01 and "soft_risk_fraction" not in cfgs["ppo"]["algorithm"]
     assert all(f"{algo}:" in help_text() for algo in ALGORITHMS)
 
 
@@ -227,6 +234,10 @@ def test_config_errors() -> None:
         make_train_cfg("firl", {"alpha_range": [0.5, 0.1]})
     with pytest.raises(ConfigError, match="learning_rate"):
         make_train_cfg("ppo", {"learning_rate": "fast"})
+    with pytest.raises(ConfigError, match=r"algo.soft_risk_fraction=1.5 is not allowed; must be in \[0, 1\]"):
+        make_train_cfg("cvar_ppo", {"soft_risk_fraction": 1.5})
+    with pytest.raises(ConfigError, match=r"algo.cap_step=0.0 is not allowed; must be in \(0, 1\]"):
+        make_train_cfg("cvar_ppo", {"cap_step": 0})
     assert "triangle_coef" in allowed_keys("qrl") and "alpha" not in allowed_keys("ppo")
 
 
@@ -244,3 +255,124 @@ def test_kl_anneal_is_a_fraction_of_the_planned_run() -> None:
     assert [r["kl_coef"] for r in records] == pytest.approx([0.1, 0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     with pytest.raises(ConfigError, match=r"algo.kl_anneal_fraction=0.0 is not allowed; must be in \(0, 1\]"):
         make_train_cfg("firl", {"kl_anneal_fraction": 0})
+
+
+def _trap_runner(algo: str, log_dir: Path, seed: int = 0, overrides: dict | None = None):  # type: ignore[no-untyped-def]
+    from legged_firl.rl.runner import FirlRunner
+
+    torch.manual_seed(seed)
+    atoms = {"num_quantiles": 10} if algo == "firl" else {}
+    cfg = make_train_cfg(algo, {**SMALL, **atoms, **(overrides or {})}, num_steps_per_env=STEPS)
+    with contextlib.redirect_stdout(io.StringIO()):
+        return FirlRunner(GoalOrStayEnv(num_envs=16), cfg, log_dir=str(log_dir))
+
+
+def _assert_same(a: object, b: object, where: str) -> None:
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and torch.equal(a, b), where
+    elif isinstance(a, dict):
+        assert isinstance(b, dict) and set(a) == set(b), where
+        for key in a:
+            _assert_same(a[key], b[key], f"{where}.{key}")
+    elif isinstance(a, (list, tuple)):
+        assert isinstance(b, (list, tuple)) and len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            _assert_same(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, (where, a, b)
+
+
+@pytest.mark.parametrize("algo", ["cvar_ppo", "firl"])
+def test_resume_continues_the_cap_and_the_soft_risk_schedule(
+    algo: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """4 iterations vs 2 + resume for 2: the same weights, optimiser, cap, per-env headroom and α at
+    every iteration (α: 1 → 0.1 over 80 % of the planned 4 iterations: 1, 0.719, 0.438, 0.156)."""
+    from legged_firl.rl.runner import FirlRunner, TrainingStopped
+
+    whole = _trap_runner(algo, tmp_path / "whole")
+    whole_records = _record_updates(whole)
+    with contextlib.redirect_stdout(io.StringIO()):
+        whole.learn(4)
+    iteration_logged = FirlRunner.iteration_logged
+
+    def stop_after_iteration_1(self: FirlRunner, it: int) -> None:
+        if it == 1:
+            self.stop_requested = True
+        iteration_logged(self, it)
+
+    monkeypatch.setattr(FirlRunner, "iteration_logged", stop_after_iteration_1)
+    split = _trap_runner(algo, tmp_path / "split")
+    split_records = _record_updates(split)
+    with contextlib.redirect_stdout(io.StringIO()), pytest.raises(TrainingStopped):
+        split.learn(4)
+    split.save(str(tmp_path / "model_1.pt"))
+    monkeypatch.undo()
+    resumed = _trap_runner(algo, tmp_path / "resumed", seed=5)
+    resumed_records = _record_updates(resumed)
+    resumed.load(str(tmp_path / "model_1.pt"))
+    with contextlib.redirect_stdout(io.StringIO()):
+        resumed.learn(2)
+
+    alphas = [r["alpha"] for r in whole_records]
+    anneal_steps = 0.8 * 4 * 16 * STEPS
+    assert alphas == pytest.approx([1.0 - 0.9 * k * 16 * STEPS / anneal_steps for k in range(4)])
+    assert [r["alpha"] for r in split_records + resumed_records] == alphas
+    _assert_same(whole.alg.save(), resumed.alg.save(), "alg")
+    _assert_same(whole.alg._budget.budget, resumed.alg._budget.budget, "budget")
+    _assert_same(whole.alg._budget.fresh, resumed.alg._budget.fresh, "fresh")
+    if algo == "cvar_ppo":
+        assert bool(resumed.alg.cap_ready) and whole_records[-1]["return_cap"] == resumed_records[-1]["return_cap"]
+
+
+def _capped_rollout(alpha: float, cap: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One rollout of cvar_ppo with the cap fixed at ``cap``: raw rewards, dones, stored rewards ``[T, N]``."""
+    torch.manual_seed(0)
+    env = GoalOrStayEnv(num_envs=8, goal_distance=1.5, horizon=3)
+    cfg = make_train_cfg("cvar_ppo", {**SMALL, "alpha": alpha}, num_steps_per_env=STEPS)
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner = OnPolicyRunner(env, cfg, log_dir=None)
+    alg = runner.alg
+    alg.return_cap.fill_(cap)
+    alg.cap_ready.fill_(True)
+    raw, dones = [], []
+    obs = env.get_observations()
+    with torch.inference_mode():
+        for _ in range(STEPS):
+            obs, rewards, done, extras = env.step(alg.act(obs))
+            alg.process_env_step(obs, rewards, done, extras)
+            raw.append(rewards)
+            dones.append(done)
+    return torch.stack(raw), torch.stack(dones), alg.storage.rewards[..., 0].clone()
+
+
+def test_return_capping_pays_each_episode_min_of_its_return_and_the_cap() -> None:
+    """Σ_t r̃_t over an episode = min(Σ_t r_t, C); at α = 1 the rewards are the env's."""
+    cap = 0.5
+    raw, dones, capped = _capped_rollout(0.1, cap)
+    finished = 0
+    for env in range(raw.shape[1]):
+        start = 0
+        for t in range(raw.shape[0]):
+            if dones[t, env]:
+                episode = slice(start, t + 1)
+                torch.testing.assert_close(capped[episode, env].sum(), raw[episode, env].sum().clamp(max=cap))
+                start, finished = t + 1, finished + 1
+    assert finished >= 8 and (capped != raw).any()
+    raw, _, stored = _capped_rollout(1.0, cap)
+    torch.testing.assert_close(stored, raw)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "firl", "cvar_ppo"])
+def test_max_std_caps_the_action_std_of_every_algorithm(algo: str) -> None:
+    runner = _runner(algo, {"max_std": 0.3, "entropy_coef": 1.0}, None)
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner.learn(2)
+    std = runner.alg.get_policy().distribution.std_param
+    assert float(std.detach().max()) == pytest.approx(0.3)  # the bonus of 1.0 pushed it up against the ceiling
+    free = _runner(algo, {"entropy_coef": 1.0}, None)
+    with contextlib.redirect_stdout(io.StringIO()):
+        free.learn(2)
+    assert float(free.alg.get_policy().distribution.std_param.detach().min()) > 0.3
+    with pytest.raises(ConfigError, match=r"algo.max_std=0(\.0)? is not allowed; must be > 0"):
+        make_train_cfg(algo, {"max_std": 0})

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import re
+import shlex
 from pathlib import Path
 
 import pytest
@@ -12,8 +14,15 @@ from conftest import run_main, run_script
 pytestmark = pytest.mark.slow  # trainings and script runs: minutes on 2 cores
 
 
+PROGRESS = re.compile(
+    r"^iteration (\d+)/(\d+)  elapsed (\d+:\d\d:\d\d)  remaining ~(\d+:\d\d:\d\d)"
+    r"  mean reward (-?[\d.]+|n/a)  success ([\d.]+)%, falls ([\d.]+)% \(last ~100 episodes\)$"
+)
+
+
 @pytest.fixture(scope="module")
-def trained_run(tmp_path_factory) -> Path:
+def trained(tmp_path_factory) -> tuple[Path, str]:
+    """A 2-iteration train.py run in a fresh process: its run dir and its stdout."""
     run_dir = tmp_path_factory.mktemp("runs") / "flat_ppo"
     proc = run_script(
         "train.py",
@@ -29,14 +38,45 @@ def trained_run(tmp_path_factory) -> Path:
         str(run_dir),
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    return run_dir
+    return run_dir, proc.stdout
+
+
+@pytest.fixture(scope="module")
+def trained_run(trained) -> Path:
+    return trained[0]
+
+
+def test_train_prints_a_progress_line_per_iteration_and_the_next_command(trained):
+    run_dir, stdout = trained
+    lines = stdout.splitlines()
+    progress = [m for m in map(PROGRESS.match, lines) if m]
+    # 2 iterations: a line after each (the first and the last are always printed).
+    assert [(m.group(1), m.group(2)) for m in progress] == [("1", "2"), ("2", "2")], stdout[-3000:]
+    assert progress[-1].group(4) == "0:00:00"  # nothing left after the last iteration
+    for m in progress:
+        assert 0.0 <= float(m.group(6)) <= 100.0 and 0.0 <= float(m.group(7)) <= 100.0
+    assert "Learning iteration" not in stdout  # rsl-rl's 40-line summary only with --full-summary
+    assert f"final checkpoint: {run_dir / 'model_1.pt'}" in lines
+    assert f"evaluate it with: python scripts/play.py --checkpoint {run_dir / 'model_1.pt'} --episodes 200" in lines
+
+
+def test_progress_line_times_come_from_the_elapsed_time_and_the_iterations_left():
+    from legged_firl.rl.logger import format_duration, progress_line
+
+    line = progress_line(9, 0, 300, 20.0, 1.234, 0.125, 0.5)
+    assert line.startswith("iteration 10/300  elapsed 0:00:20  remaining ~0:09:40  mean reward 1.23  success 12.5%")
+    assert line.endswith(", falls 50.0% (last ~100 episodes)")
+    # A resumed session (iterations 100 .. 199) estimates from its own iterations only.
+    assert "remaining ~0:15:00" in progress_line(109, 100, 200, 100.0, None, None, None)  # 10 s x 90
+    assert "mean reward n/a  success n/a" in progress_line(0, 0, 1, 1.0, None, None, None)
+    assert format_duration(3 * 3600 + 62.9) == "3:01:02" and format_duration(-1.0) == "0:00:00"
 
 
 def test_train_writes_checkpoint_events_config_and_exports(trained_run: Path):
     assert (trained_run / "model_1.pt").is_file()
     assert list(trained_run.glob("events.out.tfevents.*"))
     config = json.loads((trained_run / "config.json").read_text())
-    assert config["run"]["task"] == "flat" and config["algo"] == "ppo"
+    assert config["run"]["task"] == "flat" and config["algo"] == "ppo" and config["torch_threads"] >= 1
     assert (trained_run / "exported" / "policy.onnx").is_file()
     assert (trained_run / "exported" / "policy.pt").is_file()
     ckpt = torch.load(trained_run / "model_1.pt", weights_only=True)
@@ -80,19 +120,15 @@ def _gl_available() -> bool:
     return True
 
 
-def test_play_writes_metrics_plots_and_a_gif(trained_run: Path, tmp_path: Path):
-    """One play.py process (each costs ~10 s of imports on 2 cores): metrics, plots and --video."""
+def test_play_writes_metrics_plots_and_a_gif(trained, tmp_path: Path):
+    """One play.py process (each costs ~10 s of imports on 2 cores): metrics, plots and --video, run as the
+    command train.py printed (fewer episodes: argparse keeps the last --episodes)."""
+    printed = next(line for line in trained[1].splitlines() if line.startswith("evaluate it with: "))
+    command = shlex.split(printed.removeprefix("evaluate it with: "))
+    assert command[:2] == ["python", "scripts/play.py"]
     out = tmp_path / "eval"
     proc = run_script(
-        "play.py",
-        "--checkpoint",
-        str(trained_run / "model_1.pt"),
-        "--episodes",
-        "4",
-        "--out",
-        str(out),
-        "--video",
-        env={"MUJOCO_GL": "egl"},
+        "play.py", *command[2:], "--episodes", "4", "--out", str(out), "--video", env={"MUJOCO_GL": "egl"}
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
     metrics = json.loads((out / "metrics.json").read_text())
@@ -153,12 +189,17 @@ def test_single_rank_torchrun_launch(tmp_path: Path):
     assert not stale.exists()
 
 
-def test_time_limit_ends_the_run_normally_after_the_iteration_that_crosses_it(tmp_path: Path, monkeypatch):
+def test_time_limit_ends_the_run_normally_after_the_iteration_that_crosses_it(tmp_path: Path, monkeypatch, capsys):
+    from legged_firl.rl.logger import FirlLogger
     from legged_firl.rl.runner import FirlRunner
     from legged_firl.training import TrainRequest, plan_training, train
 
     ticks = iter(range(1000))  # an injected clock: 1 s passes between two readings, however fast the machine
     monkeypatch.setattr(FirlRunner, "clock", staticmethod(lambda: float(next(ticks))))
+    progress_ticks = iter(
+        [100.0, 130.0]
+    )  # the progress line's clock: learning starts at 100 s, iteration 0 ends at 130
+    monkeypatch.setattr(FirlLogger, "clock", staticmethod(lambda: next(progress_ticks)))
     run_dir = tmp_path / "timed"
     plan = plan_training(
         TrainRequest(
@@ -170,3 +211,6 @@ def test_time_limit_ends_the_run_normally_after_the_iteration_that_crosses_it(tm
     assert sorted(p.name for p in run_dir.glob("model_*.pt")) == ["model_0.pt"]
     assert torch.load(run_dir / "model_0.pt", weights_only=True)["iter"] == 0
     assert (run_dir / "exported" / "policy.onnx").is_file() and (run_dir / "exported" / "policy.pt").is_file()
+    # One line (the first iteration's): 30 s for 1 of 50 iterations, so 49 x 30 s = 24 min 30 s left.
+    lines = [m for m in map(PROGRESS.match, capsys.readouterr().out.splitlines()) if m]
+    assert [(m.group(1), m.group(3), m.group(4)) for m in lines] == [("1", "0:00:30", "0:24:30")]

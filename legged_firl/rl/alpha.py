@@ -4,6 +4,9 @@ Training (``--set algo.alpha_range=[lo,hi]``): the algorithm draws ``α ~ U[lo, 
 episode start and adds it to the observation TensorDict it receives from the env as the group
 ``"risk_alpha"`` ``[N, 1]``; that group is appended to the actor's and the critic's observation sets,
 and the quantile critic computes each env's ``CVaR_α`` with that env's α. The env knows nothing of it.
+Under the soft risk schedule (:mod:`legged_firl.rl.soft_risk`) both ends of the range move from 1 to
+``lo`` and ``hi``, so the policy always sees the level its episode is trained for; an episode keeps
+the level drawn at its start.
 
 Deployment (play.py)::
 
@@ -158,9 +161,14 @@ class RiskAlphaMixin:
         num_envs = self.storage.num_envs  # type: ignore[attr-defined]
         self.risk_alpha = self._draw_alpha(num_envs)  # [N, 1]
 
+    def scheduled_alpha(self, target: float) -> float:
+        """A trained level as the objective uses it now: unchanged here; a soft risk schedule
+        (:class:`~legged_firl.rl.soft_risk.SoftRiskMixin`, earlier in the bases) moves it from 1."""
+        return target
+
     def _draw_alpha(self, num_envs: int) -> torch.Tensor:
-        """Fresh levels ``U[lo, hi]``, shape ``[num_envs, 1]``."""
-        lo, hi = self.alpha_range  # type: ignore[misc]
+        """Fresh levels ``U[lo', hi']``, shape ``[num_envs, 1]``: the range's ends moved by :meth:`scheduled_alpha`."""
+        lo, hi = (self.scheduled_alpha(end) for end in self.alpha_range)  # type: ignore[union-attr]
         return lo + (hi - lo) * torch.rand(num_envs, 1, device=self.device)  # type: ignore[attr-defined]
 
     def _with_alpha(self, obs: TensorDict) -> TensorDict:

@@ -14,8 +14,11 @@ from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
 from legged_firl.errors import ConfigError
-from legged_firl.rl.cvar import DEFAULT_ALPHA, tail_count
+from legged_firl.rl.cvar import DEFAULT_ALPHA, tail_rank
+from legged_firl.rl.episode_cvar import EpisodeBudget
+from legged_firl.rl.exploration import StdCeilingMixin
 from legged_firl.rl.losses import normalize_advantages
+from legged_firl.rl.soft_risk import DEFAULT_SOFT_RISK_FRACTION, SoftRiskMixin
 from legged_firl.rl.stepwise_ppo import LossTerms, StepwisePPO, record_extra
 from legged_firl.rl.tails import EpisodeCostTailsMixin
 
@@ -23,22 +26,40 @@ METRIC_SCALE_KEY = "metric_scale"
 """``extras`` key of the per-env positive metric scale ``[N]`` read by :class:`RiemannianPPO`."""
 
 
-class PPOWithTails(EpisodeCostTailsMixin, PPO):
+class PPOWithTails(EpisodeCostTailsMixin, StdCeilingMixin, PPO):
     """rsl-rl's PPO, unchanged except that it also logs the episode yardstick-cost tails."""
 
 
-class CVaRPPO(EpisodeCostTailsMixin, PPO):
-    """CVaR-PPO by return capping (App. K's stable variant, after Tamar et al. 2012).
+class CVaRPPO(SoftRiskMixin, EpisodeCostTailsMixin, StdCeilingMixin, StepwisePPO):
+    """CVaR-PPO by return capping: Mead et al., "Return Capping: Sample-Efficient CVaR Policy Gradient
+    Optimisation" (ICML 2025): plain PPO on episode returns capped at ``C``, ``C`` tracking VaR_α.
 
-    After rsl-rl's GAE, every λ-return ``R_t`` is capped at the batch α-quantile ``ν`` (the
-    ``⌈α·B⌉``-th smallest of the ``B = T·N`` returns): ``R̃_t = min(R_t, ν)``. The critic learns
-    ``R̃`` and the advantages ``R̃ − V`` are renormalised. ``E[min(R, ν)] = α·CVaR_α + (1 − α)·ν`` at
-    ``ν = VaR_α``, so the gradient only pushes on the lower tail. Note the "returns" are per-state
-    λ-returns of the rollout window, not whole-episode returns (episodes span iterations).
+    With ``G_t = Σ_{k≤t} r_k`` the episode's (undiscounted) return after step ``t``, PPO sees the reward
+    ``r̃_t = min(G_t, C) − min(G_{t−1}, C)``, so an episode's rewards sum to ``min(G_T, C)`` and
+    ``E[min(G, C)] = α·CVaR_α + (1 − α)·C`` at ``C = VaR_α``: the gradient only pushes on the lower
+    tail. Per env the algorithm carries the headroom ``h_t = C − G_{t−1}`` (:attr:`_budget`, an
+    :class:`~legged_firl.rl.episode_cvar.EpisodeBudget` with ``ν = C`` and γ = 1, saved with the
+    rollout state), so ``r̃_t = min(r_t, h_t) − min(0, h_t)``. After every rollout the cap moves toward
+    ``q̂_α``, the ``⌈α·M⌉``-th smallest return of the ``M`` episodes that ended in it:
+    ``C ← C + cap_step·(q̂_α − C)`` (``cap_step`` 0.2, the paper's), ``C = q̂_α`` the first time; every
+    running episode's headroom moves with ``C``. Until an episode has ended there is no cap, and at
+    ``α = 1`` none is applied (rsl-rl's PPO on the raw rewards). The α is the soft risk schedule's
+    (:mod:`legged_firl.rl.soft_risk`). Departures: ``C`` moves between rollouts while an episode runs
+    (its rewards then sum to ``min(G_T, C)`` only up to the moves); the critic does not see ``G_t``;
+    rsl-rl's time-out bootstrap is added to the capped reward.
     """
 
     alpha: float
-    """Risk level of the cap (0.1, matched to FiRL)."""
+    """Target risk level α of the cap (0.1, matched to FiRL)."""
+
+    cap_step: float
+    """Step size of the cap's move toward the α-quantile of finished episode returns."""
+
+    return_cap: torch.Tensor
+    """The cap ``C`` ``[]`` (saved in checkpoints)."""
+
+    cap_ready: torch.Tensor
+    """``[]`` bool: True once an episode has ended and ``C`` was set from returns (saved in checkpoints)."""
 
     def __init__(
         self,
@@ -46,32 +67,82 @@ class CVaRPPO(EpisodeCostTailsMixin, PPO):
         critic: MLPModel,
         storage: RolloutStorage,
         alpha: float = DEFAULT_ALPHA,
+        cap_step: float = 0.2,
+        soft_risk_fraction: float = DEFAULT_SOFT_RISK_FRACTION,
         **ppo_kwargs: object,
     ) -> None:
-        """rsl-rl's PPO plus the cap level α."""
+        """Stepwise PPO (no KL penalty) plus the cap, its schedule and the per-env headroom."""
         super().__init__(actor, critic, storage, **ppo_kwargs)
         self.alpha = float(alpha)  # validated by presets.resolve_settings
-        self._return_cap = torch.zeros((), device=self.device)
+        if not 0.0 < cap_step <= 1.0:
+            raise ConfigError(f"algo.cap_step={cap_step} is not allowed; must be in (0, 1]")
+        self.cap_step = float(cap_step)
+        self._init_soft_risk(soft_risk_fraction)
+        num_steps, num_envs = storage.num_transitions_per_env, storage.num_envs
+        self.return_cap = torch.zeros((), device=self.device)
+        self.cap_ready = torch.zeros((), dtype=torch.bool, device=self.device)
+        self._budget = EpisodeBudget(num_envs, self.device)  # headroom h = C − G_{t−1} of each env's next step
+        self._ended_return = torch.zeros(num_steps, num_envs, device=self.device)  # [T, N] G_T where an episode ended
+        self._ended = torch.zeros(num_steps, num_envs, dtype=torch.bool, device=self.device)  # [T, N]
+
+    def process_env_step(
+        self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict[str, torch.Tensor]
+    ) -> None:
+        """Record the capped reward ``min(r, h) − min(0, h)`` instead of ``r`` and advance the headroom."""
+        raw = rewards.reshape(-1)  # [N]
+        headroom = torch.where(self._budget.fresh, self.return_cap, self._budget.budget)  # [N]
+        capped = torch.minimum(raw, headroom) - headroom.clamp(max=0.0)  # [N]
+        if self.current_alpha < 1.0:
+            rewards = torch.where(self.cap_ready, capped, raw).reshape(rewards.shape)
+        after = headroom - raw  # [N] C − G_t
+        ended = dones.reshape(-1).bool()  # [N]
+        step = self.storage.step
+        self._ended[step] = ended
+        self._ended_return[step] = self.return_cap - after
+        self._budget.budget.copy_(after)
+        self._budget.fresh.copy_(ended)
+        super().process_env_step(obs, rewards, dones, extras)
 
     def compute_returns(self, obs: TensorDict) -> None:
-        """rsl-rl's GAE, then cap the returns at their batch α-quantile and redo the advantages."""
+        """rsl-rl's GAE on the capped rewards, then the cap's move for the next rollout."""
         super().compute_returns(obs)
-        st = self.storage
-        flat = st.returns.reshape(-1)  # [T * N]
-        cap = flat.kthvalue(tail_count(self.alpha, flat.numel())).values  # [] batch VaR_α
-        self._return_cap.copy_(cap)
-        st.returns.copy_(torch.minimum(st.returns, cap))
-        advantages = st.returns - st.values
-        st.advantages.copy_(advantages if self.normalize_advantage_per_mini_batch else normalize_advantages(advantages))
+        self._move_cap()
+
+    def _move_cap(self) -> None:
+        """``C ← C + cap_step·(q̂_α − C)`` from this rollout's finished episodes, without a host sync."""
+        count = self._ended.sum()  # [] episodes that ended
+        returns = torch.where(self._ended, self._ended_return, torch.inf).reshape(-1)  # [T * N]
+        rank = tail_rank(self.current_alpha, count)  # [] ⌈α·M⌉
+        quantile = torch.sort(returns).values[rank - 1]  # [] (inf when nothing ended; not used then)
+        moved = torch.where(self.cap_ready, self.return_cap + self.cap_step * (quantile - self.return_cap), quantile)
+        new_cap = torch.where(count > 0, moved, self.return_cap)
+        self._budget.budget.add_(new_cap - self.return_cap)  # running episodes keep G, so h = C − G moves with C
+        self.return_cap.copy_(new_cap)
+        self.cap_ready.logical_or_(count > 0)
 
     def update(self) -> dict[str, float]:
-        """rsl-rl's update; also logs the return cap ν."""
+        """Stepwise PPO's update; also logs the cap ``C`` (0 until the first episode ended)."""
         loss_dict = super().update()
-        loss_dict["return_cap"] = self._return_cap.item()
+        loss_dict["return_cap"] = self.return_cap.item()
         return loss_dict
 
+    def save(self) -> dict:
+        """The checkpoint dict plus the cap (the per-env headroom travels with the rollout state)."""
+        saved = super().save()
+        saved["return_cap"] = self.return_cap.clone()
+        saved["return_cap_ready"] = self.cap_ready.clone()
+        return saved
 
-class RiemannianPPO(EpisodeCostTailsMixin, PPO):
+    def load(self, loaded_dict: dict, load_cfg: dict | None, strict: bool) -> bool:
+        """The base load; the cap continues where it was when the iteration counter is loaded."""
+        load_iteration = super().load(loaded_dict, load_cfg, strict)
+        if (load_cfg is None or load_cfg.get("iteration")) and "return_cap" in loaded_dict:
+            self.return_cap.copy_(loaded_dict["return_cap"])
+            self.cap_ready.copy_(loaded_dict["return_cap_ready"])
+        return load_iteration
+
+
+class RiemannianPPO(EpisodeCostTailsMixin, StdCeilingMixin, PPO):
     """ "Riemannian PPO" here is rsl-rl's PPO with each advantage multiplied by a per-transition weight.
 
     Exactly: after rsl-rl's GAE, ``A_t ← A_t · w_t`` and the batch is renormalised, where
@@ -103,7 +174,7 @@ class RiemannianPPO(EpisodeCostTailsMixin, PPO):
         st.advantages.copy_(scaled if self.normalize_advantage_per_mini_batch else normalize_advantages(scaled))
 
 
-class QRL(EpisodeCostTailsMixin, StepwisePPO):
+class QRL(EpisodeCostTailsMixin, StdCeilingMixin, StepwisePPO):
     """PPO (stepwise, no KL penalty) whose value loss adds ``λ△ = 0.1`` times a one-sided multi-step TD bound.
 
     Exactly: for ``triangle_samples`` random pairs ``t < s`` of one env's rollout with no episode

@@ -41,6 +41,11 @@ def tail_count(alpha: Alpha, num_atoms: int) -> int | torch.Tensor:
     return max(1, min(num_atoms, math.ceil(check_alpha(alpha) * num_atoms - _CEIL_SLACK)))
 
 
+def tail_rank(alpha: float, count: torch.Tensor) -> torch.Tensor:
+    """``⌈α·M⌉`` (at least 1) for a sample count ``M`` held in a tensor ``[]``, without a host sync."""
+    return torch.ceil(check_alpha(alpha) * count - _CEIL_SLACK).clamp(min=1).long()
+
+
 def cvar_from_quantiles(quantiles: torch.Tensor, alpha: Alpha) -> torch.Tensor:
     """Lower-tail CVaR from ``K`` equally weighted atoms: the mean of the lowest ``⌈α·K⌉`` of them.
 

@@ -4,8 +4,9 @@ The Finsler part is the reward (the env subtracts the Finsler cost); this algori
 part. Per iteration:
 
 1. targets (:meth:`FiRLAC.compute_returns`): for the quantile critic the distributional targets
-   ``r + γ(1 − d)·z(x')`` per atom (optionally TD(``critic_lambda``)), with rsl-rl's time-out
-   bootstrap moved onto the atoms; then the actor's advantages, by :attr:`FiRLAC.risk_mode`:
+   ``r + γ(1 − d)·z(x')`` per atom, as TD(``critic_lambda``) returns (default λ = 0.95, GAE's λ;
+   0 is the paper's one-step target), with rsl-rl's time-out bootstrap moved onto the atoms; then
+   the actor's advantages, by :attr:`FiRLAC.risk_mode`:
 
    - ``episode_cvar`` (default): the episode-level CVaR_α policy gradient of
      :mod:`legged_firl.rl.episode_cvar` (Rockafellar–Uryasev / Tamar et al. 2015, with the budget
@@ -25,8 +26,11 @@ part. Per iteration:
    (``batch`` works only with ``distorted_gae``: the episode mode needs atoms).
 4. optimizer step with rsl-rl's multi-GPU gradient reduction.
 
-With ``alpha = 1`` both modes give the risk-neutral GAE advantage exactly (the quantile estimator's
-``V_α`` is then the mean of the atoms) and this is a risk-neutral distributional PPO.
+The α all of this uses is :attr:`~legged_firl.rl.soft_risk.SoftRiskMixin.current_alpha`: by default
+it moves from 1 to ``alpha`` over the first ``soft_risk_fraction`` (0.8) of the planned run
+(:mod:`legged_firl.rl.soft_risk`). With ``alpha = 1`` both modes give the risk-neutral GAE advantage
+exactly (the quantile estimator's ``V_α`` is then the mean of the atoms) and this is a risk-neutral
+distributional PPO; so is every iteration whose scheduled α is still 1.
 """
 
 from __future__ import annotations
@@ -45,8 +49,10 @@ from legged_firl.errors import ConfigError
 from legged_firl.rl.alpha import RISK_ALPHA_GROUP, RiskAlphaMixin, add_risk_alpha_group
 from legged_firl.rl.cvar import DEFAULT_ALPHA, batch_cvar, rockafellar_uryasev
 from legged_firl.rl.episode_cvar import EpisodeBudget, episode_cvar_advantages, value_at_risk_from_quantiles
+from legged_firl.rl.exploration import StdCeilingMixin
 from legged_firl.rl.kappa_bias import DEFAULT_HUBER_KAPPA
 from legged_firl.rl.losses import (
+    DEFAULT_CRITIC_LAMBDA,
     clipped_value_loss,
     lambda_returns,
     normalize_advantages,
@@ -54,6 +60,7 @@ from legged_firl.rl.losses import (
     quantile_rewards,
 )
 from legged_firl.rl.quantile_critic import QuantileCritic
+from legged_firl.rl.soft_risk import DEFAULT_SOFT_RISK_FRACTION, SoftRiskMixin
 from legged_firl.rl.stepwise_ppo import LossTerms, StepwisePPO, record_extra
 from legged_firl.rl.tails import EpisodeCostTailsMixin
 
@@ -74,11 +81,12 @@ DEFAULT_RISK_MODE: RiskMode = "episode_cvar"
 DEFAULT_NUM_QUANTILES = 50
 
 
-class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
+class FiRLAC(SoftRiskMixin, RiskAlphaMixin, EpisodeCostTailsMixin, StdCeilingMixin, StepwisePPO):
     """Finsler actor–critic: PPO-style actor on CVaR advantages, quantile (or batch-CVaR) critic."""
 
     alpha: float
-    """Risk level α ∈ (0, 1] of the CVaR objective (per-env α overrides it when ``alpha_range`` is set)."""
+    """Target risk level α ∈ (0, 1] of the CVaR objective (per-env α overrides it when ``alpha_range`` is
+    set); the level in use is :attr:`current_alpha` (the soft risk schedule)."""
 
     cvar_estimator: CVaREstimator
     """Estimator of ``ρ̂_α`` (see :data:`CVaREstimator`)."""
@@ -87,7 +95,7 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
     """κ of the quantile Huber loss."""
 
     critic_lambda: float
-    """λ of the critic's TD(λ) targets; 0 is the paper's one-step target."""
+    """λ of the critic's TD(λ) targets (default 0.95); 0 is the paper's one-step target."""
 
     risk_mode: RiskMode
     """How the actor's advantage carries the risk (see :data:`RiskMode`)."""
@@ -103,9 +111,10 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
         kl_anneal_fraction: float = 0.1,
         num_quantiles: int = DEFAULT_NUM_QUANTILES,
         huber_kappa: float = DEFAULT_HUBER_KAPPA,
-        critic_lambda: float = 0.0,
+        critic_lambda: float = DEFAULT_CRITIC_LAMBDA,
         alpha_range: list[float] | None = None,
         risk_mode: RiskMode = DEFAULT_RISK_MODE,
+        soft_risk_fraction: float = DEFAULT_SOFT_RISK_FRACTION,
         **ppo_kwargs: object,
     ) -> None:
         """Build the algorithm; the critic must match the estimator (see :meth:`construct_algorithm`)."""
@@ -136,6 +145,7 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
         self.critic_lambda = float(critic_lambda)
         self._time_outs = torch.zeros(storage.num_transitions_per_env, storage.num_envs, 1, device=self.device)
         self._target_quantiles: torch.Tensor | None = None  # [T, N, K], set by compute_returns
+        self._init_soft_risk(soft_risk_fraction)
         self._init_risk_alpha(alpha_range, self.alpha)
 
     def _check_critic(self, critic: MLPModel, num_quantiles: int) -> None:
@@ -154,6 +164,11 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
                 f"algorithm asks {num_quantiles} / {self.cvar_estimator!r}; build with FiRLAC.construct_algorithm"
             )
         critic.alpha = self.alpha
+
+    def _apply_alpha(self, alpha: float) -> None:
+        """The quantile critic computes ``V_α`` at the scheduled level (its copy of α)."""
+        if isinstance(self.critic, QuantileCritic):
+            self.critic.alpha = alpha
 
     @staticmethod
     def construct_algorithm(obs: TensorDict, env: VecEnv, cfg: dict, device: str) -> PPO:
@@ -214,7 +229,7 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
         """Eq. 10's ``ρ̂_α[V(x')]``: bottom-α mean of all next-state values of the batch, ``[T, N, 1]``."""
         if RISK_ALPHA_GROUP in self.storage.observations.keys():
             return batch_cvar(next_values, self.storage.observations[RISK_ALPHA_GROUP])
-        return batch_cvar(next_values, self.alpha).expand_as(next_values)
+        return batch_cvar(next_values, self.current_alpha).expand_as(next_values)
 
     def _rollout_atoms(self, last_obs: TensorDict) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Critic heads ``[T, N, K(+1)]`` of the rollout's states, next-state atoms and per-atom rewards ``[T, N, K]``."""
@@ -240,7 +255,7 @@ class FiRLAC(RiskAlphaMixin, EpisodeCostTailsMixin, StepwisePPO):
             alpha: float | torch.Tensor = alpha_per_step
             risk_neutral: torch.Tensor | bool = (alpha_per_step >= 1.0).reshape(num_steps, num_envs, 1)
         else:
-            alpha, risk_neutral = self.alpha, self.alpha >= 1.0
+            alpha, risk_neutral = self.current_alpha, self.current_alpha >= 1.0
         if self.cvar_estimator == "rockafellar_uryasev":
             start_var = head[..., num_atoms]  # [T, N]: the VaR head ν(x)
         else:

@@ -8,6 +8,10 @@ from __future__ import annotations
 
 import torch
 
+DEFAULT_CRITIC_LAMBDA = 0.95
+"""λ of a distributional critic's TD(λ) atom targets: GAE's λ, as PPO's scalar critic learns GAE-λ
+returns (0 is the paper's one-step target)."""
+
 
 def quantile_midpoints(num_quantiles: int, device: torch.device | str = "cpu") -> torch.Tensor:
     """Quantile levels ``τ_i = (2i − 1)/2N``, ``i = 1..N`` (N = 50 gives 0.01, 0.03, ..., 0.99). Shape ``[N]``."""

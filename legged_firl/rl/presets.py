@@ -26,6 +26,8 @@ from legged_firl.config import from_dict
 from legged_firl.errors import ConfigError
 from legged_firl.rl.cvar import DEFAULT_ALPHA
 from legged_firl.rl.kappa_bias import DEFAULT_HUBER_KAPPA
+from legged_firl.rl.losses import DEFAULT_CRITIC_LAMBDA
+from legged_firl.rl.soft_risk import DEFAULT_SOFT_RISK_FRACTION
 from legged_firl.validation import check_alpha, check_at_least, check_positive, check_unit
 
 CostKind = Literal["isotropic", "finsler", "anf"]
@@ -79,11 +81,17 @@ class PPOSettings:
     stochastic success, 0-0.5 % deterministic; at 0.5, 96 % deterministic."""
     obs_normalization: bool = True
     """Empirical observation normalisation in actor and critic."""
+    max_std: float | None = None
+    """Exploration rule shared by every algorithm: the action std is projected to at most this after
+    every update (:mod:`legged_firl.rl.exploration`; ``init_std`` keeps it at or below its start).
+    None (the default): no ceiling, rsl-rl's behaviour."""
 
     def validate(self) -> None:
         """Reject values rsl-rl would accept but that make no sense."""
         for name in ("learning_rate", "desired_kl", "clip_param", "max_grad_norm", "init_std"):
             check_positive(f"algo.{name}", getattr(self, name))
+        if self.max_std is not None:
+            check_positive("algo.max_std", self.max_std)
         check_unit("algo.gamma", self.gamma, low_open=True)
         check_unit("algo.lam", self.lam, low_open=False)
         for name in ("entropy_coef", "value_loss_coef"):
@@ -96,15 +104,21 @@ class PPOSettings:
 
 @dataclasses.dataclass(kw_only=True)
 class CVaRPPOSettings(PPOSettings):
-    """``cvar_ppo``: returns capped at the batch α-quantile."""
+    """``cvar_ppo``: return capping (episode returns capped at a moving α-quantile)."""
 
     alpha: float = DEFAULT_ALPHA
-    """Risk level of the cap."""
+    """Target risk level of the cap."""
+    cap_step: float = 0.2
+    """Step of the cap toward the α-quantile of finished episode returns per rollout (Mead et al.'s 0.2)."""
+    soft_risk_fraction: float = DEFAULT_SOFT_RISK_FRACTION
+    """Fraction of the planned run over which α moves from 1 to ``alpha`` (0: off)."""
 
     def validate(self) -> None:
-        """Common checks plus α ∈ (0, 1]."""
+        """Common checks plus α, the cap step in (0, 1] and the schedule's fraction in [0, 1]."""
         super().validate()
         check_alpha(self.alpha, "algo.alpha")
+        check_unit("algo.cap_step", self.cap_step, low_open=True)
+        check_unit("algo.soft_risk_fraction", self.soft_risk_fraction, low_open=False)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -140,8 +154,11 @@ class FiRLSettings(PPOSettings):
     """Quantile atoms of the critic."""
     huber_kappa: float = DEFAULT_HUBER_KAPPA
     """κ of the quantile Huber loss (0.03: its tail bias is measured in :mod:`legged_firl.rl.kappa_bias`)."""
-    critic_lambda: float = 0.0
-    """TD(λ) of the critic targets (0: the paper's one-step target)."""
+    critic_lambda: float = DEFAULT_CRITIC_LAMBDA
+    """TD(λ) of the critic's atom targets (0.95, GAE's λ; 0: the paper's one-step target)."""
+    soft_risk_fraction: float = DEFAULT_SOFT_RISK_FRACTION
+    """Fraction of the planned run over which α moves from 1 to ``alpha`` (Greenberg et al.'s soft risk,
+    0.8; 0: off, the target from the first iteration)."""
     alpha_range: list[float] | None = None
     """``[lo, hi]``: train an α-conditioned policy with α ~ U[lo, hi] per episode (beyond the paper)."""
     risk_mode: Literal["episode_cvar", "distorted_gae"] = "episode_cvar"
@@ -155,6 +172,7 @@ class FiRLSettings(PPOSettings):
         check_unit("algo.kl_anneal_fraction", self.kl_anneal_fraction, low_open=True)
         check_positive("algo.huber_kappa", self.huber_kappa)
         check_unit("algo.critic_lambda", self.critic_lambda, low_open=False)
+        check_unit("algo.soft_risk_fraction", self.soft_risk_fraction, low_open=False)
         check_at_least("algo.num_quantiles", self.num_quantiles, 1)
         if self.alpha_range is not None:
             if len(self.alpha_range) != 2:
@@ -193,7 +211,7 @@ REGISTRY: dict[str, Algorithm] = {
     "firl": Algorithm(_FIRL_AC, FiRLSettings, "finsler", "FiRL-AC: CVaR quantile critic + Finsler cost"),
     "ppo": Algorithm(_PPO_WITH_TAILS, PPOSettings, "isotropic", "PPO, isotropic cost"),
     "cvar_ppo": Algorithm(
-        "legged_firl.rl.baselines:CVaRPPO", CVaRPPOSettings, "isotropic", "returns capped at the batch α-quantile"
+        "legged_firl.rl.baselines:CVaRPPO", CVaRPPOSettings, "isotropic", "PPO on episode returns capped at VaR_α"
     ),
     "qr_ac": Algorithm(
         _FIRL_AC, FiRLSettings, "isotropic", "quantile critic, CVaR, isotropic cost", {"kl_coef_start": 0.0}

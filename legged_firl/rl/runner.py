@@ -106,8 +106,8 @@ class FirlRunner(OnPolicyRunner):
 
     def learn(self, num_learning_iterations: int, init_at_random_ep_len: bool = False) -> None:
         """rsl-rl's loop, plus: a restart marker for tensorboard on resume, a stop at an iteration
-        boundary when :attr:`stop_requested` is set (raises :class:`TrainingStopped`), and the
-        event file closed at the end. Zero iterations train and save nothing (rsl-rl would save
+        boundary when :attr:`stop_requested` is set (raises :class:`TrainingStopped`), the progress
+        line's clock started (``logger.progress_every``), and the event file closed at the end. Zero iterations train and save nothing (rsl-rl would save
         the untouched state under the next iteration's number, which a later resume would skip).
         """
         if num_learning_iterations <= 0:
@@ -117,6 +117,7 @@ class FirlRunner(OnPolicyRunner):
             self.alg.plan_iterations(start + num_learning_iterations)  # the KL anneal is a fraction of the run
         self.logger.restart_step = start if start > 0 else None
         self._learn_started = self.clock()
+        self.logger.start_progress()
         try:
             super().learn(num_learning_iterations, init_at_random_ep_len)
         finally:

@@ -1,4 +1,4 @@
-"""Generate ``env_regression.json``: per-step digests of fixed rollouts of three envs on CPU.
+"""Generate ``env_regression.json`` (per-step digests of fixed rollouts of three envs on CPU) and its trajectory.
 
 The reference pins what the envs compute, bit for bit, for a fixed seed, a few worlds and a fixed
 action sequence: observations (``actor`` and ``critic``), rewards (the total and each named term),
@@ -24,8 +24,16 @@ The same code gives other bits on another kind of CPU: torch picks its CPU kerne
 processor offers (``torch.backends.cpu.get_cpu_capability()``: the AVX2 and AVX-512 kernels sum
 in other orders), and CI's machines are not all of one kind (measured 2026-12-17: an AMD EPYC
 with AVX2 differs from the Intel Xeon reference from step 4 of ``flat``, at an unchanged commit).
-So the file keeps one reference per kind of machine, keyed by :func:`machine_label`, and the test
-passes when the rollout matches one of them bit for bit. Run here with no ``--groups`` on a kind
+So the file keeps one reference per kind of machine, keyed by :func:`machine_label`; the test wants
+a bit-for-bit match with this kind's reference, and on a kind with none compares the first
+:data:`TRAJECTORY_STEPS` steps (actor observations, rewards, dones) with ``env_regression_trajectory.npz``
+within a tolerance. Measured 2026-12-23 on the AMD EPYC (AVX2) reference machine, largest
+``|a − b| / (1 + |b|)`` against that trajectory over its 6 steps: torch's portable kernels
+(``ATEN_CPU_CAPABILITY=default``: another summation order, as on another kind of CPU) 1.3e-6 on ``flat``,
+3.4e-5 on ``ramp_climb`` and 0 on ``sloped_hopper_12`` (bit-identical); past the 6 steps ``flat``'s reward
+deviates by 1.5e-4 at step 7 and 4.5e-2 at step 12, and a success turns into a time-out at step 21. A
+physics step 2 % longer (``physics.timestep_s`` 0.0051): 0.29 on ``flat``, 0.10 on ``ramp_climb``. The trajectory is written with the digests of an
+intentional change (``--groups``) or when it is missing; another kind's recording keeps it. Run here with no ``--groups`` on a kind
 not recorded yet, at a commit whose test passes on a recorded kind, it adds that kind's
 reference beside the others. An intentional change (``--groups``) drops the other kinds'
 references, which it makes stale: record them again on those machines.
@@ -40,10 +48,15 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import torch
 
 ROOT = Path(__file__).resolve().parents[2]
 REFERENCE = Path(__file__).with_name("env_regression.json")
+TRAJECTORY = Path(__file__).with_name("env_regression_trajectory.npz")
+TRAJECTORY_STEPS = 6
+"""Steps of the stored trajectory: past them, these wild actions (pushes, falls) turn a last-bit difference of
+another kind of CPU into visibly different numbers (measured below), which no tolerance tells from a bug."""
 GROUPS = ("observations", "rewards", "outcomes", "extras", "logs")
 NUM_WORLDS = 4
 STEPS = 60
@@ -116,8 +129,11 @@ def _step_digests(obs, reward, done, extras, record) -> dict[str, dict[str, str]
     }
 
 
-def rollout(env, name: str, steps: int = STEPS) -> tuple[dict[str, dict[str, list[str]]], dict[str, int]]:
-    """Digests per group, name and step of the case's fixed rollout from ``env.reset()``, and outcome counts.
+def rollout(
+    env, name: str, steps: int = STEPS
+) -> tuple[dict[str, dict[str, list[str]]], dict[str, int], dict[str, np.ndarray]]:
+    """Digests per group, name and step of the case's fixed rollout from ``env.reset()``, outcome counts,
+    and the trajectory in numbers (:func:`trajectory_arrays`).
 
     Step 0 holds the observations after reset; the other groups start at step 1.
     """
@@ -127,6 +143,7 @@ def rollout(env, name: str, steps: int = STEPS) -> tuple[dict[str, dict[str, lis
     out: dict[str, dict[str, list[str]]] = {g: {} for g in GROUPS}
     for k, v in obs.items():
         out["observations"].setdefault(k, []).append(digest(v))
+    actor, rewards, dones = [obs["actor"].clone()], [], []
     counts = {"success": 0, "fall": 0, "time_out": 0, "resets": 0}
     for _ in range(steps):
         actions = scale * torch.randn(env.num_envs, env.num_actions, generator=actions_gen)
@@ -135,11 +152,27 @@ def rollout(env, name: str, steps: int = STEPS) -> tuple[dict[str, dict[str, lis
         for group, values in _step_digests(obs, reward, done, extras, record).items():
             for key, value in values.items():
                 out[group].setdefault(key, []).append(value)
+        actor.append(obs["actor"].clone())
+        rewards.append(reward.clone())
+        dones.append(done.clone())
         counts["success"] += int(record.success.sum())
         counts["fall"] += int(record.fall.sum())
         counts["time_out"] += int(record.time_out.sum())
         counts["resets"] += int(done.sum())
-    return out, counts
+    return out, counts, trajectory_arrays(name, actor, rewards, dones)
+
+
+def trajectory_arrays(
+    name: str, actor: list[torch.Tensor], rewards: list[torch.Tensor], dones: list[torch.Tensor]
+) -> dict[str, np.ndarray]:
+    """The first :data:`TRAJECTORY_STEPS` steps in numbers: ``NAME/actor`` [steps + 1, N, obs] float32 (from
+    step 0, the reset), ``NAME/reward`` [steps, N] float32 and ``NAME/done`` [steps, N] bool (from step 1).
+    What a kind of CPU without a reference of its own is compared with, with a tolerance."""
+    return {
+        f"{name}/actor": torch.stack(actor[: TRAJECTORY_STEPS + 1]).numpy().astype(np.float32),
+        f"{name}/reward": torch.stack(rewards[:TRAJECTORY_STEPS]).numpy().astype(np.float32),
+        f"{name}/done": torch.stack(dones[:TRAJECTORY_STEPS]).numpy().astype(bool),
+    }
 
 
 def machine_label() -> str:
@@ -169,8 +202,10 @@ def main(argv: list[str] | None = None) -> int:
             print(f"dropped the reference of {other!r}: record it again on such a machine")
             del references[other]
     reference = references.setdefault(label, {})
+    trajectories: dict[str, np.ndarray] = {}
     for name in CASES:
-        digests, counts = rollout(make_env(name), name)
+        digests, counts, trajectory = rollout(make_env(name), name)
+        trajectories.update(trajectory)
         entry = reference.setdefault(name, {})
         for group in args.groups or GROUPS:
             entry[group] = {k: " ".join(v) for k, v in digests[group].items()}
@@ -178,6 +213,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name}: {counts}")
     REFERENCE.write_text(json.dumps(references, indent=1, sort_keys=True) + "\n")
     print(f"wrote {REFERENCE} ({label!r})")
+    if args.groups is not None or not TRAJECTORY.exists():  # another kind's recording keeps the stored one
+        np.savez_compressed(TRAJECTORY, **trajectories)
+        print(f"wrote {TRAJECTORY} ({label!r})")
     return 0
 
 

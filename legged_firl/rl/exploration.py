@@ -1,0 +1,58 @@
+"""One exploration rule for every algorithm: an optional ceiling on the policy's action std.
+
+With a state-independent (scalar) std and a fixed entropy bonus, an actor whose advantages carry
+little signal lets the bonus dominate and the std grows: on ramp_climb the CVaR actors' std ran from
+0.5 to 0.72–0.80 while PPO's fell to 0.27 (docs/method.md, "Exploration"). ``algo.max_std`` projects
+the std back to at most that value after every update (``max_std = init_std`` is "never above the
+initial std"); None, the default, leaves rsl-rl's behaviour unchanged. The projection is applied to
+the parameter after the optimiser's steps, not as a clamp inside the distribution: rsl-rl's
+``std_range`` clamps in the forward pass, whose zero gradient above the bound would freeze a std
+that crossed it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from legged_firl.errors import ConfigError
+
+
+class StdCeilingMixin:
+    """Algorithm mixin: after each ``update()`` the actor's std is projected to ``<= max_std``.
+
+    Put it before rsl-rl's PPO in the bases; it takes the keyword ``max_std`` (None: off) out of the
+    algorithm's arguments. Works with rsl-rl's Gaussian distribution (``std_type`` scalar or log).
+    """
+
+    max_std: float | None
+    """Ceiling of the action std, or None (no ceiling)."""
+
+    def __init__(self, *args: object, max_std: float | None = None, **kwargs: object) -> None:
+        """Build the algorithm, then check that its actor has a std parameter to project."""
+        super().__init__(*args, **kwargs)  # type: ignore[call-arg]
+        if max_std is not None and not (isinstance(max_std, (int, float)) and max_std > 0):
+            raise ConfigError(f"algo.max_std={max_std!r} is not allowed; must be > 0 or None")
+        self.max_std = None if max_std is None else float(max_std)
+        if self.max_std is not None and self._std_parameter() is None:
+            raise ConfigError("algo.max_std needs an actor with rsl-rl's GaussianDistribution (a learnt std parameter)")
+
+    def _std_parameter(self) -> tuple[torch.Tensor, bool] | None:
+        """The actor's std parameter and whether it is stored as log std; None if it has none."""
+        distribution = getattr(self.get_policy(), "distribution", None)  # type: ignore[attr-defined]
+        if isinstance(getattr(distribution, "std_param", None), torch.Tensor):
+            return distribution.std_param, False  # type: ignore[union-attr]
+        if isinstance(getattr(distribution, "log_std_param", None), torch.Tensor):
+            return distribution.log_std_param, True  # type: ignore[union-attr]
+        return None
+
+    def update(self) -> dict[str, float]:
+        """The base algorithm's update, then the projection of the std onto ``(0, max_std]``."""
+        loss_dict = super().update()  # type: ignore[misc]
+        found = self._std_parameter() if self.max_std is not None else None
+        if found is not None:
+            parameter, is_log = found
+            with torch.no_grad():
+                parameter.clamp_(max=math.log(self.max_std) if is_log else self.max_std)  # type: ignore[arg-type]
+        return loss_dict
