@@ -5,8 +5,10 @@ Each case trains an algorithm from its preset with the real rsl-rl ``OnPolicyRun
 in CVaR_0.1) and measures the share of decision states in which the deterministic policy takes
 the safe action. The risk sits either in the decision's own transition (``next``) or ``wait_steps``
 steps later in the episode (``later``). Tiny networks, 64 envs × 8 steps, 20 iterations, 20 atoms
-instead of 50 (for speed; 50 gives the same choices). The README's risky-vs-safe table is this
-test's ``EXPECTED``.
+instead of 50 (for speed; 50 gives the same choices). rsl-rl's bare runner tells the algorithm no
+run length, so the soft risk schedule is off and α is the target from the first iteration (the
+schedule's own test is tests/test_cvar_trap.py). The README's risky-vs-safe table is this test's
+``EXPECTED``.
 """
 
 from __future__ import annotations

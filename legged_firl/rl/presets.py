@@ -4,7 +4,8 @@ Every algorithm gets the same networks (actor and critic ``[256, 128, 64]``, ELU
 normalisation), the same optimiser settings and the same update budget, so that runs differ only
 in objective and reward cost. Defaults follow the paper's App. K/M where it gives a value (Adam
 3e-4 with a fixed rate, γ = 0.99, GAE λ = 0.95, clip ε = 0.2, α = 0.1, 50 quantiles, β_KL 0.1 → 0
-over the first 10 % of the planned iterations, λ△ = 0.1) and rsl-rl's legged defaults where the paper's single-env MuJoCo
+over the first 10 % of the planned iterations, λ△ = 0.1), soft risk over the first 80 % and TD(0.95)
+atom targets for the CVaR methods (docs/method.md) and rsl-rl's legged defaults where the paper's single-env MuJoCo
 numbers do not transfer to thousands of parallel envs (5 epochs × 4 mini-batches instead of 10
 epochs of 256-transition batches; entropy 0.01).
 
