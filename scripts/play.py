@@ -38,10 +38,35 @@ def main(argv: Sequence[str] | None = None) -> int:
         " training)",
     )
     parser.add_argument("--video", action="store_true", help="render 2 episodes of world 0 to OUT/episodes.gif (EGL)")
+    parser.add_argument(
+        "--rows",
+        type=int,
+        nargs="+",
+        default=None,
+        metavar="ROW",
+        help="evaluate each of these terrain rows (OUT/row<R>/ each) and write OUT/rows.json with per-row success",
+    )
     args = parser.parse_args(argv)
 
-    from legged_firl.eval.evaluate import PlayRequest, play
+    from legged_firl.eval.evaluate import PlayRequest, play, play_rows
 
+    if args.rows is not None:
+        table = play_rows(
+            PlayRequest(
+                checkpoint=args.checkpoint,
+                episodes=args.episodes,
+                out=args.out,
+                device=args.device,
+                num_envs=args.num_envs,
+                alpha=args.alpha,
+                overrides=args.set,
+                seed=args.seed,
+            ),
+            args.rows,
+        )
+        for line in table["lines"]:
+            print(line)
+        return 0
     report = play(
         PlayRequest(
             checkpoint=args.checkpoint,

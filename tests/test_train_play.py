@@ -214,3 +214,23 @@ def test_time_limit_ends_the_run_normally_after_the_iteration_that_crosses_it(tm
     # One line (the first iteration's): 30 s for 1 of 50 iterations, so 49 x 30 s = 24 min 30 s left.
     lines = [m for m in map(PROGRESS.match, capsys.readouterr().out.splitlines()) if m]
     assert [(m.group(1), m.group(3), m.group(4)) for m in lines] == [("1", "0:00:30", "0:24:30")]
+
+
+def test_play_rows_writes_a_row_table_and_refuses_a_missing_row_before_writing(trained_run: Path, tmp_path: Path):
+    ckpt = str(trained_run / "model_1.pt")
+    out = tmp_path / "rows"
+    proc = run_main(
+        "play.py", "--checkpoint", ckpt, "--episodes", "2", "--num-envs", "2", "--rows", "0", "--out", str(out)
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    table = json.loads((out / "rows.json").read_text())
+    assert [e["row"] for e in table["rows"]] == [0]
+    entry = table["rows"][0]
+    assert entry["success_rate"] + entry["timeout_rate"] + entry["fall_rate"] == pytest.approx(1.0)
+    assert json.loads((out / "row0" / "metrics.json").read_text())["evaluation"]["row"] == 0
+    lines = proc.stdout.splitlines()
+    assert lines[-2].startswith("row ") and lines[-1].split()[0] == "0"  # the table ends the output
+    bad = tmp_path / "bad"
+    proc = run_main("play.py", "--checkpoint", ckpt, "--episodes", "2", "--rows", "0", "3", "--out", str(bad))
+    assert proc.returncode == 2 and "eval.row" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    assert not bad.exists()

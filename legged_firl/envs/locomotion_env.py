@@ -20,7 +20,14 @@ from legged_firl.envs.math_utils import quat_rotate, quat_rotate_inverse, roll_p
 from legged_firl.envs.randomization import random_sign, uniform, uniform_in
 from legged_firl.envs.task import TaskConfig
 from legged_firl.envs.terms import State
-from legged_firl.estimation import TerrainNormalEstimator, angular_error_deg
+from legged_firl.estimation import (
+    SCAN_MODE,
+    ScanPlaneEstimator,
+    TerrainNormalEstimator,
+    angular_error_deg,
+    scan_grid,
+    scan_world_xy,
+)
 from legged_firl.robots import FOOT_GEOM_FMT, build_robot_spec, load_robot_recipe
 from legged_firl.sim import (
     BASE_SENSOR,
@@ -95,16 +102,14 @@ class LocomotionEnv(GoalReachingEnv):
         self.sim = SimWorld(model, self.num_envs, device, task.control_decimation, capture=capture)
         self.dt = self.sim.dt
         self.ground = GroundTruth(self.grid, device)
-        self.estimator = TerrainNormalEstimator(
-            self.num_envs,
-            len(self.recipe.legs),
-            device,
-            mode=task.estimator.mode,
-            history=task.estimator.history,
-            smoothing=task.estimator.smoothing,
-            recent=task.estimator.recent,
-            plane_tol_m=task.estimator.plane_tol_m if task.estimator.kink_fit else math.inf,
-        )
+        self.actor_scan_points = None
+        """[S, 2] the actor's height-scan grid (yaw frame) where the task's observations or estimator use one."""
+        obs = task.observations
+        if obs.height_scan or task.estimator.mode == SCAN_MODE:
+            self.actor_scan_points = scan_grid(obs.scan_size_m, obs.scan_spacing_m, obs.scan_offset_m).to(self.device)
+        if obs.height_scan:
+            self.actor_terms = {**terms.ACTOR_OBS, "height_scan": terms.actor_scan_term(obs.scan_noise_m)}
+        self.estimator = self._build_estimator(task)
         self.num_rows = self.grid.num_rows
         row = task.curriculum.eval_row
         self.default_eval_row = self.num_rows - 1 if row < 0 else row
@@ -115,6 +120,22 @@ class LocomotionEnv(GoalReachingEnv):
         self.reset()
 
     # ----------------------------------------------------------------------------------- setup
+    def _build_estimator(self, task: TaskConfig) -> TerrainNormalEstimator | ScanPlaneEstimator:
+        est = task.estimator
+        if est.mode == SCAN_MODE:
+            points = self.actor_scan_points.cpu()
+            return ScanPlaneEstimator(self.num_envs, points, est.scan_footprint_m, self.device, est.smoothing)
+        return TerrainNormalEstimator(
+            self.num_envs,
+            len(self.recipe.legs),
+            self.device,
+            mode=est.mode,
+            history=est.history,
+            smoothing=est.smoothing,
+            recent=est.recent,
+            plane_tol_m=est.plane_tol_m if est.kink_fit else math.inf,
+        )
+
     def _setup_indices(self, model) -> None:
         dev = self.device
         self.joint_names = self.recipe.joint_names
@@ -197,7 +218,8 @@ class LocomotionEnv(GoalReachingEnv):
         ang_vel_b = qvel[:, 3:6]  # ... angular velocity in body frame
         sensordata = sim.sensordata
         finite = torch.isfinite(qpos).all(-1) & torch.isfinite(qvel).all(-1) & (qvel.abs().max(-1).values < 1e3)
-        return {
+        rpy = roll_pitch_yaw(base_quat)
+        state = {
             "base_pos": qpos[:, 0:3],
             "base_quat": base_quat,
             "lin_vel_w": lin_vel_w,
@@ -206,7 +228,7 @@ class LocomotionEnv(GoalReachingEnv):
             "ang_vel_w": quat_rotate(base_quat, ang_vel_b),
             "gravity_b": quat_rotate_inverse(base_quat, -self._up),
             "heading_w": quat_rotate(base_quat, self._forward),
-            "rpy": roll_pitch_yaw(base_quat),
+            "rpy": rpy,
             "joint_pos": qpos[:, self._qpos_idx],
             "joint_vel": qvel[:, self._qvel_idx],
             "torque": sim.actuator_force[:, self._act_idx],  # [N, J] applied (clipped) joint torque
@@ -219,10 +241,21 @@ class LocomotionEnv(GoalReachingEnv):
             "thigh_contact": (sensordata[:, self._thigh_found_cols] > 0.5).any(-1),
             "finite": finite,
         }
+        if self.actor_scan_points is not None:
+            # [N, S] terrain heights under the actor's scan points (ground truth; noise is the observation's)
+            xy = scan_world_xy(self.actor_scan_points, qpos[:, 0:2], rpy[:, 2])
+            state["scan_heights"] = self.ground.height(xy.reshape(-1, 2)).reshape(self.num_envs, -1)
+        return state
 
     def _sense(self, s: State) -> CostInputs:
         """Update the terrain estimator; add ``ground_height`` and ``est_error_deg`` to ``s``."""
-        est = self.estimator.update(s["foot_pos"], s["foot_contact"], s["foot_normal"])
+        if isinstance(self.estimator, ScanPlaneEstimator):
+            half = self.task.observations.scan_noise_m * self._noise_level()
+            heights = s["scan_heights"]
+            noise = uniform(-half, half, tuple(heights.shape), self.generator, self.device) if half > 0 else 0.0
+            est = self.estimator.update(heights + noise, s["rpy"][:, 2])
+        else:
+            est = self.estimator.update(s["foot_pos"], s["foot_contact"], s["foot_normal"])
         gt = self.ground.query(s["base_pos"][:, :2])
         s["ground_height"] = gt["height"]
         s["est_error_deg"] = angular_error_deg(est.normal, gt["normal"])
@@ -278,15 +311,26 @@ class LocomotionEnv(GoalReachingEnv):
     def _end_step(self, s: State, out: StepOutcome) -> None:
         self.last_actions = self.actions.clone()
         self.last_joint_vel = torch.nan_to_num(s["joint_vel"])
-        if self.task.curriculum.enabled:
-            new_rows = curriculum.update_rows(self.rows, out.success, out.fall, self.num_rows, self.generator)
+        cur = self.task.curriculum
+        if cur.enabled:
+            demote = out.fall
+            if cur.demote_below_progress > 0:
+                course = torch.linalg.norm(self.goal[:, :2] - self.start_xy, dim=-1)
+                covered = course - out.goal_dist
+                demote = demote | (out.time_out & (covered < cur.demote_below_progress * course))
+            new_rows = curriculum.update_rows(self.rows, out.success, demote, self.num_rows, self.generator)
             self.rows = torch.where(out.done, new_rows, self.rows)
 
     def _extra_log(self, s: State, episodes: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-        return {
+        log = {
             "Estimator/error_deg": torch.nan_to_num(s["est_error_deg"]).mean(),
             "Curriculum/mean_row": self.rows.float().mean(),
         }
+        if self.task.curriculum.enabled:
+            # the share of worlds on each row (a one-hot mean: no host synchronisation, unlike bincount)
+            share = (self.rows[:, None] == torch.arange(self.num_rows, device=self.device)).float().mean(0)
+            log.update({f"Curriculum/row_{r}": share[r] for r in range(self.num_rows)})
+        return log
 
     def _metric_scale(self, cost_inputs: CostInputs) -> torch.Tensor:
         """Per-world scale for Riemannian PPO: 1 / (1 + vᵀMv) with the cost's metric M.

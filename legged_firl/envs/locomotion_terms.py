@@ -17,6 +17,7 @@ from torch import Tensor
 from legged_firl.envs.math_utils import quat_rotate_inverse
 from legged_firl.envs.terms import COST_PENALTY, FALL_PENALTY, FallTerm, ObsTerm, RewardTerm, State
 from legged_firl.errors import InputError
+from legged_firl.estimation import scan_world_xy
 
 
 # ------------------------------------------------------------------------------------ reward
@@ -183,14 +184,21 @@ def true_normal_b(env: Any, s: State) -> Tensor:
 
 
 def height_scan(env: Any, s: State) -> Tensor:
-    """[N, S] base height above the scan points (yaw frame), minus 0.5 m, clipped to ±1."""
-    yaw = s["rpy"][:, 2]
-    cos, sin = torch.cos(yaw)[:, None], torch.sin(yaw)[:, None]
-    px, py = env.scan_points[:, 0][None], env.scan_points[:, 1][None]
+    """[N, S] base height above the critic's scan points (yaw frame), minus 0.5 m, clipped to ±1."""
     base = s["base_pos"]
-    scan_xy = torch.stack([base[:, :1] + cos * px - sin * py, base[:, 1:2] + sin * px + cos * py], -1)
+    scan_xy = scan_world_xy(env.scan_points, base[:, :2], s["rpy"][:, 2])
     heights = env.ground.height(scan_xy.reshape(-1, 2)).reshape(env.num_envs, -1)
     return torch.clamp(base[:, 2:3] - heights - 0.5, -1.0, 1.0)
+
+
+def actor_height_scan(env: Any, s: State) -> Tensor:
+    """[N, S] base height above the actor's scan points (``[observations]``), minus 0.5 m, clipped to ±1."""
+    return torch.clamp(s["base_pos"][:, 2:3] - s["scan_heights"] - 0.5, -1.0, 1.0)
+
+
+def actor_scan_term(noise_m: float) -> ObsTerm:
+    """The actor's height-scan block: legged_gym's scale 5 and uniform noise of ±``noise_m`` metres."""
+    return ObsTerm(actor_height_scan, scale=5.0, noise=noise_m)
 
 
 def _state(key: str):

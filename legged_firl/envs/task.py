@@ -20,6 +20,7 @@ from legged_firl.config import from_dict, load_toml, parse_value, set_path
 from legged_firl.cost import CostConfig
 from legged_firl.envs.task_base import TaskBase
 from legged_firl.errors import ConfigError, LeggedFirlError
+from legged_firl.estimation import ESTIMATOR_MODES, MAX_SCAN_POINTS, scan_axis
 from legged_firl.paths import data_dir
 from legged_firl.ranges import check_task_ranges
 from legged_firl.sim import PhysicsConfig
@@ -28,6 +29,14 @@ from legged_firl.validation import check_number, check_range
 
 ENTRY_POINT_GROUP = "legged_firl.tasks"
 _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
+
+
+def check_pair(name: str, value: object) -> None:
+    """``value`` is two positive numbers (a size in m)."""
+    ok = isinstance(value, (list, tuple)) and len(value) == 2
+    ok = ok and all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in value)
+    if not ok:
+        raise ConfigError(f"{name}={value!r} is not allowed; must be two positive numbers [length, width]")
 
 
 def _check_nonneg(section: str, obj: object, names: tuple[str, ...]) -> None:
@@ -112,7 +121,9 @@ class EstimatorConfig:
     """Terrain-normal estimator feeding β(x) to the cost."""
 
     mode: str = "footholds"
-    """``footholds`` (least-squares plane of recent stance feet) or ``contact_normal``."""
+    """``footholds`` (least-squares plane of recent stance feet), ``contact_normal`` (mean contact
+    normal of the stance feet) or ``scan_plane`` (least-squares plane of the height-scan points in
+    ``scan_footprint_m``, with the scan's noise; exteroceptive)."""
     use_ground_truth: bool = False
     """Ablation: feed the cost the terrain's true normal instead of the estimate."""
     history: int = 8
@@ -133,11 +144,18 @@ class EstimatorConfig:
     an untrained robot's flailing feet do, which is why ``flat`` turns ``kink_fit`` off."""
     smoothing: float = 0.5
     """Weight of the previous estimate in the exponential filter."""
+    scan_footprint_m: list[float] = field(default_factory=lambda: [1.2, 0.8])
+    """``scan_plane``: length and width (m, yaw frame, centred on the base) of the box whose scan points
+    the plane is fitted to: a little more than where ANYmal-C's feet stand (0.8 m x 0.5 m), because
+    with the scan's ±0.1 m noise a plane through the 45 points under the feet tilts by 6.9° at p95 and
+    one through the 117 points of this box by about half that (tests/test_height_scan.py); the
+    ``smoothing`` filter halves it again."""
 
     def validate(self) -> None:
         """Mode and filter settings."""
-        if self.mode not in ("footholds", "contact_normal"):
-            raise ConfigError(f"estimator.mode={self.mode!r} is not allowed; allowed: footholds, contact_normal")
+        if self.mode not in ESTIMATOR_MODES:
+            raise ConfigError(f"estimator.mode={self.mode!r} is not allowed; allowed: {', '.join(ESTIMATOR_MODES)}")
+        check_pair("estimator.scan_footprint_m", self.scan_footprint_m)
         if not 0.0 <= self.smoothing < 1.0:
             raise ConfigError(f"estimator.smoothing={self.smoothing} is not allowed; must be in [0, 1)")
         if self.history < 3:
@@ -146,6 +164,45 @@ class EstimatorConfig:
             raise ConfigError(f"estimator.recent={self.recent} is not allowed; must be in [3, history={self.history}]")
         if not self.plane_tol_m > 0.0:
             raise ConfigError(f"estimator.plane_tol_m={self.plane_tol_m} is not allowed; must be > 0")
+
+
+@dataclass(kw_only=True)
+class ObservationsConfig:
+    """What the actor observes besides proprioception, the goal and the estimated normal.
+
+    ``height_scan`` adds a grid of terrain heights around the robot to the actor's observation, the
+    same for every algorithm on the task (legged_gym's rough-terrain scan: 17 × 11 points on
+    1.6 m × 1.0 m at 0.1 m, in the base's yaw frame, uniform noise of ±0.1 m). Each value is the
+    base's height above the point minus 0.5 m, clipped to ±1 m and scaled by 5 (legged_gym's
+    scaling). The heights are the terrain's ground truth at the points, so the scan costs a few
+    gathers a step. The critic always sees its own coarser noise-free scan.
+    """
+
+    height_scan: bool = False
+    scan_size_m: list[float] = field(default_factory=lambda: [1.6, 1.0])
+    """Length (along the heading) and width of the grid (m)."""
+    scan_spacing_m: float = 0.1
+    scan_offset_m: list[float] = field(default_factory=lambda: [0.0, 0.0])
+    """Centre of the grid relative to the base, (forward, left) in the yaw frame (m)."""
+    scan_noise_m: float = 0.1
+    """Half-width of the uniform noise on each height (m), times ``randomization.observation_noise``."""
+
+    def validate(self) -> None:
+        """A grid of at most :data:`MAX_SCAN_POINTS` points with positive size and spacing."""
+        check_pair("observations.scan_size_m", self.scan_size_m)
+        if not (isinstance(self.scan_spacing_m, (int, float)) and self.scan_spacing_m > 0):
+            raise ConfigError(f"observations.scan_spacing_m={self.scan_spacing_m!r} is not allowed; must be > 0")
+        if len(self.scan_offset_m) != 2:
+            raise ConfigError(f"observations.scan_offset_m={self.scan_offset_m!r} is not allowed; must be [x, y]")
+        check_number("observations.scan_noise_m", self.scan_noise_m)
+        count = len(scan_axis(self.scan_size_m[0], self.scan_spacing_m)) * len(
+            scan_axis(self.scan_size_m[1], self.scan_spacing_m)
+        )
+        if count > MAX_SCAN_POINTS:
+            raise ConfigError(
+                f"observations: a {self.scan_size_m} m scan at {self.scan_spacing_m} m has {count} points; "
+                f"allowed: at most {MAX_SCAN_POINTS}"
+            )
 
 
 @dataclass(kw_only=True)
@@ -187,6 +244,17 @@ class CurriculumConfig:
     """New worlds start on a random row in [0, initial_max_row]."""
     eval_row: int = -1
     """Row used by play.py by default (-1: the top row)."""
+    demote_below_progress: float = 0.0
+    """A time-out demotes its world one row when it covered less than this fraction of its start-goal
+    distance (legged_gym demotes a robot that walked less than half of what its command asked);
+    0 keeps the row on every time-out. Success promotes and a fall demotes either way."""
+
+    def validate(self) -> None:
+        """The fraction is in [0, 1]."""
+        if not 0.0 <= self.demote_below_progress <= 1.0:
+            raise ConfigError(
+                f"curriculum.demote_below_progress={self.demote_below_progress!r} is not allowed; must be in [0, 1]"
+            )
 
 
 @dataclass(kw_only=True)
@@ -202,6 +270,7 @@ class TaskConfig(TaskBase):
     termination: TerminationConfig = field(default_factory=TerminationConfig)
     reward: RewardConfig = field(default_factory=RewardConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    observations: ObservationsConfig = field(default_factory=ObservationsConfig)
     randomization: RandomizationConfig = field(default_factory=RandomizationConfig)
     curriculum: CurriculumConfig = field(default_factory=CurriculumConfig)
 

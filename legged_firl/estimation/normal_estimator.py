@@ -15,7 +15,7 @@ from legged_firl.cost.terms import beta
 from legged_firl.errors import ConfigError, InputError
 from legged_firl.estimation.geometry import smallest_eigenpair_sym3, uphill_and_slope
 
-ESTIMATOR_MODES = ("footholds", "contact_normal")
+FOOT_MODES = ("footholds", "contact_normal")
 """Allowed values of ``TerrainNormalEstimator(mode=...)``."""
 
 
@@ -67,8 +67,8 @@ class TerrainNormalEstimator:
         plane_tol_m: float = 0.015,
     ) -> None:
         """Allocate per-world buffers. ``recency_decay`` weighs each older foothold by this factor per touchdown."""
-        if mode not in ESTIMATOR_MODES:
-            raise ConfigError(f"estimator.mode={mode!r} is not allowed; allowed: {', '.join(ESTIMATOR_MODES)}")
+        if mode not in FOOT_MODES:
+            raise ConfigError(f"estimator.mode={mode!r} is not allowed; allowed: {', '.join(FOOT_MODES)}")
         if num_envs < 1 or num_feet < 1:
             raise ConfigError(f"estimator: num_envs={num_envs}, num_feet={num_feet}; both must be >= 1")
         if not 3 <= min_footholds <= history:

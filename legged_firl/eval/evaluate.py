@@ -7,9 +7,10 @@ ones in world order are kept, so short episodes (falls) are not over-represented
 
 from __future__ import annotations
 
+import json
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ import numpy as np
 import torch
 
 from legged_firl import ranges
+from legged_firl.atomic import write_text_atomic
 from legged_firl.config import from_dict, set_path, to_dict
 from legged_firl.envs.base import FALL_REASONS, EvalEnv
 from legged_firl.envs.kinds import config_class, make_env
@@ -107,6 +109,45 @@ def load_base_mass_fraction(env: EvalEnv, task: Any, fraction: float) -> float:
     added = fraction * env.base_mass_kg()
     task.randomization.added_base_mass_kg = [added, added]
     return added
+
+
+ROW_COLUMNS = ("success_rate", "timeout_rate", "fall_rate", "cvar_cost_timeout_charged", "energy_per_m")
+"""Per-row figures :func:`play_rows` tabulates (besides the difficulty, the route and the estimator's p95 error)."""
+
+
+def play_rows(req: PlayRequest, rows: list[int]) -> dict[str, Any]:
+    """Evaluate ``req`` on each terrain row of ``rows`` (``OUT/row<R>/`` each, ``eval.row`` set per row);
+    write ``OUT/rows.json`` with one entry per row and return it, with a printable table under ``lines``."""
+    if not rows or len(set(rows)) != len(rows):
+        raise ConfigError(f"--rows {rows}: give one or more distinct rows")
+    if any(pair.partition("=")[0].strip() == "eval.row" for pair in req.overrides):
+        raise ConfigError("--rows and --set eval.row: give one of them, not both")
+    out = Path(req.out) if req.out else Path(req.checkpoint).parent / "eval"
+    infos = safe_torch_load(Path(req.checkpoint), map_location="cpu").get("infos") or {}
+    if "task_config" in infos:  # every row checked before the first is evaluated: nothing half-written
+        for row in rows:
+            _perturbed_task(infos["task_config"], split_overrides([*req.overrides, f"eval.row={row}"]))
+    entries = []
+    for row in rows:
+        one = replace(req, out=str(out / f"row{row}"), overrides=[*req.overrides, f"eval.row={row}"], video=False)
+        report = play(one)
+        ev = report["evaluation"]
+        entry = {"row": row, ev["difficulty_name"]: ev["difficulty"], **{k: report[k] for k in ROW_COLUMNS}}
+        entry["estimator_error_deg_p95"] = report["estimator_error_deg"]["p95"]
+        if "route" in report:
+            entry["off_line_share"] = report["route"]["off_line_share"]
+        entries.append(entry)
+    table = {"checkpoint": req.checkpoint, "episodes": req.episodes, "rows": entries}
+    write_text_atomic(out / "rows.json", json.dumps(table, indent=2) + "\n")
+    name = next(k for k in entries[0] if k not in ("row", *ROW_COLUMNS))
+    lines = [f"row  {name:>14}  success  time-outs  falls  off-line  est. p95 (deg)"]
+    for e in entries:
+        off = f"{100 * e['off_line_share']:7.1f}%" if "off_line_share" in e else "       -"
+        lines.append(
+            f"{e['row']:>3}  {e[name]:>14.3f}  {100 * e['success_rate']:6.1f}%  {100 * e['timeout_rate']:8.1f}%"
+            f"  {100 * e['fall_rate']:4.1f}%  {off}  {e['estimator_error_deg_p95']:14.1f}"
+        )
+    return {**table, "lines": lines}
 
 
 def play(req: PlayRequest) -> dict[str, Any]:
