@@ -60,6 +60,15 @@ def test_curriculum_moves_rows():
     assert 0 <= int(new[2]) < 5  # past the top row: a random row
 
 
+def test_a_time_out_that_went_less_than_half_way_demotes():
+    fall = torch.tensor([True, False, False, False])
+    time_out = torch.tensor([False, True, True, False])
+    covered = torch.tensor([0.0, 1.0, 3.0, 0.0])
+    course = torch.full((4,), 5.0)
+    assert curriculum.demotions(fall, time_out, covered, course, 0.5).tolist() == [True, True, False, False]
+    assert curriculum.demotions(fall, time_out, covered, course, 0.0).tolist() == [True, False, False, False]
+
+
 def test_randomisation_in_range_and_seeded(flat_env: LocomotionEnv):
     env = flat_env
     rc = env.task.randomization
@@ -92,3 +101,25 @@ def test_each_task_trains_one_iteration(task: str, tmp_path):
     run_dir = train(plan)
     checkpoint = torch.load(run_dir / "model_0.pt", weights_only=True)
     assert checkpoint["iter"] == 0 and checkpoint["infos"]["task"] == task
+
+
+def test_route_returns_of_the_beam_course_follow_from_the_reward():
+    from legged_firl.eval.route_returns import table
+
+    task = load_task("platform_beam")
+    rows = {r["sketch"]: r for r in table(task, speed_mps=0.8, gamma=0.99)}
+    rw = task.reward
+    assert rows["stand until the time-out"]["discounted"] == 0.0
+    straight = rows["straight to the goal"]
+    # 5 m at the capped 0.8 m/s: 2 per metre plus the bonus; 0.016 m a step
+    assert straight["undiscounted"] == pytest.approx(rw.progress * 5.0 + rw.success_bonus, abs=1e-6)
+    assert straight["steps"] == 313
+    per_step = rw.progress * 0.016
+    expected = per_step * (1 - 0.99**312) / 0.01 + 0.99**312 * rw.success_bonus  # 312 full steps, a last short one
+    assert straight["discounted"] == pytest.approx(expected, abs=0.02)
+    half = rows["beam: fall half way"]
+    assert half["undiscounted"] == pytest.approx(rw.progress * 2.5 - rw.fall_penalty, abs=1e-6)
+    assert 0 < half["break_even_fall_p"] < 1
+    # the detour arrives too, but its discounted value is below walking to the beam and standing there
+    assert rows["detour bridge"]["undiscounted"] == pytest.approx(straight["undiscounted"], abs=1e-6)
+    assert rows["detour bridge"]["discounted"] < rows["walk to the beam's entry, stand there"]["discounted"]

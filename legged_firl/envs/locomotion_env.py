@@ -313,11 +313,10 @@ class LocomotionEnv(GoalReachingEnv):
         self.last_joint_vel = torch.nan_to_num(s["joint_vel"])
         cur = self.task.curriculum
         if cur.enabled:
-            demote = out.fall
-            if cur.demote_below_progress > 0:
-                course = torch.linalg.norm(self.goal[:, :2] - self.start_xy, dim=-1)
-                covered = course - out.goal_dist
-                demote = demote | (out.time_out & (covered < cur.demote_below_progress * course))
+            course = torch.linalg.norm(self.goal[:, :2] - self.start_xy, dim=-1)
+            demote = curriculum.demotions(
+                out.fall, out.time_out, course - out.goal_dist, course, cur.demote_below_progress
+            )
             new_rows = curriculum.update_rows(self.rows, out.success, demote, self.num_rows, self.generator)
             self.rows = torch.where(out.done, new_rows, self.rows)
 
