@@ -94,6 +94,12 @@ def _check(req: MainJobRequest) -> None:
     ranges.check_int("--episodes", req.episodes, 1, ranges.MAX_EPISODES)
 
 
+def _training_threads(run_dir: Path) -> int | None:
+    """torch's intra-op threads in the seed's training, as its ``config.json`` recorded them (None: not recorded)."""
+    config = run_dir / "config.json"
+    return json.loads(config.read_text()).get("torch_threads") if config.is_file() else None
+
+
 def run_seed(req: MainJobRequest, seed: int) -> dict[str, Any]:
     """Train and evaluate one seed (or read its record if an earlier call finished it); returns its row."""
     from legged_firl.eval.evaluate import PlayRequest, play
@@ -103,6 +109,7 @@ def run_seed(req: MainJobRequest, seed: int) -> dict[str, Any]:
     record = run_dir / SEED_RECORD
     if record.is_file():
         row = json.loads(record.read_text())
+        row.setdefault("torch_threads", _training_threads(run_dir))
         wanted = {"iterations": req.iterations or row["iterations"], "episodes": req.episodes}
         if any(row[k] != v for k, v in wanted.items()):
             raise InputError(
@@ -129,6 +136,7 @@ def run_seed(req: MainJobRequest, seed: int) -> dict[str, Any]:
         "train_wall_s": round(train_wall_s, 1),
         "iterations": plan.max_iterations,
         "episodes": report["episodes"],
+        "torch_threads": _training_threads(run_dir),
         "checkpoint": str(checkpoint),
     }
     write_text_atomic(record, json.dumps(row, indent=2))
@@ -151,11 +159,12 @@ def to_markdown(report: dict[str, Any]) -> str:
         return " | ".join([*rates, f"{values['speed_mps']:.3f}", f"{values['train_wall_s']:.0f}"])
 
     m = report["machine"]
+    threads = sorted({row.get("torch_threads") or m["torch_threads"] for row in report["seeds"]})
     lines = [
         f"Main job (`python scripts/train.py`, {report['iterations']} iterations) per seed, each evaluated over"
         f" {report['episodes']} episodes (`play.py`).",
         "",
-        f"Measured on: {m['cpu']}, {m['cores']} cores, torch {m['torch_threads']} threads"
+        f"Measured on: {m['cpu']}, {m['cores']} cores, torch {' / '.join(map(str, threads))} threads in training"
         f" ({m['torch_cpu_capability']}), commit {m['commit'] or 'unknown'}.",
         "",
         "| seed | success | time-outs | falls | speed (m/s) | training wall time (s) |",
