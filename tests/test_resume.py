@@ -161,7 +161,7 @@ def test_a_new_set_on_resume_is_applied_and_announced(runs, tmp_path):
         "terrain.num_rows=3",
         "robot='anymal_b'",
         "physics.timestep_s=0.002",
-        "control_decimation=2",
+        "control_decimation=3",
         "estimator.history=5",
         "algo.hidden_dims=[32, 32]",
         "algo.num_quantiles=20",
