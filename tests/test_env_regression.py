@@ -25,6 +25,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from legged_firl.envs.task import load_task
+
 _GENERATOR = Path(__file__).with_name("data") / "make_env_regression.py"
 _spec = importlib.util.spec_from_file_location("make_env_regression", _GENERATOR)
 regression = importlib.util.module_from_spec(_spec)
@@ -110,7 +112,8 @@ def test_rollout_replays_bit_for_bit_and_matches_the_reference(name: str):
 def test_a_changed_timestep_is_caught_by_the_tolerance(monkeypatch):
     """A 2 % longer physics step (the same code otherwise) must deviate beyond the tolerance."""
     changed = {**regression.CASES["flat"]}
-    changed["overrides"] = [*changed["overrides"], ("physics.timestep_s", 0.0051)]
+    timestep = load_task("flat").physics.timestep_s
+    changed["overrides"] = [*changed["overrides"], ("physics.timestep_s", 1.02 * timestep)]
     monkeypatch.setitem(regression.CASES, "flat", changed)
     _, _, trajectory = regression.rollout(regression.make_env("flat"), "flat")
     with np.load(regression.TRAJECTORY) as stored:

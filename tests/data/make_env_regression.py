@@ -32,7 +32,7 @@ within a tolerance. Measured 2026-12-23 on the AMD EPYC (AVX2) reference machine
 (``ATEN_CPU_CAPABILITY=default``: another summation order, as on another kind of CPU) 1.3e-6 on ``flat``,
 3.4e-5 on ``ramp_climb`` and 0 on ``sloped_hopper_12`` (bit-identical); past the 6 steps ``flat``'s reward
 deviates by 1.5e-4 at step 7 and 4.5e-2 at step 12, and a success turns into a time-out at step 21. A
-physics step 2 % longer (``physics.timestep_s`` 0.0051): 0.29 on ``flat``, 0.10 on ``ramp_climb``. The trajectory is written with the digests of an
+physics step 2 % longer: 0.29 on ``flat`` at 5 ms (0.11 at its 10 ms since 590ef27), 0.10 on ``ramp_climb``. The trajectory is written with the digests of an
 intentional change (``--groups``) or when it is missing; another kind's recording keeps it. Run here with no ``--groups`` on a kind
 not recorded yet, at a commit whose test passes on a recorded kind, it adds that kind's
 reference beside the others. An intentional change (``--groups``) drops the other kinds'
