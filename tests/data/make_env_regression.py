@@ -29,7 +29,7 @@ a bit-for-bit match with this kind's reference, and on a kind with none compares
 :data:`TRAJECTORY_STEPS` steps (actor observations, rewards, dones) with ``env_regression_trajectory.npz``
 within a tolerance. Measured 2026-12-23 on the AMD EPYC (AVX2) reference machine, largest
 ``|a − b| / (1 + |b|)`` against that trajectory over its 6 steps: torch's portable kernels
-(``ATEN_CPU_CAPABILITY=default``: another summation order, as on another kind of CPU) 1.3e-6 on ``flat``,
+(``ATEN_CPU_CAPABILITY=default``: another summation order, as on another kind of CPU) 1.7e-6 on ``flat`` (1.3e-6 at its former 5-ms step),
 3.4e-5 on ``ramp_climb`` and 0 on ``sloped_hopper_12`` (bit-identical); past the 6 steps ``flat``'s reward
 deviates by 1.5e-4 at step 7 and 4.5e-2 at step 12, and a success turns into a time-out at step 21. A
 physics step 2 % longer: 0.29 on ``flat`` at 5 ms (0.11 at its 10 ms since 590ef27), 0.10 on ``ramp_climb``. The trajectory is written with the digests of an
