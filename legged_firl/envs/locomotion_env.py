@@ -102,14 +102,15 @@ class LocomotionEnv(GoalReachingEnv):
         self.sim = SimWorld(model, self.num_envs, device, task.control_decimation, capture=capture)
         self.dt = self.sim.dt
         self.ground = GroundTruth(self.grid, device)
-        self.actor_scan_points = None
-        """[S, 2] the actor's height-scan grid (yaw frame) where the task's observations or estimator use one."""
         obs = task.observations
+        points = scan_grid(obs.scan_size_m, obs.scan_spacing_m, obs.scan_offset_m)
+        self.actor_scan_points: torch.Tensor | None = None
+        """[S, 2] the actor's height-scan grid (yaw frame) where the task's observations or estimator use one."""
         if obs.height_scan or task.estimator.mode == SCAN_MODE:
-            self.actor_scan_points = scan_grid(obs.scan_size_m, obs.scan_spacing_m, obs.scan_offset_m).to(self.device)
+            self.actor_scan_points = points.to(self.device)
         if obs.height_scan:
             self.actor_terms = {**terms.ACTOR_OBS, "height_scan": terms.actor_scan_term(obs.scan_noise_m)}
-        self.estimator = self._build_estimator(task)
+        self.estimator = self._build_estimator(task, points)
         self.num_rows = self.grid.num_rows
         row = task.curriculum.eval_row
         self.default_eval_row = self.num_rows - 1 if row < 0 else row
@@ -120,10 +121,9 @@ class LocomotionEnv(GoalReachingEnv):
         self.reset()
 
     # ----------------------------------------------------------------------------------- setup
-    def _build_estimator(self, task: TaskConfig) -> TerrainNormalEstimator | ScanPlaneEstimator:
+    def _build_estimator(self, task: TaskConfig, points: torch.Tensor) -> TerrainNormalEstimator | ScanPlaneEstimator:
         est = task.estimator
         if est.mode == SCAN_MODE:
-            points = self.actor_scan_points.cpu()
             return ScanPlaneEstimator(self.num_envs, points, est.scan_footprint_m, self.device, est.smoothing)
         return TerrainNormalEstimator(
             self.num_envs,

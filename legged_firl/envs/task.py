@@ -33,9 +33,11 @@ _NAME_RE = re.compile(r"^[A-Za-z0-9_][A-Za-z0-9_.-]*$")
 
 def check_pair(name: str, value: object) -> None:
     """``value`` is two positive numbers (a size in m)."""
-    ok = isinstance(value, (list, tuple)) and len(value) == 2
-    ok = ok and all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in value)
-    if not ok:
+    if not (
+        isinstance(value, (list, tuple))
+        and len(value) == 2
+        and all(isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0 for v in value)
+    ):
         raise ConfigError(f"{name}={value!r} is not allowed; must be two positive numbers [length, width]")
 
 

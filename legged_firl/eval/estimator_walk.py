@@ -85,11 +85,11 @@ def measure_estimator(
         env.sim.ctrl[:, env._act_idx] = trot_targets(env, k * env.dt)
         env.sim.step()
         state = env._read_state()
-        est = env.estimator.update(state["foot_pos"], state["foot_contact"], state["foot_normal"])
+        env._sense(state)  # the task's estimator (footholds, contact normals or the scan plane) takes this step
         if k * env.dt >= warmup_s:
             base = env.ground.query(state["base_pos"][:, :2])
             truth = base["normal"]
-            errors.append(angular_error_deg(est.normal, truth))
+            errors.append(angular_error_deg(env.estimator.normal, truth))
             upright.append((state["gravity_b"][:, 2] < -0.8) & state["finite"])
             uniform.append(env.ground.on_one_plane(state["base_pos"][:, :2], base, state["foot_pos"][:, :, :2]))
     err = torch.stack(errors).cpu().numpy()  # [T, N]

@@ -16,6 +16,7 @@ import argparse
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -96,12 +97,14 @@ def sketches(task: TaskConfig) -> tuple[tuple[float, float], list[Sketch]]:
     return goal, out
 
 
-def table(task: TaskConfig, speed_mps: float, gamma: float | None = None) -> list[dict[str, float | str]]:
+def table(task: TaskConfig, speed_mps: float, gamma: float | None = None) -> list[dict[str, Any]]:
     """One row per sketch: name, steps, returns, and the break-even fall probability of each fall sketch."""
     gamma = PPOSettings().gamma if gamma is None else gamma
     dt = task.physics.timestep_s * task.control_decimation
     goal, found = sketches(task)
-    rows = [{"sketch": s.name, **sketch_return(s, goal, task, gamma, dt, speed_mps)} for s in found]
+    rows: list[dict[str, Any]] = [
+        {"sketch": s.name, **sketch_return(s, goal, task, gamma, dt, speed_mps)} for s in found
+    ]
     arrive = rows[1]["discounted"]
     for row, sketch in zip(rows, found):
         if sketch.end == "fall":
