@@ -19,7 +19,7 @@ def test_flat_task_loads_with_overrides():
     task = load_task("flat", split_overrides(["reward.progress=3.5", "terrain.num_cols=2", "algo.alpha=0.2"]))
     assert task.reward.progress == 3.5
     assert task.terrain.num_cols == 2
-    assert task.algo == {"alpha": 0.2}
+    assert task.algo == {"entropy_coef": 0.0, "alpha": 0.2}  # the task file's own algo table, plus --set
 
 
 @pytest.mark.parametrize(
