@@ -50,36 +50,22 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     from legged_firl.eval.evaluate import PlayRequest, play, play_rows
 
+    req = PlayRequest(
+        checkpoint=args.checkpoint,
+        episodes=args.episodes,
+        out=args.out,
+        device=args.device,
+        num_envs=args.num_envs,
+        alpha=args.alpha,
+        overrides=args.set,
+        seed=args.seed,
+        video=args.video,
+    )
     if args.rows is not None:
-        table = play_rows(
-            PlayRequest(
-                checkpoint=args.checkpoint,
-                episodes=args.episodes,
-                out=args.out,
-                device=args.device,
-                num_envs=args.num_envs,
-                alpha=args.alpha,
-                overrides=args.set,
-                seed=args.seed,
-            ),
-            args.rows,
-        )
-        for line in table["lines"]:
+        for line in play_rows(req, args.rows)["lines"]:
             print(line)
         return 0
-    report = play(
-        PlayRequest(
-            checkpoint=args.checkpoint,
-            episodes=args.episodes,
-            out=args.out,
-            device=args.device,
-            num_envs=args.num_envs,
-            alpha=args.alpha,
-            overrides=args.set,
-            seed=args.seed,
-            video=args.video,
-        )
-    )
+    report = play(req)
     keys = ("episodes", "success_rate", "fall_rate", "timeout_rate", "mean_cost", "cvar_cost", "energy_per_m")
     print(json.dumps({k: report[k] for k in keys}))
     return 0

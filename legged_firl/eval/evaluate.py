@@ -122,6 +122,8 @@ def play_rows(req: PlayRequest, rows: list[int]) -> dict[str, Any]:
         raise ConfigError(f"--rows {rows}: give one or more distinct rows")
     if any(pair.partition("=")[0].strip() == "eval.row" for pair in req.overrides):
         raise ConfigError("--rows and --set eval.row: give one of them, not both")
+    if req.video:
+        raise ConfigError("--rows and --video: give one of them, not both (render one row with --set eval.row=R)")
     out = Path(req.out) if req.out else Path(req.checkpoint).parent / "eval"
     infos = safe_torch_load(Path(req.checkpoint), map_location="cpu").get("infos") or {}
     if "task_config" in infos:  # every row checked before the first is evaluated: nothing half-written
@@ -129,7 +131,7 @@ def play_rows(req: PlayRequest, rows: list[int]) -> dict[str, Any]:
             _perturbed_task(infos["task_config"], split_overrides([*req.overrides, f"eval.row={row}"]))
     entries = []
     for row in rows:
-        one = replace(req, out=str(out / f"row{row}"), overrides=[*req.overrides, f"eval.row={row}"], video=False)
+        one = replace(req, out=str(out / f"row{row}"), overrides=[*req.overrides, f"eval.row={row}"])
         report = play(one)
         ev = report["evaluation"]
         entry = {"row": row, ev["difficulty_name"]: ev["difficulty"], **{k: report[k] for k in ROW_COLUMNS}}
