@@ -75,7 +75,13 @@ def bare_physics(env, steps: int, from_env_state: bool = False) -> float:
     device = sim.wp_device
     m = env.sim.model
     with wp.ScopedDevice(device):
-        d = mjw.put_data(sim.mj_model, _fresh_data(sim.mj_model), nworld=sim.num_worlds, nconmax=24, njmax=128)
+        d = mjw.put_data(
+            sim.mj_model,
+            _fresh_data(sim.mj_model),
+            nworld=sim.num_worlds,
+            nconmax=sim.naconmax // sim.num_worlds,
+            njmax=sim.njmax,
+        )
         ctrl = wp.to_torch(d.ctrl)
         ctrl.copy_(env.default_joint_pos.expand_as(ctrl) + 0.1 * torch.randn_like(ctrl))
         if from_env_state:

@@ -99,7 +99,15 @@ class LocomotionEnv(GoalReachingEnv):
             self.grid.origin_xy,
             task.physics,
         )
-        self.sim = SimWorld(model, self.num_envs, device, task.control_decimation, capture=capture)
+        self.sim = SimWorld(
+            model,
+            self.num_envs,
+            device,
+            task.control_decimation,
+            nconmax=task.physics.nconmax,
+            njmax=task.physics.njmax,
+            capture=capture,
+        )
         self.dt = self.sim.dt
         self.ground = GroundTruth(self.grid, device)
         obs = task.observations

@@ -25,6 +25,11 @@ class PhysicsConfig:
     ls_iterations: int = 20
     friction: float = 1.0
     """Terrain sliding friction (feet take the max of their own and this; randomisation scales it)."""
+    nconmax: int = 16
+    """Contacts allocated per world (mujoco-warp pools them over all worlds)."""
+    njmax: int = 128
+    """Constraint rows allocated per world; a world needing more loses the rest for that step
+    (counted as ``Health/constraint_overflows``)."""
 
     def validate(self) -> None:
         """Reject non-positive step sizes or iteration counts."""
@@ -34,6 +39,10 @@ class PhysicsConfig:
             raise ConfigError(f"physics.timestep_s={self.timestep_s} is not allowed; must be > 0")
         if self.iterations < 1 or self.ls_iterations < 1:
             raise ConfigError("physics.iterations and physics.ls_iterations must be >= 1")
+        for key in ("nconmax", "njmax"):
+            value = getattr(self, key)
+            if not (isinstance(value, int) and value >= 1):
+                raise ConfigError(f"physics.{key}={value!r} is not allowed; must be an integer >= 1")
 
 
 def add_heightfield(

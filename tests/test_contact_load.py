@@ -1,0 +1,38 @@
+"""Contact load per world (``python -m legged_firl.eval.contact_load``) and the physics limits it informs."""
+
+from __future__ import annotations
+
+import re
+
+import pytest
+import torch
+
+from legged_firl.envs.task import load_task
+from legged_firl.errors import ConfigError
+from legged_firl.eval.contact_load import contacts_per_world, measure_load
+
+
+def test_a_standing_robot_has_four_foot_contacts_and_four_rows_each(fresh_flat_env):
+    env = fresh_flat_env
+    for _ in range(30):
+        env.step(torch.zeros(env.num_envs, env.num_actions))
+    per_world = contacts_per_world(env)
+    assert per_world.tolist() == [4] * env.num_envs
+    assert int(per_world.sum()) == int(env.sim.nacon[0])
+    # a pyramidal condim-3 contact is 4 constraint rows; a standing robot is at no joint limit
+    assert env.sim.nefc.tolist() == [16] * env.num_envs
+    (row,) = measure_load(env, steps=5, action_std=0.0)
+    assert (row.contacts_max, row.nefc_max, row.over_njmax, row.samples) == (4, 16, 0, 5 * env.num_envs)
+
+
+def test_the_env_allocates_the_task_files_limits(flat_env):
+    task = flat_env.task
+    assert flat_env.sim.njmax == task.physics.njmax
+    assert flat_env.sim.naconmax == task.physics.nconmax * flat_env.num_envs
+
+
+@pytest.mark.parametrize("key, value", [("physics.njmax", 0), ("physics.nconmax", -3), ("physics.njmax", 1.5)])
+def test_bad_limits_are_refused_in_one_line(key, value):
+    with pytest.raises(ConfigError, match=rf"{re.escape(key)}.*{re.escape(str(value))}") as err:
+        load_task("flat", [(key, value)])
+    assert "\n" not in str(err.value)
