@@ -86,6 +86,13 @@ def build_parser() -> OneLineArgumentParser:
         help=f"evaluation conditions of this call (default: all of {', '.join(CONDITIONS)}); a later call"
         " adds the others to the done runs",
     )
+    run.add_argument(
+        "--plan",
+        default="",
+        metavar="FILE",
+        help="the study plan these runs are made under (e.g. docs/study-plan.md): its sha256 goes into every"
+        " run.json, and a claim naming the plan counts only runs that carry it",
+    )
     run.add_argument("--dry-run", action="store_true", help="print the train.py command lines and exit")
     report = sub.add_parser("report", help="tables, figures and verdicts of the finished runs")
     report.add_argument(
@@ -152,6 +159,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(
             f"--checkpoints {args.checkpoints!r} is not allowed; allowed: comma-separated iterations, e.g. 250,300"
         )
+    if args.plan and not Path(args.plan).is_file():
+        parser.error(f"--plan {args.plan!r}: no such file; allowed: the study plan's path, e.g. docs/study-plan.md")
     runs = plan.plan_study(
         tasks=_split(args.tasks),
         methods=_split(args.methods),
@@ -173,7 +182,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if argv:
                 print(shlex.join(argv))
         return 0
-    outcomes = runner.execute_study(runs, SCRIPTS_DIR, parallel=args.parallel, stage=args.stage)
+    plan_file = Path(args.plan) if args.plan else None
+    outcomes = runner.execute_study(runs, SCRIPTS_DIR, parallel=args.parallel, stage=args.stage, plan=plan_file)
     failed = [o for o in outcomes if o.status == "failed"]
     done = sum(o.status in ("ok", "skipped") for o in outcomes)
     trained = sum(o.status == "trained" for o in outcomes)

@@ -137,3 +137,28 @@ def test_a_test_never_mixes_budgets_or_puts_a_run_in_both_groups(results: list[P
         group_test(results, "hop", ["qr_ac"], ["ppo"], "perturbed.success_rate")
     with pytest.raises(InputError, match="has no 'route'"):
         group_test(results, "hop", ["firl"], ["ppo"], "perturbed.route")
+
+
+def test_holm_closed_form_and_order():
+    from legged_firl.eval.stats import holm
+
+    # sorted 0.01, 0.03, 0.04 → 3·0.01, max(0.03, 2·0.03), max(0.06, 1·0.04); returned in the order given
+    assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    assert holm([0.004, 0.5]) == pytest.approx([0.008, 0.5])
+    assert holm([0.6, 0.7]) == pytest.approx([1.0, 1.0])  # capped at 1
+    assert holm([]) == []
+    with pytest.raises(InputError, match="allowed: each in"):
+        holm([0.1, 1.5])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(0.0, 1.0), min_size=1, max_size=8))
+def test_holm_is_at_least_the_raw_p_keeps_the_order_and_is_bonferroni_at_the_smallest(ps):
+    from legged_firl.eval.stats import holm
+
+    adjusted = holm(ps)
+    assert all(raw <= adj + 1e-12 and adj <= 1.0 for raw, adj in zip(ps, adjusted))
+    for a, b in itertools.combinations(range(len(ps)), 2):
+        if ps[a] < ps[b]:
+            assert adjusted[a] <= adjusted[b] + 1e-12
+    assert min(adjusted) == pytest.approx(min(1.0, len(ps) * min(ps)))

@@ -774,3 +774,84 @@ def test_every_figure_the_docs_cite_is_committed_and_small():
         assert path.is_file() and path.stat().st_size <= 300_000, figure
         ignored = subprocess.run(["git", "check-ignore", "-q", str(path)], cwd=ROOT)
         assert ignored.returncode == 1, f"{figure} is cited but ignored by .gitignore"
+
+
+def _test_claim(claim_id: str, family: str) -> dict:
+    """A claim resting on one fixed-before test: firl's cvar_cost below ppo's (3 vs 3 seeds: p = 1/20)."""
+    test = {"results": ["results"], "a": ["ppo"], "b": ["firl"], "metric": "eval.cvar_cost", "alpha": 0.1}
+    if family:
+        test["family"] = family
+    return {"id": claim_id, "task": "ramp_climb", "check": [{"test": test}]}
+
+
+def test_a_family_of_tests_is_holm_adjusted_and_the_verdicts_follow(tmp_path: Path):
+    from legged_firl.study.claims import apply_families, evaluate_claim
+
+    root = _claim_results(tmp_path)  # every firl cvar below every ppo cvar: one-sided exact p = 1 / C(6, 3)
+    alone = apply_families([evaluate_claim(root, _test_claim("alone", ""))])
+    assert alone[0].verdict == "holds" and alone[0].checks[0].p_value == pytest.approx(0.05)
+    family = apply_families([evaluate_claim(root, _test_claim(f"c{i}", "primary")) for i in range(3)])
+    # three tests at p = 0.05 each: Holm multiplies the smallest by 3 → 0.15 > α = 0.1 for all of them
+    assert [r.verdict for r in family] == ["inconclusive"] * 3
+    assert all("Holm p = 0.150 (3 tests)" in r.checks[0].ours for r in family)
+    pair = apply_families([evaluate_claim(root, _test_claim(f"c{i}", "primary")) for i in range(2)])
+    assert [r.verdict for r in pair] == ["inconclusive"] * 2  # 2 · 0.05 = 0.1 is not below 0.1
+    assert pair[0].checks[0].ours.endswith("Holm p = 0.100 (2 tests)")
+
+
+def test_a_claim_counts_only_runs_made_under_its_plan(tmp_path: Path):
+    import hashlib
+
+    from legged_firl.study.claims import evaluate_claim
+
+    root = _claim_results(tmp_path)
+    plan_file = root / "docs" / "study-plan.md"
+    plan_file.parent.mkdir()
+    plan_file.write_text("# plan\nthe primary test is fixed here\n")
+    digest = hashlib.sha256(plan_file.read_bytes()).hexdigest()
+    claim = {**_test_claim("c", ""), "plan": "docs/study-plan.md"}
+    done_files = sorted((root / "results").glob("ramp_climb/*/seed*/run.json"))
+    assert len(done_files) == 6
+
+    def stamp(files, value):
+        for f in files:
+            info = json.loads(f.read_text())
+            info["plan_sha256"] = value
+            f.write_text(json.dumps(info))
+
+    result = evaluate_claim(root, claim)
+    assert result.verdict == "inconclusive" and result.reason.startswith("6 run(s) not made under docs/study-plan.md")
+    stamp(done_files, digest)
+    assert evaluate_claim(root, claim).verdict == "holds"
+    stamp(done_files[:1], "0" * 64)  # one run made under another version of the plan
+    result = evaluate_claim(root, claim)
+    assert result.verdict == "inconclusive" and "1 run(s) not made under" in result.reason
+    plan_file.write_text("# plan, edited after the runs\n")
+    assert "6 run(s)" in evaluate_claim(root, claim).reason
+
+
+def test_run_json_records_the_plan_the_run_was_trained_under(tmp_path: Path):
+    scripts = _fake_scripts(tmp_path)
+    budget = dict(tasks=["sloped_hopper_12"], methods=["ppo"], seeds=[0], env_steps=98_304 * 3, num_envs=4096)
+    (one,) = _plan(tmp_path, **budget, conditions=["eval"])
+    assert runner.execute_run(one, scripts, {"card": "cpu", "commit": "x", "plan_sha256": "ab" * 32}).status == "ok"
+    assert json.loads((one.result_dir / layout.DONE_FILE).read_text())["plan_sha256"] == "ab" * 32
+    (other,) = _plan(tmp_path / "no_plan", **budget, conditions=["eval"])
+    assert runner.execute_run(other, scripts, {"card": "cpu", "commit": "x"}).status == "ok"
+    assert "plan_sha256" not in json.loads((other.result_dir / layout.DONE_FILE).read_text())
+    done = run_main(
+        "study.py",
+        "run",
+        "--tasks",
+        "ramp_climb",
+        "--methods",
+        "ppo",
+        "--env-steps",
+        "98304",
+        "--work",
+        str(tmp_path / "w"),
+        "--plan",
+        str(tmp_path / "missing.md"),
+        "--dry-run",
+    )
+    assert done.returncode == 2 and "--plan" in done.stderr and len(done.stderr.strip().splitlines()) == 1

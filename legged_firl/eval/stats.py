@@ -9,6 +9,8 @@ both tests here are exact under their null hypothesis.
   doubled mid-ranks, so it is exact with ties and fast for any study's size.
 - :func:`fisher_exact` — Fisher's exact test on a 2×2 table (how many runs of each group pass a
   condition), from the hypergeometric distribution.
+- :func:`holm` — Holm's step-down adjustment of a family of p-values (several primary hypotheses
+  tested at one family-wise level).
 
 ``alternative="greater"`` tests whether group A tends to be larger (for Fisher: passes more
 often); ``"less"`` the opposite; ``"two-sided"`` doubles the smaller tail (capped at 1).
@@ -109,3 +111,19 @@ def fisher_exact(passed_a: int, n_a: int, passed_b: int, n_b: int, alternative: 
     lower = sum(p for k, p in probability.items() if k <= passed_a)
     upper = sum(p for k, p in probability.items() if k >= passed_a)
     return ExactResult(float(passed_a), _tails(lower, upper, alternative), alternative)
+
+
+def holm(p_values: Sequence[float]) -> list[float]:
+    """Holm-adjusted p-values, in the order given: the k-th smallest of m is multiplied by m − k + 1,
+    made non-decreasing in that order and capped at 1. Rejecting where the adjusted p is below α keeps
+    the family-wise error rate at α (Holm, 1979)."""
+    values = [float(p) for p in p_values]
+    if any(not 0.0 <= p <= 1.0 for p in values):
+        raise InputError(f"Holm's adjustment: p-values {values}; allowed: each in [0, 1]")
+    m = len(values)
+    adjusted = [0.0] * m
+    running = 0.0
+    for k, i in enumerate(sorted(range(m), key=lambda j: values[j])):
+        running = max(running, min(1.0, (m - k) * values[i]))
+        adjusted[i] = running
+    return adjusted

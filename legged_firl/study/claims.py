@@ -14,6 +14,13 @@ and, optionally, **gates**. Each check compares one number per run, ``CONDITION.
 - a test fixed before its runs (``test = {...}``, :func:`legged_firl.study.stats.group_test`): *for*
   where its primary p is below ``alpha``, unclear otherwise (a test that does not confirm refutes nothing).
 
+A test may name a ``family``: the raw p-values of every test in one family (across claims) are Holm-
+adjusted (:func:`legged_firl.eval.stats.holm`) before they are compared with ``alpha``, so several primary
+hypotheses share one family-wise error rate. A claim may name the ``plan`` it was fixed in (a file in the
+repository, e.g. ``docs/study-plan.md``): every run it rests on must record that file's sha256 in its
+``run.json`` (``study.py run --plan``), else the verdict is **inconclusive** — a run made under another plan,
+or none, cannot confirm what the plan fixed.
+
 A gate says when the claim can be tested at all (``ppo``'s success above 0 for a claim about the
 energy of a crossing): a failed gate makes the verdict **inconclusive**. Otherwise any *against* makes it
 **does not hold**, all *for* **holds**, and anything else **inconclusive**.
@@ -21,10 +28,11 @@ energy of a crossing): a failed gate makes the verdict **inconclusive**. Otherwi
 
 from __future__ import annotations
 
+import hashlib
 import math
 import operator
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,8 +41,9 @@ from scipy import stats as scipy_stats
 
 from legged_firl.errors import InputError
 from legged_firl.eval.compare import read_json
+from legged_firl.eval.stats import holm
 from legged_firl.study.layout import DONE_FILE, pooled_runs, variant_name
-from legged_firl.study.stats import group_test, read_metric
+from legged_firl.study.stats import group_test, parse_group, read_metric
 
 VERDICTS: tuple[str, ...] = ("holds", "does not hold", "inconclusive")
 BETTER: tuple[str, ...] = ("higher", "lower", "not_lower", "not_higher")
@@ -59,6 +68,11 @@ class CheckResult:
     ours: str
     ci: str
     outcome: str
+    p_value: float | None = None
+    """A fixed-before test's raw p (None for the other checks)."""
+    alpha: float = 0.05
+    family: str = ""
+    """Tests of one family are Holm-adjusted together (:func:`apply_families`)."""
 
 
 @dataclass(frozen=True)
@@ -70,6 +84,8 @@ class ClaimResult:
     reason: str
     checks: tuple[CheckResult, ...]
     budget: str
+    failed: tuple[str, ...] = ()
+    """Why the claim cannot be tested (failed gates, runs not made under its plan); empty where it can."""
 
 
 def _fmt(value: float) -> str:
@@ -83,8 +99,8 @@ def _groups(claim: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
     return groups
 
 
-def load_group(root: Path, claim: Mapping[str, Any], name: str, metric: str) -> Group:
-    """The runs of group ``name`` of ``claim`` and their ``metric`` (``CONDITION.KEY``)."""
+def _group_runs(root: Path, claim: Mapping[str, Any], name: str) -> tuple[Mapping[str, Any], list[tuple[int, Path]]]:
+    """Group ``name``'s spec and its finished runs as (seed, result folder), seed order."""
     spec = _groups(claim).get(name)
     if spec is None:
         raise InputError(f"claim {claim['id']!r}: group {name!r} is not defined; defined: {', '.join(claim['groups'])}")
@@ -102,6 +118,12 @@ def load_group(root: Path, claim: Mapping[str, Any], name: str, metric: str) -> 
     if not chosen:
         raise InputError(f"claim {claim['id']!r}: group {name!r} has no finished run ({spec})")
     chosen.sort()
+    return spec, chosen
+
+
+def load_group(root: Path, claim: Mapping[str, Any], name: str, metric: str) -> Group:
+    """The runs of group ``name`` of ``claim`` and their ``metric`` (``CONDITION.KEY``)."""
+    spec, chosen = _group_runs(root, claim, name)
     return Group(
         name=spec.get("label", spec["method"]),
         seeds=tuple(seed for seed, _ in chosen),
@@ -198,7 +220,37 @@ def _run_test(root: Path, claim: Mapping[str, Any], check: Mapping[str, Any]) ->
         return CheckResult(text, f"kept {kept_a} vs {kept_b}: not testable", "–", "unclear")
     p = result.primary.p_value
     ours = f"kept {kept_a}/{len(result.group_a)} vs {kept_b}/{len(result.group_b)}, p = {p:.3f}"
-    return CheckResult(text, ours, f"one-sided exact, α = {alpha:g}", "for" if p < alpha else "unclear")
+    family = str(spec.get("family", ""))
+    ci = f"one-sided exact, α = {alpha:g}" + (f", Holm over family {family!r}" if family else "")
+    return CheckResult(text, ours, ci, "for" if p < alpha else "unclear", p, alpha, family)
+
+
+def _claim_runs(root: Path, claim: Mapping[str, Any]) -> list[Path]:
+    """Every result folder the claim's groups and tests read."""
+    runs = {path for name in claim.get("groups", {}) for _, path in _group_runs(root, claim, name)[1]}
+    for check in claim.get("check", []):
+        if "test" in check:
+            spec = check["test"]
+            methods = {method for method, _ in parse_group([*spec["a"], *spec["b"]])}
+            pooled = pooled_runs([root / path for path in spec["results"]])
+            runs |= {path for (task, method, _), path in pooled.items() if task == claim["task"] and method in methods}
+    return sorted(runs)
+
+
+def _plan_problem(root: Path, claim: Mapping[str, Any]) -> str | None:
+    """None where every run of the claim records the sha256 of the claim's ``plan``; else why not."""
+    plan = claim.get("plan")
+    if not plan:
+        return None
+    path = root / plan
+    if not path.is_file():
+        return f"its plan {plan} is not in the tree"
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    off = [run for run in _claim_runs(root, claim) if read_json(run / DONE_FILE).get("plan_sha256") != digest]
+    if not off:
+        return None
+    named = ", ".join(run.relative_to(root).as_posix() for run in off[:3]) + (" …" if len(off) > 3 else "")
+    return f"{len(off)} run(s) not made under {plan} (sha256 {digest[:12]}): {named}"
 
 
 def _gate(root: Path, claim: Mapping[str, Any], gate: Mapping[str, Any]) -> str | None:
@@ -219,15 +271,9 @@ def evaluate_claim(root: Path, claim: Mapping[str, Any]) -> ClaimResult:
     if not checks:
         raise InputError(f"claim {claim['id']!r}: needs at least one [[claim.check]]")
     failed = [why for gate in claim.get("gate", []) if (why := _gate(root, claim, gate)) is not None]
-    outcomes = [check.outcome for check in checks]
-    if failed:
-        verdict, reason = "inconclusive", "; ".join(failed)
-    elif "against" in outcomes:
-        verdict, reason = "does not hold", "a check is against the claim"
-    elif all(outcome == "for" for outcome in outcomes):
-        verdict, reason = "holds", "every check is for the claim"
-    else:
-        verdict, reason = "inconclusive", "no check is against it, not every check is for it"
+    if (problem := _plan_problem(root, claim)) is not None:
+        failed.append(problem)
+    verdict, reason = _verdict(checks, failed)
     first = claim["check"][0]
     if "test" in first:
         budget = claim.get("budget", "")
@@ -235,7 +281,41 @@ def evaluate_claim(root: Path, claim: Mapping[str, Any]) -> ClaimResult:
         group = load_group(root, claim, first["a"], first["metric"])
         steps = sorted(set(group.env_steps))
         budget = f"{', '.join(f'{s / 1e6:.3g}M' for s in steps)} env steps, {len(group.values)} seeds"
-    return ClaimResult(claim, verdict, reason, checks, budget)
+    return ClaimResult(claim, verdict, reason, checks, budget, tuple(failed))
+
+
+def _verdict(checks: Sequence[CheckResult], failed: Sequence[str]) -> tuple[str, str]:
+    """The module's rule: a failed gate → inconclusive; any against → does not hold; all for → holds."""
+    outcomes = [check.outcome for check in checks]
+    if failed:
+        return "inconclusive", "; ".join(failed)
+    if "against" in outcomes:
+        return "does not hold", "a check is against the claim"
+    if all(outcome == "for" for outcome in outcomes):
+        return "holds", "every check is for the claim"
+    return "inconclusive", "no check is against it, not every check is for it"
+
+
+def apply_families(results: Sequence[ClaimResult]) -> list[ClaimResult]:
+    """``results`` with every family's tests Holm-adjusted: each test's outcome is *for* where its adjusted
+    p is below its ``alpha``, and the claims' verdicts follow again from the rule."""
+    members: dict[str, list[tuple[int, int]]] = {}
+    for i, result in enumerate(results):
+        for j, check in enumerate(result.checks):
+            if check.family and check.p_value is not None:
+                members.setdefault(check.family, []).append((i, j))
+    checks = [list(result.checks) for result in results]
+    for where in members.values():
+        adjusted = holm([checks[i][j].p_value or 0.0 for i, j in where])
+        for (i, j), p in zip(where, adjusted):
+            check = checks[i][j]
+            ours = f"{check.ours}, Holm p = {p:.3f} ({len(where)} tests)"
+            checks[i][j] = replace(check, ours=ours, outcome="for" if p < check.alpha else "unclear")
+    out = []
+    for result, new_checks in zip(results, checks):
+        verdict, reason = _verdict(new_checks, result.failed)
+        out.append(replace(result, checks=tuple(new_checks), verdict=verdict, reason=reason))
+    return out
 
 
 def verdict_table(results: Sequence[ClaimResult]) -> str:

@@ -28,7 +28,7 @@ from typing import Any
 from legged_firl.atomic import write_text_atomic
 from legged_firl.errors import InputError
 from legged_firl.eval.compare import compare_runs
-from legged_firl.study.claims import checks_table, evaluate_claim, readme_table, verdict_table
+from legged_firl.study.claims import apply_families, checks_table, evaluate_claim, readme_table, verdict_table
 from legged_firl.study.layout import CONDITIONS
 from legged_firl.study.report import write_report, write_tables
 
@@ -80,7 +80,7 @@ def regenerate(root: Path, out: Path, figures: bool = True) -> dict[str, str]:
         write_report([root / path for path in entry["results"]], out / entry["out"], figures)
     for entry in spec.get("compare", []):
         _compare(root, out / entry["out"], entry, figures)
-    results = [evaluate_claim(root, claim) for claim in spec.get("claim", [])]
+    results = apply_families([evaluate_claim(root, claim) for claim in spec.get("claim", [])])
     blocks = {
         "verdicts": verdict_table(results),
         "checks": checks_table(results),

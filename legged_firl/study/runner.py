@@ -10,6 +10,7 @@ reported as failed rather than mixed into the study.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import shutil
 import subprocess
@@ -113,6 +114,8 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
             "commit": commit,
             "train_wall_s": round(before.get("train_wall_s", 0.0) + time.monotonic() - start, 1),
         }
+        if "plan_sha256" in environment:
+            trained_on["plan_sha256"] = environment["plan_sha256"]
         write_text_atomic(trained_file, json.dumps(trained_on) + "\n")
         if code != 0:
             return StudyOutcome(run, "failed", f"train.py exited with {code}; see {log}")
@@ -156,6 +159,9 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
         "commit": trained.get("commit", environment.get("commit", "")),
         "conditions": {name: list(specs) for name, specs in CONDITIONS.items() if name in run.conditions},
     }
+    # The plan the run was trained under (a run trained before it records none, whatever the evaluation's call).
+    if trained.get("plan_sha256") or ("plan_sha256" in environment and not trained):
+        done["plan_sha256"] = trained.get("plan_sha256") or environment["plan_sha256"]
     write_text_atomic(run.result_dir / DONE_FILE, json.dumps(done, indent=2) + "\n")
     return _add_checkpoint_evals(run, scripts_dir, environment) or StudyOutcome(run, "ok", str(run.result_dir))
 
@@ -288,15 +294,17 @@ def head_commit() -> str:
 
 
 def execute_study(
-    runs: Sequence[StudyRun], scripts_dir: Path, parallel: int = 1, stage: str = "all"
+    runs: Sequence[StudyRun], scripts_dir: Path, parallel: int = 1, stage: str = "all", plan: Path | None = None
 ) -> list[StudyOutcome]:
     """Every run (its ``stage``), ``parallel`` at a time; a failure is reported on stderr as it happens
-    and the rest go on."""
+    and the rest go on. With ``plan``, every run records the plan file's sha256 (``plan_sha256``)."""
     if parallel < 1:
         raise InputError(f"--parallel {parallel}: allowed: an integer ≥ 1")
     if stage not in STAGES:
         raise InputError(f"--stage {stage!r} is not allowed; allowed: {', '.join(STAGES)}")
     environment = describe_environment(runs[0].device) if runs else {}
+    if plan is not None:
+        environment["plan_sha256"] = hashlib.sha256(plan.read_bytes()).hexdigest()
     stop_children_on_sigterm()
     outcomes: dict[str, StudyOutcome] = {}
     with ThreadPoolExecutor(max_workers=parallel) as pool:
