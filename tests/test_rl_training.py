@@ -236,6 +236,10 @@ def test_config_errors() -> None:
         make_train_cfg("ppo", {"learning_rate": "fast"})
     with pytest.raises(ConfigError, match=r"algo.soft_risk_fraction=1.5 is not allowed; must be in \[0, 1\]"):
         make_train_cfg("cvar_ppo", {"soft_risk_fraction": 1.5})
+    with pytest.raises(ConfigError, match=r"algo.soft_risk_delay=0.8 is not allowed; must be below .*=0.8"):
+        make_train_cfg("firl", {"soft_risk_delay": 0.8})
+    with pytest.raises(ConfigError, match=r"algo.soft_risk_delay=-0.1 is not allowed; must be in \[0, 1\]"):
+        make_train_cfg("cvar_ppo", {"soft_risk_delay": -0.1})
     with pytest.raises(ConfigError, match=r"algo.cap_step=0.0 is not allowed; must be in \(0, 1\]"):
         make_train_cfg("cvar_ppo", {"cap_step": 0})
     assert "triangle_coef" in allowed_keys("qrl") and "alpha" not in allowed_keys("ppo")
@@ -376,3 +380,16 @@ def test_max_std_caps_the_action_std_of_every_algorithm(algo: str) -> None:
     assert float(free.alg.get_policy().distribution.std_param.detach().min()) > 0.3
     with pytest.raises(ConfigError, match=r"algo.max_std=0(\.0)? is not allowed; must be > 0"):
         make_train_cfg(algo, {"max_std": 0})
+
+
+def test_soft_risk_delay_holds_alpha_at_one_then_moves_linearly() -> None:
+    from legged_firl.rl.soft_risk import soft_risk_alpha
+
+    # ν·S = 80, δ·S = 40: α = 1 up to 40 env steps, then linear to the target at 80, the target after
+    assert [soft_risk_alpha(0.1, s, 80.0, 40.0) for s in (0.0, 40.0, 60.0, 80.0, 100.0)] == pytest.approx(
+        [1.0, 1.0, 0.55, 0.1, 0.1]
+    )
+    # without a delay it is Greenberg et al.'s schedule
+    assert soft_risk_alpha(0.1, 20.0, 80.0) == pytest.approx(1.0 - 0.9 * 0.25)
+    assert make_train_cfg("cvar_ppo", {"soft_risk_delay": 0.4})["algorithm"]["soft_risk_delay"] == 0.4
+    assert make_train_cfg("firl")["algorithm"]["soft_risk_delay"] == 0.0

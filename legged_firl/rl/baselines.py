@@ -69,6 +69,7 @@ class CVaRPPO(SoftRiskMixin, EpisodeCostTailsMixin, StdCeilingMixin, StepwisePPO
         alpha: float = DEFAULT_ALPHA,
         cap_step: float = 0.2,
         soft_risk_fraction: float = DEFAULT_SOFT_RISK_FRACTION,
+        soft_risk_delay: float = 0.0,
         **ppo_kwargs: object,
     ) -> None:
         """Stepwise PPO (no KL penalty) plus the cap, its schedule and the per-env headroom."""
@@ -77,7 +78,7 @@ class CVaRPPO(SoftRiskMixin, EpisodeCostTailsMixin, StdCeilingMixin, StepwisePPO
         if not 0.0 < cap_step <= 1.0:
             raise ConfigError(f"algo.cap_step={cap_step} is not allowed; must be in (0, 1]")
         self.cap_step = float(cap_step)
-        self._init_soft_risk(soft_risk_fraction)
+        self._init_soft_risk(soft_risk_fraction, soft_risk_delay)
         num_steps, num_envs = storage.num_transitions_per_env, storage.num_envs
         self.return_cap = torch.zeros((), device=self.device)
         self.cap_ready = torch.zeros((), dtype=torch.bool, device=self.device)

@@ -115,6 +115,7 @@ class FiRLAC(SoftRiskMixin, RiskAlphaMixin, EpisodeCostTailsMixin, StdCeilingMix
         alpha_range: list[float] | None = None,
         risk_mode: RiskMode = DEFAULT_RISK_MODE,
         soft_risk_fraction: float = DEFAULT_SOFT_RISK_FRACTION,
+        soft_risk_delay: float = 0.0,
         **ppo_kwargs: object,
     ) -> None:
         """Build the algorithm; the critic must match the estimator (see :meth:`construct_algorithm`)."""
@@ -145,7 +146,7 @@ class FiRLAC(SoftRiskMixin, RiskAlphaMixin, EpisodeCostTailsMixin, StdCeilingMix
         self.critic_lambda = float(critic_lambda)
         self._time_outs = torch.zeros(storage.num_transitions_per_env, storage.num_envs, 1, device=self.device)
         self._target_quantiles: torch.Tensor | None = None  # [T, N, K], set by compute_returns
-        self._init_soft_risk(soft_risk_fraction)
+        self._init_soft_risk(soft_risk_fraction, soft_risk_delay)
         self._init_risk_alpha(alpha_range, self.alpha)
 
     def _check_critic(self, critic: MLPModel, num_quantiles: int) -> None:

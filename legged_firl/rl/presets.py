@@ -103,6 +103,15 @@ class PPOSettings:
             raise ConfigError(f"algo.hidden_dims={self.hidden_dims!r} is not allowed; need positive layer sizes")
 
 
+def check_delay(delay: object, fraction: float) -> None:
+    """``algo.soft_risk_delay`` in ``[0, algo.soft_risk_fraction)`` (0 also where the schedule is off)."""
+    check_unit("algo.soft_risk_delay", delay, low_open=False)
+    if delay and not float(delay) < fraction:  # type: ignore[arg-type]
+        raise ConfigError(
+            f"algo.soft_risk_delay={delay!r} is not allowed; must be below algo.soft_risk_fraction={fraction!r}"
+        )
+
+
 @dataclasses.dataclass(kw_only=True)
 class CVaRPPOSettings(PPOSettings):
     """``cvar_ppo``: return capping (episode returns capped at a moving α-quantile)."""
@@ -113,6 +122,8 @@ class CVaRPPOSettings(PPOSettings):
     """Step of the cap toward the α-quantile of finished episode returns per rollout (Mead et al.'s 0.2)."""
     soft_risk_fraction: float = DEFAULT_SOFT_RISK_FRACTION
     """Fraction of the planned run over which α moves from 1 to ``alpha`` (0: off)."""
+    soft_risk_delay: float = 0.0
+    """Fraction of the planned run held at α = 1 before it moves (0: from the first iteration)."""
 
     def validate(self) -> None:
         """Common checks plus α, the cap step in (0, 1] and the schedule's fraction in [0, 1]."""
@@ -120,6 +131,7 @@ class CVaRPPOSettings(PPOSettings):
         check_alpha(self.alpha, "algo.alpha")
         check_unit("algo.cap_step", self.cap_step, low_open=True)
         check_unit("algo.soft_risk_fraction", self.soft_risk_fraction, low_open=False)
+        check_delay(self.soft_risk_delay, self.soft_risk_fraction)
 
 
 @dataclasses.dataclass(kw_only=True)
@@ -160,6 +172,8 @@ class FiRLSettings(PPOSettings):
     soft_risk_fraction: float = DEFAULT_SOFT_RISK_FRACTION
     """Fraction of the planned run over which α moves from 1 to ``alpha`` (Greenberg et al.'s soft risk,
     0.8; 0: off, the target from the first iteration)."""
+    soft_risk_delay: float = 0.0
+    """Fraction of the planned run held at α = 1 before it moves (0: Greenberg et al.'s schedule)."""
     alpha_range: list[float] | None = None
     """``[lo, hi]``: train an α-conditioned policy with α ~ U[lo, hi] per episode (beyond the paper)."""
     risk_mode: Literal["episode_cvar", "distorted_gae"] = "episode_cvar"
@@ -174,6 +188,7 @@ class FiRLSettings(PPOSettings):
         check_positive("algo.huber_kappa", self.huber_kappa)
         check_unit("algo.critic_lambda", self.critic_lambda, low_open=False)
         check_unit("algo.soft_risk_fraction", self.soft_risk_fraction, low_open=False)
+        check_delay(self.soft_risk_delay, self.soft_risk_fraction)
         check_at_least("algo.num_quantiles", self.num_quantiles, 1)
         if self.alpha_range is not None:
             if len(self.alpha_range) != 2:

@@ -6,10 +6,13 @@ worst α of the episodes, and while a rare success lies outside that tail the gr
 ("blindness to success"); it can then settle on the safest way to fail. Starting risk-neutral and
 tightening the level lets the policy find the successes first and then make them safe:
 
-    α_k = 1 − (1 − α)·min(1, s_k / (ν·S))
+    α_k = 1 − (1 − α)·clip((s_k − δ·S) / ((ν − δ)·S), 0, 1)
 
-with ``s_k`` the env steps collected before iteration ``k``, ``S`` those of the whole planned run and
-``ν = soft_risk_fraction`` (the paper's 0.8; 0 switches the schedule off). It reuses the step counter
+with ``s_k`` the env steps collected before iteration ``k``, ``S`` those of the whole planned run,
+``ν = soft_risk_fraction`` (the paper's 0.8; 0 switches the schedule off) and ``δ = soft_risk_delay``
+(default 0, the paper's schedule): the share of the run held risk-neutral (α = 1) before the level
+starts to move, so that a method whose objective ignores episodes above its α-quantile (return
+capping caps exactly those) sees the first arrivals before it becomes risk-averse. It reuses the step counter
 and the planned length of β_KL's anneal (:class:`~legged_firl.rl.stepwise_ppo.StepwisePPO`): the
 counter is in the checkpoint and the plan is re-made by ``FirlRunner.learn``, so a resumed run has
 the same α at every iteration as one that never stopped. Under a bare rsl-rl runner nobody tells the
@@ -25,12 +28,15 @@ DEFAULT_SOFT_RISK_FRACTION = 0.8
 """ν of Greenberg et al. (2022): α reaches the target after 80 % of the planned run."""
 
 
-def soft_risk_alpha(target: float, env_steps: float, anneal_steps: float) -> float:
-    """``1 − (1 − target)·min(1, env_steps/anneal_steps)``: exactly 1 at the start, exactly ``target`` at
-    and after the end of the anneal; ``anneal_steps <= 0`` is no schedule (``target`` throughout)."""
+def soft_risk_alpha(target: float, env_steps: float, anneal_steps: float, delay_steps: float = 0.0) -> float:
+    """``1 − (1 − target)·clip((env_steps − delay_steps)/(anneal_steps − delay_steps), 0, 1)``: exactly 1
+    up to ``delay_steps``, exactly ``target`` at and after ``anneal_steps``; ``anneal_steps <= 0`` is no
+    schedule (``target`` throughout)."""
     if anneal_steps <= 0.0 or env_steps >= anneal_steps:
         return target
-    return 1.0 - (1.0 - target) * (env_steps / anneal_steps)
+    if env_steps <= delay_steps:
+        return 1.0
+    return 1.0 - (1.0 - target) * ((env_steps - delay_steps) / (anneal_steps - delay_steps))
 
 
 class SoftRiskMixin(StepwisePPO):
@@ -51,18 +57,30 @@ class SoftRiskMixin(StepwisePPO):
     current_alpha: float
     """The α of the coming rollout and update."""
 
-    def _init_soft_risk(self, soft_risk_fraction: float) -> None:
-        """Validate ν and set the first iteration's α (the target until a plan is told)."""
+    soft_risk_delay: float
+    """δ: fraction of the planned run held at α = 1 before the level moves (0: the paper's schedule)."""
+
+    def _init_soft_risk(self, soft_risk_fraction: float, soft_risk_delay: float = 0.0) -> None:
+        """Validate ν and δ and set the first iteration's α (the target until a plan is told)."""
         if not 0.0 <= soft_risk_fraction <= 1.0:
             raise ConfigError(f"algo.soft_risk_fraction={soft_risk_fraction} is not allowed; must be in [0, 1]")
+        if not 0.0 <= soft_risk_delay < max(soft_risk_fraction, 1e-12):
+            raise ConfigError(
+                f"algo.soft_risk_delay={soft_risk_delay} is not allowed; must be in [0, algo.soft_risk_fraction"
+                f"={soft_risk_fraction})"
+            )
         self.soft_risk_fraction = float(soft_risk_fraction)
+        self.soft_risk_delay = float(soft_risk_delay)
         self._refresh_alpha()
 
     def scheduled_alpha(self, target: float) -> float:
         """``target`` moved along the schedule to the current iteration (``target`` when no plan is known)."""
         if self.planned_env_steps is None:
             return target
-        return soft_risk_alpha(target, self.env_steps, self.soft_risk_fraction * self.planned_env_steps)
+        planned = self.planned_env_steps
+        return soft_risk_alpha(
+            target, self.env_steps, self.soft_risk_fraction * planned, self.soft_risk_delay * planned
+        )
 
     def _apply_alpha(self, alpha: float) -> None:
         """Hand a new :attr:`current_alpha` to whatever keeps its own copy (nothing here)."""
