@@ -99,14 +99,9 @@ class LocomotionEnv(GoalReachingEnv):
             self.grid.origin_xy,
             task.physics,
         )
+        limits = task.physics  # contacts and constraint rows per world
         self.sim = SimWorld(
-            model,
-            self.num_envs,
-            device,
-            task.control_decimation,
-            nconmax=task.physics.nconmax,
-            njmax=task.physics.njmax,
-            capture=capture,
+            model, self.num_envs, device, task.control_decimation, limits.nconmax, limits.njmax, capture
         )
         self.dt = self.sim.dt
         self.ground = GroundTruth(self.grid, device)

@@ -43,10 +43,9 @@ class RowLoad:
 
 def contacts_per_world(env: LocomotionEnv) -> torch.Tensor:
     """[N] contacts each world has after the last physics substep."""
-    data = env.sim.data
-    n = min(int(env.sim.nacon[0]), env.sim.naconmax)
-    worldid = wp.to_torch(data.contact.worldid)[:n].long()
-    return torch.bincount(worldid, minlength=env.num_envs)
+    worldid = wp.to_torch(env.sim.data.contact.worldid).long()  # [naconmax]; the first nacon are live
+    live = torch.arange(worldid.numel(), device=worldid.device) < env.sim.nacon  # no host sync
+    return torch.bincount(worldid.clamp(0, env.num_envs - 1), weights=live.float(), minlength=env.num_envs).long()
 
 
 def measure_load(env: LocomotionEnv, steps: int, action_std: float, seed: int = 0) -> list[RowLoad]:

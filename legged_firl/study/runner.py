@@ -159,9 +159,10 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
         "commit": trained.get("commit", environment.get("commit", "")),
         "conditions": {name: list(specs) for name, specs in CONDITIONS.items() if name in run.conditions},
     }
-    # The plan the run was trained under (a run trained before it records none, whatever the evaluation's call).
-    if trained.get("plan_sha256") or ("plan_sha256" in environment and not trained):
-        done["plan_sha256"] = trained.get("plan_sha256") or environment["plan_sha256"]
+    # The plan the run was trained under (one trained without a plan records none, whatever this call has).
+    plan_sha256 = trained.get("plan_sha256") if trained else environment.get("plan_sha256")
+    if plan_sha256:
+        done["plan_sha256"] = plan_sha256
     write_text_atomic(run.result_dir / DONE_FILE, json.dumps(done, indent=2) + "\n")
     return _add_checkpoint_evals(run, scripts_dir, environment) or StudyOutcome(run, "ok", str(run.result_dir))
 
