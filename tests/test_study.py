@@ -799,6 +799,13 @@ def test_a_family_of_tests_is_holm_adjusted_and_the_verdicts_follow(tmp_path: Pa
     assert pair[0].checks[0].ours.endswith("Holm p = 0.100 (2 tests)")
 
 
+def _git(root: Path, *args: str) -> None:
+    import subprocess
+
+    ident = ["-c", "user.name=t", "-c", "user.email=t@t", "-c", "commit.gpgsign=false"]
+    subprocess.run(["git", "-C", str(root), *ident, *args], check=True, capture_output=True)
+
+
 def test_a_claim_counts_only_runs_made_under_its_plan(tmp_path: Path):
     import hashlib
 
@@ -822,12 +829,46 @@ def test_a_claim_counts_only_runs_made_under_its_plan(tmp_path: Path):
     result = evaluate_claim(root, claim)
     assert result.verdict == "inconclusive" and result.reason.startswith("6 run(s) not made under docs/study-plan.md")
     stamp(done_files, digest)
+    result = evaluate_claim(root, claim)  # the right hash, but no history to show the plan came first
+    assert result.verdict == "inconclusive" and "is not a git work tree" in result.reason
+    _git(root, "init", "-q")
+    assert "plan docs/study-plan.md is not committed" in evaluate_claim(root, claim).reason
+    _git(root, "add", "docs")
+    _git(root, "commit", "-q", "-m", "plan")
+    assert evaluate_claim(root, claim).verdict == "holds"  # summaries not committed yet: newer than the plan
+    _git(root, "add", "results")
+    _git(root, "commit", "-q", "-m", "runs")
     assert evaluate_claim(root, claim).verdict == "holds"
     stamp(done_files[:1], "0" * 64)  # one run made under another version of the plan
     result = evaluate_claim(root, claim)
     assert result.verdict == "inconclusive" and "1 run(s) not made under" in result.reason
     plan_file.write_text("# plan, edited after the runs\n")
     assert "6 run(s)" in evaluate_claim(root, claim).reason
+
+
+def test_a_plan_committed_with_or_after_its_runs_confirms_nothing(tmp_path: Path):
+    import hashlib
+
+    from legged_firl.study.claims import evaluate_claim
+
+    root = _claim_results(tmp_path)
+    plan_file = root / "docs" / "study-plan.md"
+    plan_file.parent.mkdir()
+    plan_file.write_text("# plan\n")
+    claim = {**_test_claim("c", ""), "plan": "docs/study-plan.md"}
+    done_files = sorted((root / "results").glob("ramp_climb/*/seed*/run.json"))
+    for f in done_files:
+        f.write_text(json.dumps({**json.loads(f.read_text()), "plan_sha256": hashlib.sha256(b"# plan\n").hexdigest()}))
+    _git(root, "init", "-q")
+    _git(root, "add", "results/ramp_climb/ppo")  # three summaries first, then the plan with the other three
+    _git(root, "commit", "-q", "-m", "runs")
+    _git(root, "add", "-A")
+    _git(root, "commit", "-q", "-m", "plan and runs")
+    result = evaluate_claim(root, claim)
+    assert result.verdict == "inconclusive"
+    assert result.reason.startswith("6 run summary(ies) committed before or with docs/study-plan.md")
+    plan_file.write_text("# plan\n\n")  # uncommitted edit (its hash no longer matches either)
+    assert "6 run(s) not made under" in evaluate_claim(root, claim).reason
 
 
 def test_run_json_records_the_plan_the_run_was_trained_under(tmp_path: Path):

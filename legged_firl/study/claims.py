@@ -19,7 +19,8 @@ adjusted (:func:`legged_firl.eval.stats.holm`) before they are compared with ``a
 hypotheses share one family-wise error rate. A claim may name the ``plan`` it was fixed in (a file in the
 repository, e.g. ``docs/study-plan.md``): every run it rests on must record that file's sha256 in its
 ``run.json`` (``study.py run --plan``), else the verdict is **inconclusive** — a run made under another plan,
-or none, cannot confirm what the plan fixed.
+or none, cannot confirm what the plan fixed — and git must show the plan committed before every one of those
+runs' summaries (:mod:`legged_firl.study.provenance`), since a hash proves which text, not when.
 
 A gate says when the claim can be tested at all (``ppo``'s success above 0 for a claim about the
 energy of a crossing): a failed gate makes the verdict **inconclusive**. Otherwise any *against* makes it
@@ -43,6 +44,7 @@ from legged_firl.errors import InputError
 from legged_firl.eval.compare import read_json
 from legged_firl.eval.stats import holm
 from legged_firl.study.layout import DONE_FILE, pooled_runs, variant_name
+from legged_firl.study.provenance import plan_order_problem
 from legged_firl.study.stats import group_test, parse_group, read_metric
 
 VERDICTS: tuple[str, ...] = ("holds", "does not hold", "inconclusive")
@@ -246,9 +248,10 @@ def _plan_problem(root: Path, claim: Mapping[str, Any]) -> str | None:
     if not path.is_file():
         return f"its plan {plan} is not in the tree"
     digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    off = [run for run in _claim_runs(root, claim) if read_json(run / DONE_FILE).get("plan_sha256") != digest]
+    runs = _claim_runs(root, claim)
+    off = [run for run in runs if read_json(run / DONE_FILE).get("plan_sha256") != digest]
     if not off:
-        return None
+        return plan_order_problem(root, plan, [run / DONE_FILE for run in runs])
     named = ", ".join(run.relative_to(root).as_posix() for run in off[:3]) + (" …" if len(off) > 3 else "")
     return f"{len(off)} run(s) not made under {plan} (sha256 {digest[:12]}): {named}"
 
