@@ -5,7 +5,9 @@
 - ``env_physics_steps_per_s``: the captured decimation graph that ``env.step`` replays, timed
   alone on the env's own worlds (physics steps = worlds × decimation per replay).
 - ``env_steps_per_s``: whole ``env.step`` calls (physics + observations, cost, reward, resets).
-- ``train_steps_per_s``: rsl-rl iterations (collection + update) of the chosen algorithm.
+- ``train_steps_per_s``: rsl-rl iterations (collection + update) of the chosen algorithm;
+  ``update_s`` is the part of an iteration spent in the algorithm's update (timed around ``alg.update``,
+  synchronised), the rest is collection.
 Ratios: ``physics_ratio = env_physics / bare`` (the env's overhead on the physics itself) and
 ``env_over_bare_env_bound = env_steps·decimation / bare`` (the whole step against the physics bound).
 """
@@ -133,6 +135,23 @@ def _fresh_data(model):
     return data
 
 
+def _time_updates(runner: FirlRunner, device: str) -> list[float]:
+    """Wrap ``runner.alg.update`` so that each call's duration (synchronised) is appended to the returned list."""
+    times: list[float] = []
+    update = runner.alg.update
+
+    def timed(*args: Any, **kwargs: Any) -> Any:
+        _sync(device)
+        start = time.perf_counter()
+        out = update(*args, **kwargs)
+        _sync(device)
+        times.append(time.perf_counter() - start)
+        return out
+
+    runner.alg.update = timed  # type: ignore[method-assign]
+    return times
+
+
 def measure(req: BenchRequest) -> dict[str, Any]:
     """Run every measurement for each world count; returns the JSON-ready report."""
     device = resolve_device(req.device)
@@ -165,6 +184,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
         cfg["check_for_nan"] = False
         runner = FirlRunner(env, cfg, log_dir=None, device=device)
         runner.learn(1)  # warm-up: allocations, first backward
+        update_times = _time_updates(runner, device)
         _sync(device)
         t0 = time.perf_counter()
         runner.learn(req.train_iterations)
@@ -184,6 +204,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
                 "env_steps_per_s": env_sps,
                 "train_steps_per_s": steps_per_iter * req.train_iterations / train_s,
                 "train_iteration_s": train_s / req.train_iterations,
+                "update_s": sum(update_times) / max(len(update_times), 1),
                 "bare_physics_from_env_state_steps_per_s": bare_env_state,
                 "physics_ratio": env_physics / bare,
                 "physics_ratio_same_state": env_physics / bare_env_state,
@@ -219,6 +240,7 @@ def table(report: dict[str, Any]) -> str:
         "env steps/s",
         "train steps/s",
         "iter s",
+        "update s",
     ]
     lines = [
         f"{report['task']} / {report['algo']} on {report['device']} ({report['device_name']})",
@@ -235,6 +257,7 @@ def table(report: dict[str, Any]) -> str:
             f"{r['env_steps_per_s']:.0f}",
             f"{r['train_steps_per_s']:.0f}",
             f"{r['train_iteration_s']:.3f}",
+            f"{r['update_s']:.3f}",
         ]
         lines.append("  ".join(f"{v:>13}" for v in vals))
     return "\n".join(lines)
