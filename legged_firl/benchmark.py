@@ -47,6 +47,8 @@ class BenchRequest:
     overrides: list[str]
     eager: bool = False
     """Also time env.step with eager (uncaptured) physics, for the capture speed-up."""
+    step_graph: bool = False
+    """Also time env.step replayed as one CUDA graph, and train with it (CUDA only)."""
     profile_steps: int = 0
     """If > 0, add a torch.profiler table of that many env steps per world count (key ``profile``)."""
 
@@ -152,6 +154,18 @@ def _time_updates(runner: FirlRunner, device: str) -> list[float]:
     return times
 
 
+def _train(env: Any, cfg: dict[str, Any], iterations: int, device: str) -> tuple[float, list[float]]:
+    """Seconds for ``iterations`` rsl-rl iterations after one warm-up iteration, and each update's seconds."""
+    runner = FirlRunner(env, cfg, log_dir=None, device=device)
+    runner.learn(1)  # warm-up: allocations, first backward
+    update_times = _time_updates(runner, device)
+    _sync(device)
+    t0 = time.perf_counter()
+    runner.learn(iterations)
+    _sync(device)
+    return time.perf_counter() - t0, update_times
+
+
 def measure(req: BenchRequest) -> dict[str, Any]:
     """Run every measurement for each world count; returns the JSON-ready report."""
     device = resolve_device(req.device)
@@ -182,15 +196,16 @@ def measure(req: BenchRequest) -> dict[str, Any]:
 
         cfg = presets.make_train_cfg(req.algo, dict(task.algo))
         cfg["check_for_nan"] = False
-        runner = FirlRunner(env, cfg, log_dir=None, device=device)
-        runner.learn(1)  # warm-up: allocations, first backward
-        update_times = _time_updates(runner, device)
-        _sync(device)
-        t0 = time.perf_counter()
-        runner.learn(req.train_iterations)
-        _sync(device)
-        train_s = time.perf_counter() - t0
         steps_per_iter = cfg["num_steps_per_env"] * num_envs
+        train_s, update_times = _train(env, cfg, req.train_iterations, device)
+
+        graph_sps = graph_train_sps = None
+        if req.step_graph:
+            env.enable_step_graph()
+            for _ in range(5):  # two eager warm-up steps, the capture, two replays
+                env.step(actions)
+            graph_sps = num_envs * req.steps / _timed(partial(env.step, actions), req.steps, device)
+            graph_train_sps = steps_per_iter * req.train_iterations / _train(env, cfg, req.train_iterations, device)[0]
 
         env_sps = num_envs * req.steps / env_s
         env_physics = num_envs * env.sim.decimation * req.steps / physics_s
@@ -211,10 +226,12 @@ def measure(req: BenchRequest) -> dict[str, Any]:
                 "env_over_bare_env_bound": env_sps * env.sim.decimation / bare,
                 "decimation": env.sim.decimation,
                 "env_steps_per_s_eager": eager_sps,
+                "env_steps_per_s_step_graph": graph_sps,
+                "train_steps_per_s_step_graph": graph_train_sps,
                 "profile": profile_table,
             }
         )
-        del runner, env
+        del env
     return {
         "task": req.task,
         "algo": req.algo,
@@ -238,7 +255,9 @@ def table(report: dict[str, Any]) -> str:
         "ratio",
         "ratio same st",
         "env steps/s",
+        "graph steps/s",
         "train steps/s",
+        "graph train/s",
         "iter s",
         "update s",
     ]
@@ -255,7 +274,9 @@ def table(report: dict[str, Any]) -> str:
             f"{r['physics_ratio']:.2f}",
             f"{r['physics_ratio_same_state']:.2f}",
             f"{r['env_steps_per_s']:.0f}",
+            "-" if r["env_steps_per_s_step_graph"] is None else f"{r['env_steps_per_s_step_graph']:.0f}",
             f"{r['train_steps_per_s']:.0f}",
+            "-" if r["train_steps_per_s_step_graph"] is None else f"{r['train_steps_per_s_step_graph']:.0f}",
             f"{r['train_iteration_s']:.3f}",
             f"{r['update_s']:.3f}",
         ]

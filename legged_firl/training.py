@@ -67,6 +67,8 @@ class TrainRequest:
     """Iterations between two progress lines (None: about :data:`PROGRESS_LINES` lines a run)."""
     full_summary: bool = False
     """Also print rsl-rl's per-iteration summary (some 40 lines an iteration)."""
+    step_graph: bool = False
+    """Replay each env step as one CUDA graph (CUDA only; the physics alone is one graph either way)."""
 
 
 @dataclass
@@ -87,6 +89,7 @@ class TrainPlan:
     time_limit_s: float | None = None
     progress_every: int = 1
     full_summary: bool = False
+    step_graph: bool = False
     changed_on_resume: dict[str, tuple[Any, Any]] = field(default_factory=dict)
     """``key: (old, new)`` for every setting this resumed run changes (see :func:`resume_notice`)."""
 
@@ -216,6 +219,8 @@ def plan_training(req: TrainRequest) -> TrainPlan:
     train_cfg["check_for_nan"] = device == "cpu"
 
     on_cpu = device == "cpu"
+    if req.step_graph and on_cpu:
+        raise InputError("--step-graph needs a CUDA device (--device cuda); on cpu the physics is already one graph")
     num_envs = req.num_envs if req.num_envs is not None else (DEFAULT_CPU_NUM_ENVS if on_cpu else task.num_envs)
     max_iterations = (
         req.max_iterations if req.max_iterations is not None else (DEFAULT_CPU_ITERATIONS if on_cpu else 1500)
@@ -257,6 +262,7 @@ def plan_training(req: TrainRequest) -> TrainPlan:
         time_limit_s=time_limit_s,
         progress_every=req.progress_every or max(1, round(max_iterations / PROGRESS_LINES)),
         full_summary=req.full_summary,
+        step_graph=req.step_graph,
         changed_on_resume=changed,
     )
 
@@ -311,6 +317,8 @@ def train(plan: TrainPlan) -> Path:
     """
     seed_everything(plan.seed)
     env = build_env(plan.task, plan.algo, plan.num_envs, plan.device, plan.seed)
+    if plan.step_graph:
+        env.enable_step_graph()
     write = plan.rank == 0
     runner = FirlRunner(env, plan.train_cfg, log_dir=str(plan.run_dir) if write else None, device=plan.device)
     runner.run_info = run_info(plan, env)

@@ -22,6 +22,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--eager", action="store_true", help="also time uncaptured (eager) physics")
     parser.add_argument(
+        "--step-graph",
+        action="store_true",
+        help="also time env.step replayed as one CUDA graph, and train with it (cuda only)",
+    )
+    parser.add_argument(
         "--profile-steps",
         type=int,
         default=0,
@@ -37,6 +42,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ranges.check_int("--steps", args.steps, 1, ranges.MAX_STEPS)
     ranges.check_int("--train-iterations", args.train_iterations, 1, ranges.MAX_ITERATIONS)
     ranges.check_int("--profile-steps", args.profile_steps, 0, ranges.MAX_STEPS)
+    if args.step_graph and args.device == "cpu":
+        parser.error("--step-graph needs --device cuda (on cpu the physics is already one graph)")
     from legged_firl.benchmark import BenchRequest, measure, table
 
     report = measure(
@@ -49,6 +56,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             train_iterations=args.train_iterations,
             overrides=args.set,
             eager=args.eager,
+            step_graph=args.step_graph,
             profile_steps=args.profile_steps,
         )
     )

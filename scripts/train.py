@@ -64,6 +64,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--full-summary", action="store_true", help="also print rsl-rl's per-iteration summary (some 40 lines each)"
     )
     parser.add_argument(
+        "--step-graph",
+        action="store_true",
+        help="replay each env step (physics, observations, reward, resets) as one CUDA graph (cuda only)",
+    )
+    parser.add_argument(
         "--distributed", action="store_true", help="multi-GPU through torchrun (one cuda:LOCAL_RANK per rank)"
     )
     parser.add_argument("--list-tasks", action="store_true", help="print the known tasks and exit")
@@ -92,6 +97,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             time_limit_min=args.time_limit_min,
             progress_every=args.progress_every,
             full_summary=args.full_summary,
+            step_graph=args.step_graph,
         )
     )
     notice = resume_notice(plan)

@@ -25,6 +25,17 @@ NUM_ENVS = 256
 SIM_STATE = ("qpos", "qvel", "qacc_warmstart", "xfrc_applied", "time")
 
 
+def _assert_same_step(obs_a, obs_b, done_a, done_b, step: int) -> None:
+    """GPU contact physics is not bit-reproducible (atomic sums): a few worlds differ after a step
+    (seen: 1-3 of 256, in joint velocities and, through touchdowns, the estimator). A stale stream or
+    stale graph input would put every world off, so: at most 5 % of the worlds differ."""
+    for group in ("actor", "critic"):
+        close = torch.isclose(obs_a[group], obs_b[group], atol=2e-3, rtol=1e-3)
+        worlds_off = int((~close).any(dim=-1).sum())
+        assert worlds_off <= NUM_ENVS // 20, f"{group}, step {step}: {worlds_off} of {NUM_ENVS} worlds differ"
+    assert int((done_a != done_b).sum()) <= NUM_ENVS // 20, f"episode ends differ at step {step}"
+
+
 def test_graph_launch_observations_equal_eager_steps():
     """Each step starts both envs from the same physics state, so only the step itself is compared.
 
@@ -48,18 +59,65 @@ def test_graph_launch_observations_equal_eager_steps():
         obs_c, _, done_c, _ = captured.step(actions)
         obs_e, _, done_e, _ = eager.step(actions)
         # Read right after the step on torch's stream: a missing wait would show stale values here.
-        # GPU contact physics is not bit-reproducible (atomic sums): a few worlds differ after a step
-        # (seen: 1-3 of 256, in joint velocities and, through touchdowns, the estimator). A stale
-        # stream would put every world off, so: at most 5 % of the worlds differ.
-        for group in ("actor", "critic"):
-            close = torch.isclose(obs_c[group], obs_e[group], atol=2e-3, rtol=1e-3)
-            worlds_off = int((~close).any(dim=-1).sum())
-            assert worlds_off <= NUM_ENVS // 20, f"{group}, step {step}: {worlds_off} of {NUM_ENVS} worlds differ"
-        assert int((done_c != done_e).sum()) <= NUM_ENVS // 20, f"episode ends differ at step {step}"
+        _assert_same_step(obs_c, obs_e, done_c, done_e, step)
         moved = torch.maximum(moved, (captured.sim.qpos[~done_c] - before[~done_c]).abs().max())
     # A graph that never ran (or ran on stale inputs) would leave the state where it was.
     assert moved > 1e-3
     assert torch.isfinite(captured.sim.qpos).all()
+
+
+@pytest.mark.parametrize("task_name", ["ramp_climb", "staircase"])
+def test_a_replayed_step_graph_agrees_with_the_eager_step(task_name: str):
+    """The whole step as one CUDA graph: same observations, rewards and ends as the eager step from
+    the same state; state tensors keep their addresses; every replay draws new random numbers and
+    counts one step."""
+    from legged_firl.envs.locomotion_env import LocomotionEnv
+    from legged_firl.envs.task import load_task
+
+    task = load_task(task_name, [("randomization.observation_noise", 0.0)])
+    graphed = LocomotionEnv(task, num_envs=NUM_ENVS, device="cuda", seed=3)
+    eager = LocomotionEnv(task, num_envs=NUM_ENVS, device="cuda", seed=3)
+    graphed.enable_step_graph()
+    gen = torch.Generator(device="cuda").manual_seed(0)
+    offsets = []
+    for step in range(12):
+        for name in SIM_STATE:
+            getattr(eager.sim, name).copy_(getattr(graphed.sim, name))
+        for name in ("episode_length_buf", "rows", "cols", "goal", "start_xy", "prev_goal_dist", "last_actions"):
+            setattr(eager, name, getattr(graphed, name).clone())
+        actions = 0.5 * torch.randn(NUM_ENVS, graphed.num_actions, device="cuda", generator=gen)
+        obs_g, rew_g, done_g, _ = graphed.step(actions)
+        obs_e, rew_e, done_e, _ = eager.step(actions)
+        _assert_same_step(obs_g, obs_e, done_g, done_e, step)
+        assert int((~torch.isclose(rew_g, rew_e, atol=1e-4, rtol=1e-3)).sum()) <= NUM_ENVS // 20, (
+            f"rewards, step {step}"
+        )
+        offsets.append(graphed.generator.get_offset())
+        if step == 2:  # the capture (after two eager warm-up steps): from here on nothing may move
+            rows = graphed.rows
+    assert graphed.step_graph is not None and graphed.step_graph.replays == 10  # two eager warm-up steps
+    assert graphed.rows is rows, "a state tensor moved: the graph would read stale memory"
+    assert graphed.common_step_counter == 12 and int(graphed.step_count) == 12
+    assert all(b > a for a, b in zip(offsets[2:], offsets[3:])), f"replays drew no new random numbers: {offsets}"
+
+
+def test_train_with_the_step_graph_on_cuda(tmp_path: Path):
+    proc = run_script(
+        "train.py",
+        "--task",
+        "ramp_climb",
+        "--device",
+        "cuda",
+        "--num-envs",
+        str(NUM_ENVS),
+        "--max-iterations",
+        "3",
+        "--step-graph",
+        "--run-dir",
+        str(tmp_path / "graph"),
+    )
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "graph" / "model_2.pt").is_file()
 
 
 def test_train_resume_play_export_on_cuda(tmp_path: Path):

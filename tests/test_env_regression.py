@@ -4,7 +4,8 @@
 Three checks per case, on one env build:
 
 - on this machine, bit for bit: the rollout replayed from the env's saved state (what a checkpoint
-  carries) gives the same digests at every step;
+  carries) gives the same digests at every step, and so does the rollout with each step reconciled as
+  a replayed CUDA graph step would be (``enable_step_graph(emulate=True)``);
 - against the record, bit for bit where this kind of CPU has a reference of its own in
   ``tests/data/env_regression.json`` (torch's kernels differ between kinds of CPU, so another kind
   differs in the last bits without anything being wrong);
@@ -90,7 +91,18 @@ def test_rollout_replays_bit_for_bit_and_matches_the_reference(name: str):
 
     env.load_state_dict(saved)
     replayed, _, _ = regression.rollout(env, name)
-    assert _problems({g: {k: " ".join(v) for k, v in d.items()} for g, d in digests.items()}, replayed) == {}
+    expected = {g: {k: " ".join(v) for k, v in d.items()} for g, d in digests.items()}
+    assert _problems(expected, replayed) == {}
+
+    # The same rollout with each step reconciled as a captured CUDA graph step would be (state tensors
+    # written back in place, nothing a replay could not repeat): bit for bit the eager digests.
+    env.load_state_dict(saved)
+    env.enable_step_graph(emulate=True)
+    try:
+        graphed, _, _ = regression.rollout(env, name)
+    finally:
+        env.step_graph = None
+    assert _problems(expected, graphed) == {}
 
     label = regression.machine_label()
     problems = {kind: _problems(reference[name], digests) for kind, reference in references.items()}

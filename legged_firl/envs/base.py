@@ -37,8 +37,9 @@ from legged_firl.envs.terms import (
     noise_half_widths,
     observe,
 )
-from legged_firl.errors import ConfigError
+from legged_firl.errors import ConfigError, InputError
 from legged_firl.sim import SimWorld
+from legged_firl.sim.step_graph import StepGraph
 
 __all__ = ["FALL_REASONS", "CourseMap", "EvalEnv", "GoalReachingEnv", "StepOutcome", "StepRecord"]
 
@@ -123,6 +124,7 @@ class EvalEnv(Protocol):
 
     def get_observations(self) -> TensorDict: ...
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]: ...
+    def enable_step_graph(self, emulate: bool = False) -> None: ...
     def set_rows(self, rows: torch.Tensor) -> None: ...
     def robot_mass_kg(self) -> torch.Tensor: ...
     def base_mass_kg(self) -> float: ...
@@ -175,6 +177,9 @@ class GoalReachingEnv(VecEnv):
         self.set_yardstick_cost(task.cost)
         self._reward_cost_cfg = CostConfig(**{**to_dict(task.cost), "kind": cost_kind})
         self.common_step_counter = 0
+        self.step_count = torch.zeros((), dtype=torch.long, device=device)
+        """``common_step_counter`` on the device, for what a step computes from it (a graph cannot read Python)."""
+        self.step_graph: StepGraph | None = None  # set by enable_step_graph
 
     def set_yardstick_cost(self, cost: CostConfig) -> None:
         """Score every step with ``cost``'s weights as a Finsler cost (default: the task's own cost).
@@ -235,6 +240,7 @@ class GoalReachingEnv(VecEnv):
         """Continue from a :meth:`state_dict` of an env of the same task and world count (``InputError`` otherwise)."""
         load_episode_state(self, state, self.EPISODE_STATE)
         self.rewards.load_state_dict(state.get("reward_terms", {}))
+        self.step_count.fill_(self.common_step_counter)
 
     def reset_worlds(self, mask: torch.Tensor) -> None:
         """Reset the worlds in ``mask`` [N] bool (others untouched) and observe again."""
@@ -246,13 +252,24 @@ class GoalReachingEnv(VecEnv):
         self.rows = rows.to(self.device).long().clamp(0, self.num_rows - 1)
         self.reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
 
+    def enable_step_graph(self, emulate: bool = False) -> None:
+        """From now on replay each step as one CUDA graph (physics and torch work; see StepGraph);
+        ``emulate``: on any device, check each step against the graph's rules instead."""
+        if not emulate and not str(self.device).startswith("cuda"):
+            raise InputError(f"a step graph needs a CUDA device; this env is on {self.device}")
+        self.step_graph = StepGraph(self, self._step, emulate=emulate)
+
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         """Apply ``actions`` [N, J] for one control interval; auto-reset finished worlds."""
+        return self._step(actions) if self.step_graph is None else self.step_graph(actions)
+
+    def _step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]:
         self._apply_actions(actions)
         self._before_physics()
         self.sim.step()
         self.episode_length_buf = self.episode_length_buf + 1
         self.common_step_counter += 1
+        self.step_count += 1
 
         s = self._read_state()
         cost_inputs = self._sense(s)

@@ -46,10 +46,11 @@ def toward_goal(env: Any, s: State) -> Tensor:
     return (s["lin_vel_w"][:, :2] * goal_dir).sum(-1).clamp(max=target if target > 0 else 1.0)
 
 
-def shaping_anneal(env: Any) -> float:
-    """1 → 0 linearly over ``reward.shaping_anneal_steps`` env steps (summed over worlds)."""
+def shaping_anneal(env: Any) -> Tensor:
+    """1 → 0 linearly over ``reward.shaping_anneal_steps`` env steps (summed over worlds); a 0-dim
+    float64 tensor read from the device counter, so a replayed step graph anneals too."""
     steps = env.task.reward.shaping_anneal_steps
-    return max(0.0, 1.0 - env.common_step_counter * env.num_envs / max(steps, 1))
+    return (1.0 - env.step_count.double() * env.num_envs / max(steps, 1)).clamp(min=0.0)
 
 
 def action_rate(env: Any, s: State) -> Tensor:

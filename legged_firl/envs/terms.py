@@ -50,7 +50,7 @@ class RewardTerm:
     dt_power: int = 0
     """1: a rate, integrated over the control interval (legged_gym's ``* dt``); -1: a per-step
     displacement turned into a velocity; 0: a per-step amount."""
-    schedule: Callable[[Any], float] | None = None
+    schedule: Callable[[Any], float | Tensor] | None = None
     """Factor on the weight computed each step from the env (an annealed shaping term); None: 1."""
 
 
@@ -116,7 +116,7 @@ class RewardTerms:
         parts: dict[str, Tensor] = {}
         for name, term in self.terms.items():
             value = self.funcs[name](env, state)
-            weight = term.sign * (1.0 if term.weight is None else getattr(self.weights, term.weight))
+            weight: float | Tensor = term.sign * (1.0 if term.weight is None else getattr(self.weights, term.weight))
             if term.schedule is not None:
                 weight = weight * term.schedule(env)
             value = weight * value

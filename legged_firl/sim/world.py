@@ -15,6 +15,7 @@ import torch
 import warp as wp
 
 from legged_firl.errors import InputError
+from legged_firl.sim.step_graph import physics_in_torch_capture
 
 PER_WORLD_FIELDS = ("geom_friction", "body_mass", "actuator_gainprm", "actuator_biasprm")
 """Model fields copied to one row per world so domain randomisation can differ between worlds."""
@@ -233,7 +234,9 @@ class SimWorld:
 
     def step(self) -> None:
         """Advance every world by one control interval (``decimation`` physics steps)."""
-        if self._graph is not None:
+        if self.wp_device.is_cuda and torch.cuda.is_current_stream_capturing():
+            physics_in_torch_capture(self.wp_device, self._substeps)  # a whole env step being captured
+        elif self._graph is not None:
             self.launch(self._graph)
         else:
             self._run_eager()

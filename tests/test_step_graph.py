@@ -1,0 +1,90 @@
+"""The rules a whole env step must keep to be replayed as one CUDA graph (legged_firl.sim.step_graph),
+checked on the CPU: the capture's reconciliation on small objects, and on the real envs in
+tests/test_env_regression.py (an emulated graph step gives the eager rollout bit for bit)."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from legged_firl.sim.step_graph import GraphUnsafe, StepGraph, _Reconciler, snapshot
+
+
+class Toy:
+    """A stand-in env: a counter, a rebound tensor, an in-place tensor, a dict of state."""
+
+    def __init__(self) -> None:
+        self.common_step_counter = 0
+        self.pos = torch.zeros(3)
+        self.total = torch.zeros(())
+        self.memory = {"last": torch.zeros(3)}
+        self.rate = 0.5
+
+    def step(self, actions: torch.Tensor) -> torch.Tensor:
+        self.common_step_counter += 1
+        self.memory["last"] = self.pos.clone()
+        self.pos = self.pos + actions
+        self.total += actions.sum()
+        return self.pos * self.rate
+
+
+def _reconciled(env: Toy, change) -> None:
+    before = snapshot(env)
+    change(env)
+    _Reconciler(before).node(before, env, "env")
+
+
+def test_rebound_state_is_copied_back_into_the_tensors_the_step_started_with():
+    env = Toy()
+    graph = StepGraph(env, env.step, warmup=1, emulate=True)
+    outs = [graph(torch.ones(3))]  # the warm-up step is eager: it may rebind
+    pos, last, total = env.pos, env.memory["last"], env.total
+    outs += [graph(torch.ones(3) * k) for k in (2.0, 3.0)]
+    assert env.pos is pos and env.memory["last"] is last and env.total is total
+    assert env.pos.tolist() == [6.0] * 3 and env.memory["last"].tolist() == [3.0] * 3
+    assert float(env.total) == 18.0 and env.common_step_counter == 3
+    assert [o.tolist()[0] for o in outs] == [0.5, 1.5, 3.0]
+
+
+def test_a_tensor_rebound_outside_the_step_is_put_back_before_the_next_one():
+    env = Toy()
+    graph = StepGraph(env, env.step, warmup=0, emulate=True)
+    graph(torch.ones(3))
+    pos = env.pos
+    env.pos = torch.full((3,), 10.0)  # e.g. a reset or a loaded checkpoint
+    graph(torch.ones(3))
+    assert env.pos is pos and env.pos.tolist() == [11.0] * 3
+    env.pos = torch.zeros(4)
+    with pytest.raises(GraphUnsafe, match=r"env\.pos was replaced outside the step by \(4,\)"):
+        graph(torch.ones(3))
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda e: setattr(e, "pos", torch.zeros(4)), r"env\.pos: a \(3,\) torch.float32 tensor became \(4,\)"),
+        (lambda e: setattr(e, "pos", torch.zeros(3, dtype=torch.int64)), r"became \(3,\) torch.int64"),
+        (lambda e: setattr(e, "rate", 0.25), r"env\.rate: 0.5 became 0.25 inside the step"),
+        (lambda e: setattr(e, "extra", torch.zeros(1)), r"env: the step added \['extra'\]"),
+        (lambda e: setattr(e, "pos", e.memory["last"]), r"env\.pos: the step moved another attribute's tensor"),
+        (lambda e: setattr(e, "pos", e.total.expand(3)), r"env\.pos: the step keeps a view of state memory"),
+        (lambda e: e.memory.update(other=torch.zeros(1)), r"env\.memory: the step added \['other'\]"),
+    ],
+)
+def test_what_a_graph_cannot_replay_is_refused_with_its_place(change, message):
+    with pytest.raises(GraphUnsafe, match=message):
+        _reconciled(Toy(), change)
+
+
+def test_one_tensor_shared_by_two_attributes_cannot_take_two_values():
+    env = Toy()
+    env.alias = env.pos
+    with pytest.raises(GraphUnsafe, match="one tensor would take two different values"):
+        _reconciled(env, lambda e: (setattr(e, "pos", torch.ones(3)), setattr(e, "alias", torch.full((3,), 2.0))))
+
+
+def test_the_counter_may_change_and_nan_stays_itself():
+    env = Toy()
+    env.rate = float("nan")
+    _reconciled(env, lambda e: setattr(e, "common_step_counter", 7))
+    assert env.common_step_counter == 7
