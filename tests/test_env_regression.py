@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
+from host_traffic import HostTraffic
 
 from legged_firl.envs.task import load_task
 
@@ -103,6 +105,13 @@ def test_rollout_replays_bit_for_bit_and_matches_the_reference(name: str):
     finally:
         env.step_graph = None
     assert _problems(expected, graphed) == {}
+    # ... and a step neither makes tensors from host data nor reads values back (on a GPU: copies and
+    # syncs each step, and a graph capture that fails)
+    traffic = HostTraffic()
+    with torch.inference_mode(), traffic:  # as in training (the graph steps made inference tensors)
+        for scale in (0.5, 3.0):
+            env.step(scale * torch.ones(env.num_envs, env.num_actions))
+    assert not traffic.hits, f"{name}: host traffic in the step: {dict(traffic.hits)}"
 
     label = regression.machine_label()
     problems = {kind: _problems(reference[name], digests) for kind, reference in references.items()}

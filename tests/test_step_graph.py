@@ -88,3 +88,17 @@ def test_the_counter_may_change_and_nan_stays_itself():
     env.rate = float("nan")
     _reconciled(env, lambda e: setattr(e, "common_step_counter", 7))
     assert env.common_step_counter == 7
+
+
+def test_the_host_traffic_guard_sees_host_data_and_read_backs():
+    from host_traffic import HostTraffic
+
+    x = torch.ones(4)
+    traffic = HostTraffic()
+    with traffic:
+        x * torch.as_tensor([1.0, 2.0, 3.0, 4.0])  # host data: a copy to the device on a GPU
+        float(x.sum())  # a read-back: a sync
+        x[:, None][x > 0]  # a data-dependent shape
+        x[0] = 0.0  # a Python scalar is filled on the device: fine
+    ops = sorted(op for op, _ in traffic.hits)
+    assert ops == ["_local_scalar_dense", "index", "lift_fresh"]

@@ -19,9 +19,21 @@ def beta(slope_rad: Tensor, eta: float) -> Tensor:
     return eta * torch.clamp(torch.sin(slope_rad), min=0.0)
 
 
+_METRICS: dict[tuple, Tensor] = {}
+"""``diag(M)`` as a tensor per (values, dtype, device), made once: a step copies no host data to the
+device (a copy from unpinned host memory cannot be captured in a CUDA graph, and costs a sync)."""
+
+
+def _metric(metric_diag: list[float], like: Tensor) -> Tensor:
+    key = (tuple(float(x) for x in metric_diag), like.dtype, like.device)
+    if key not in _METRICS:
+        _METRICS[key] = torch.as_tensor(key[0], dtype=like.dtype, device=like.device)  # [3]
+    return _METRICS[key]
+
+
 def energy_sqrt_quadratic(v: Tensor, metric_diag: list[float]) -> Tensor:
     """sqrt(v^T M v) with M = diag(metric_diag) (eq. 1): a norm, hence 1-homogeneous and subadditive. [N]"""
-    m = torch.as_tensor(metric_diag, dtype=v.dtype, device=v.device)  # [3]
+    m = _metric(metric_diag, v)
     # clamp guards the sqrt against -0.0 from rounding; the value at v = 0 stays exactly 0
     return torch.sqrt(torch.clamp((v * v * m).sum(dim=-1), min=0.0))
 

@@ -83,7 +83,7 @@ def remaining_course(env: Any, s: State) -> Tensor:
 
 def wind_now(env: Any, s: State) -> Tensor:
     """[N, 2] this step's wind on the torso (slope frame x, z) / 50 N; y does nothing to a planar robot."""
-    return env.wind_active[:, None] * env.wind_slope[None, [0, 2]] / 50.0
+    return env.wind_active[:, None] * env.wind_slope[None, 0::2] / 50.0
 
 
 REWARDS: dict[str, RewardTerm] = {
