@@ -254,9 +254,14 @@ class StepGraph:
         torch.cuda.synchronize(env.device)
         graph = torch.cuda.CUDAGraph()
         graph.register_generator_state(env.generator)
-        with torch.cuda.graph(graph):
-            outputs = self._step(self._actions)
-            _Reconciler(before).node(before, env, "env")
+        try:
+            with torch.cuda.graph(graph):
+                outputs = self._step(self._actions)
+                _Reconciler(before).node(before, env, "env")
+        except GraphUnsafe as err:  # the step's Python ran on tensors a capture never filled
+            raise GraphUnsafe(
+                f"{err}; this env's state is now undefined: build it anew, or step it without a graph"
+            ) from err
         setattr(env, COUNTER, counter + 1)  # the capture ran the step's Python once: one step, done by the replay
         self._graph, self._outputs = graph, outputs
         self._paths = tensor_paths(before)
