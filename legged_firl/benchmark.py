@@ -8,6 +8,10 @@
 - ``train_steps_per_s``: rsl-rl iterations (collection + update) of the chosen algorithm;
   ``update_s`` is the part of an iteration spent in the algorithm's update (timed around ``alg.update``,
   synchronised), the rest is collection.
+- ``collision_sets`` (``--collision-sets``): bare physics from the env's own states with some of the
+  robot's terrain collisions switched off (the base, the thighs, the shanks, all but the feet): what
+  each kind of collision pair costs, the data for a contact diet. These models differ in physics;
+  the figure is speed only.
 Ratios: ``physics_ratio = env_physics / bare`` (the env's overhead on the physics itself) and
 ``env_over_bare_env_bound = env_steps·decimation / bare`` (the whole step against the physics bound).
 """
@@ -20,14 +24,18 @@ from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
+import mujoco
 import mujoco_warp as mjw
 import torch
 import warp as wp
 
 from legged_firl.envs.locomotion_env import LocomotionEnv
+from legged_firl.envs.planar_task import PlanarTaskConfig
 from legged_firl.envs.task import load_task, split_overrides
+from legged_firl.errors import InputError
 from legged_firl.rl import presets
 from legged_firl.rl.runner import FirlRunner
+from legged_firl.robots import BASE_GEOM, FOOT_GEOM_FMT, SHANK_GEOM_FMT, THIGH_GEOM_FMT
 from legged_firl.sim import resolve_device
 from legged_firl.training import build_env
 from legged_firl.versions import package_versions
@@ -51,6 +59,18 @@ class BenchRequest:
     """Also time env.step replayed as one CUDA graph, and train with it (CUDA only)."""
     profile_steps: int = 0
     """If > 0, add a torch.profiler table of that many env steps per world count (key ``profile``)."""
+    collision_sets: bool = False
+    """Also time bare physics with some robot geoms' terrain collision off (quadruped tasks)."""
+
+
+COLLISION_SETS: dict[str, tuple[str, ...]] = {
+    "all": (),
+    "no base": ("base",),
+    "no thighs": ("thigh",),
+    "no shanks": ("shank",),
+    "feet only": ("base", "thigh", "shank"),
+}
+"""Named sets of collision geom kinds switched off (kinds as :func:`_geom_kind` names them)."""
 
 
 def _sync(device: str) -> None:
@@ -68,7 +88,7 @@ def _timed(fn, repeats: int, device: str) -> float:
     return time.perf_counter() - start
 
 
-def bare_physics(env, steps: int, from_env_state: bool = False) -> float:
+def bare_physics(env, steps: int, from_env_state: bool = False, model=None) -> float:
     """Physics steps/s of plain captured ``mjw.step`` on a fresh copy of the env's model and data.
 
     The fresh worlds start from the keyframe (robots standing, few contacts), or, with
@@ -103,6 +123,40 @@ def bare_physics(env, steps: int, from_env_state: bool = False) -> float:
             one()
         seconds = _timed(one, steps * sim.decimation, env.device)
     return sim.num_worlds * steps * sim.decimation / seconds
+
+
+def _geom_kind(env, name: str) -> str | None:
+    """``"base"``, ``"thigh"``, ``"shank"`` or ``"foot"`` for the robot's named collision geoms, else None."""
+    if name == BASE_GEOM:
+        return "base"
+    for leg in env.recipe.legs:
+        for kind, fmt in (("thigh", THIGH_GEOM_FMT), ("shank", SHANK_GEOM_FMT), ("foot", FOOT_GEOM_FMT)):
+            if name == fmt.format(leg=leg):
+                return kind
+    return None
+
+
+def collision_set_physics(env, steps: int) -> dict[str, float]:
+    """Bare physics steps/s from the env's states for each of :data:`COLLISION_SETS`.
+
+    Each set is a copy of the env's compiled model with those geoms' ``contype`` zeroed (they no
+    longer collide with the terrain), put on the device afresh; "all" is the unchanged model put the
+    same way, so the figures compare with each other (not with ``bare_physics_steps_per_s``, whose
+    model carries the env's per-world randomised fields).
+    """
+    mj_model = env.sim.mj_model
+    kinds = [_geom_kind(env, mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_GEOM, i)) for i in range(mj_model.ngeom)]
+    out = {}
+    for label, dropped in COLLISION_SETS.items():
+        copy = mj_model.__copy__()
+        for i, kind in enumerate(kinds):
+            if kind in dropped:
+                copy.geom_contype[i] = 0
+        with wp.ScopedDevice(env.sim.wp_device):
+            model = mjw.put_model(copy)
+        model.opt.warn_overflow = env.sim.model.opt.warn_overflow
+        out[label] = bare_physics(env, steps, from_env_state=True, model=model)
+    return out
 
 
 def profile_env_step(env, actions: torch.Tensor, steps: int, row_limit: int = 30) -> str:
@@ -170,6 +224,8 @@ def measure(req: BenchRequest) -> dict[str, Any]:
     """Run every measurement for each world count; returns the JSON-ready report."""
     device = resolve_device(req.device)
     task = load_task(req.task, split_overrides(req.overrides))
+    if req.collision_sets and isinstance(task, PlanarTaskConfig):
+        raise InputError(f"--collision-sets needs a quadruped task; {req.task!r} is a planar model")
     rows = []
     for num_envs in req.num_envs:
         start = time.perf_counter()
@@ -198,6 +254,8 @@ def measure(req: BenchRequest) -> dict[str, Any]:
         cfg["check_for_nan"] = False
         steps_per_iter = cfg["num_steps_per_env"] * num_envs
         train_s, update_times = _train(env, cfg, req.train_iterations, device)
+
+        sets = collision_set_physics(env, req.steps) if req.collision_sets else None
 
         graph_sps = graph_train_sps = None
         if req.step_graph:
@@ -229,6 +287,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
                 "env_steps_per_s_step_graph": graph_sps,
                 "train_steps_per_s_step_graph": graph_train_sps,
                 "profile": profile_table,
+                "collision_sets": sets,
             }
         )
         del env
@@ -281,4 +340,12 @@ def table(report: dict[str, Any]) -> str:
             f"{r['update_s']:.3f}",
         ]
         lines.append("  ".join(f"{v:>13}" for v in vals))
+    for r in report["results"]:
+        if r.get("collision_sets"):
+            sets = r["collision_sets"]
+            lines.append(
+                f"bare physics from the env's states, {r['num_envs']} worlds, by robot collisions with the terrain:"
+            )
+            lines.append("  ".join(f"{k:>13}" for k in sets))
+            lines.append("  ".join(f"{v:>13.0f}" for v in sets.values()))
     return "\n".join(lines)

@@ -33,6 +33,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         metavar="K",
         help="also profile K env steps (torch.profiler table in the JSON)",
     )
+    parser.add_argument(
+        "--collision-sets",
+        action="store_true",
+        help="also time bare physics with the base's, thighs', shanks' terrain collisions off (quadruped tasks)",
+    )
     parser.add_argument("--out", default=None, help="JSON file to write (default: print only)")
     args = parser.parse_args(argv)
     from legged_firl import ranges
@@ -58,6 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             eager=args.eager,
             step_graph=args.step_graph,
             profile_steps=args.profile_steps,
+            collision_sets=args.collision_sets,
         )
     )
     print(table(report))

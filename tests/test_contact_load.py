@@ -7,6 +7,7 @@ import re
 import pytest
 import torch
 
+from legged_firl.benchmark import COLLISION_SETS, _geom_kind, collision_set_physics
 from legged_firl.envs.task import load_task
 from legged_firl.errors import ConfigError
 from legged_firl.eval.contact_load import contacts_per_world, measure_load
@@ -36,3 +37,16 @@ def test_bad_limits_are_refused_in_one_line(key, value):
     with pytest.raises(ConfigError, match=rf"{re.escape(key)}.*{re.escape(str(value))}") as err:
         load_task("flat", [(key, value)])
     assert "\n" not in str(err.value)
+
+
+def test_the_collision_sets_name_every_geom_that_touches_the_terrain(flat_env):
+    mj_model = flat_env.sim.mj_model
+    kinds = {}
+    for i in range(mj_model.ngeom):
+        kind = _geom_kind(flat_env, mj_model.geom(i).name)
+        assert (kind is not None) == bool(mj_model.geom_contype[i]), mj_model.geom(i).name
+        kinds[kind] = kinds.get(kind, 0) + 1
+    legs = len(flat_env.recipe.legs)
+    assert {k: v for k, v in kinds.items() if k} == {"base": 1, "thigh": legs, "shank": legs, "foot": legs}
+    speeds = collision_set_physics(flat_env, steps=2)
+    assert list(speeds) == list(COLLISION_SETS) and all(v > 0 for v in speeds.values())

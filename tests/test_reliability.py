@@ -326,6 +326,12 @@ BAD_INPUTS = [
         ["--profile-steps", "-1"],
         ["--profile-steps -1", "[0, 100000000]"],
     ),
+    (
+        "benchmark_collision_sets_planar",
+        "benchmark.py",
+        ["--task", "sloped_hopper_12", "--collision-sets"],
+        ["--collision-sets", "'sloped_hopper_12'", "planar"],
+    ),
     ("benchmark_train_iterations_zero", "benchmark.py", ["--train-iterations", "0"], ["--train-iterations 0", "[1, "]),
     (
         "sweep_seed_oversized",
