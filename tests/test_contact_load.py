@@ -32,7 +32,10 @@ def test_the_env_allocates_the_task_files_limits(flat_env):
     assert flat_env.sim.naconmax == task.physics.nconmax * flat_env.num_envs
 
 
-@pytest.mark.parametrize("key, value", [("physics.njmax", 0), ("physics.nconmax", -3), ("physics.njmax", 1.5)])
+@pytest.mark.parametrize(
+    "key, value",
+    [("physics.njmax", 0), ("physics.nconmax", -3), ("physics.njmax", 1.5), ("physics.terrain_contacts", "none")],
+)
 def test_bad_limits_are_refused_in_one_line(key, value):
     with pytest.raises(ConfigError, match=rf"{re.escape(key)}.*{re.escape(str(value))}") as err:
         load_task("flat", [(key, value)])

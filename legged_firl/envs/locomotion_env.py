@@ -16,6 +16,7 @@ from legged_firl.cost import CostInputs
 from legged_firl.envs import curriculum
 from legged_firl.envs import locomotion_terms as terms
 from legged_firl.envs.base import FALL_REASONS, CourseMap, GoalReachingEnv, StepOutcome, StepRecord
+from legged_firl.envs.body_contact import body_contact_for
 from legged_firl.envs.math_utils import quat_rotate, quat_rotate_inverse, roll_pitch_yaw, yaw_quat
 from legged_firl.envs.randomization import random_sign, uniform, uniform_in
 from legged_firl.envs.task import TaskConfig
@@ -29,14 +30,7 @@ from legged_firl.estimation import (
     scan_world_xy,
 )
 from legged_firl.robots import FOOT_GEOM_FMT, build_robot_spec, load_robot_recipe
-from legged_firl.sim import (
-    BASE_SENSOR,
-    FOOT_NORMAL_SENSOR_FMT,
-    FOOT_SENSOR_FMT,
-    THIGH_SENSOR_FMT,
-    SimWorld,
-    compose_model,
-)
+from legged_firl.sim import FOOT_NORMAL_SENSOR_FMT, FOOT_SENSOR_FMT, SimWorld, compose_model
 from legged_firl.terrain import GroundTruth, build_terrain
 
 __all__ = ["FALL_REASONS", "LocomotionEnv", "StepRecord"]
@@ -159,9 +153,9 @@ class LocomotionEnv(GoalReachingEnv):
             ],
             device=dev,
         )
-        self._base_found_col = self.sim.sensor_slice(BASE_SENSOR).start
-        self._thigh_found_cols = torch.tensor(
-            [self.sim.sensor_slice(THIGH_SENSOR_FMT.format(leg=leg)).start for leg in self.recipe.legs], device=dev
+        # base and thigh touches for the fall rule: sensors, or geometry where they do not collide
+        self._body_contact = body_contact_for(
+            model, self.recipe.legs, self.sim, self.task.physics.terrain_contacts, dev
         )
         self._base_body = int(model.body(self.recipe.base_body).id)
         self.total_mass_kg = float(sum(model.body_mass))
@@ -240,10 +234,9 @@ class LocomotionEnv(GoalReachingEnv):
             "foot_force": torch.linalg.norm(sensordata[:, self._foot_force_cols], dim=-1),  # [N, F]
             # MuJoCo's contact normal points from geom1 (foot) to geom2 (terrain): flip it to point up.
             "foot_normal": -sensordata[:, self._foot_normal_cols],
-            "base_contact": sensordata[:, self._base_found_col] > 0.5,
-            "thigh_contact": (sensordata[:, self._thigh_found_cols] > 0.5).any(-1),
             "finite": finite,
         }
+        state["base_contact"], state["thigh_contact"] = self._body_contact.read(sim, self.ground)
         if self.actor_scan_points is not None:
             # [N, S] terrain heights under the actor's scan points (ground truth; noise is the observation's)
             xy = scan_world_xy(self.actor_scan_points, qpos[:, 0:2], rpy[:, 2])

@@ -10,6 +10,9 @@ import numpy as np
 from legged_firl.robots import BASE_GEOM, FOOT_GEOM_FMT, THIGH_GEOM_FMT, RobotRecipe
 
 TERRAIN_GEOM = "terrain"
+TERRAIN_CONTACTS = ("all", "feet_shanks")
+"""Which robot geoms collide with the terrain: every collision geom, or the feet and shanks only (the base
+and thighs then touch the ground by geometry, for the fall rule: ``legged_firl.envs.body_contact``)."""
 FOOT_SENSOR_FMT = "{leg}_foot_contact"
 FOOT_NORMAL_SENSOR_FMT = "{leg}_foot_normal"
 BASE_SENSOR = "base_contact"
@@ -30,6 +33,8 @@ class PhysicsConfig:
     njmax: int = 128
     """Constraint rows allocated per world; a world needing more loses the rest for that step
     (counted as ``Health/constraint_overflows``)."""
+    terrain_contacts: str = "all"
+    """One of :data:`TERRAIN_CONTACTS`."""
 
     def validate(self) -> None:
         """Reject non-positive step sizes or iteration counts."""
@@ -39,6 +44,10 @@ class PhysicsConfig:
             raise ConfigError(f"physics.timestep_s={self.timestep_s} is not allowed; must be > 0")
         if self.iterations < 1 or self.ls_iterations < 1:
             raise ConfigError("physics.iterations and physics.ls_iterations must be >= 1")
+        if self.terrain_contacts not in TERRAIN_CONTACTS:
+            raise ConfigError(
+                f"physics.terrain_contacts={self.terrain_contacts!r} is not allowed; one of {', '.join(TERRAIN_CONTACTS)}"
+            )
         for key in ("nconmax", "njmax"):
             value = getattr(self, key)
             if not (isinstance(value, int) and value >= 1):
@@ -146,6 +155,9 @@ def compose_model(
     physics: PhysicsConfig,
 ) -> mujoco.MjModel:
     """Compile robot + heightfield + contact sensors into one ``MjModel``."""
+    if physics.terrain_contacts == "feet_shanks":
+        for name in [BASE_GEOM, *(THIGH_GEOM_FMT.format(leg=leg) for leg in recipe.legs)]:
+            robot_spec.geom(name).contype = 0
     add_heightfield(robot_spec, heights_m, resolution_m, origin_xy, physics.friction)
     add_contact_sensors(robot_spec, recipe)
     robot_spec.option.timestep = physics.timestep_s

@@ -218,6 +218,7 @@ class SimWorld:
         self.sensordata = t(d.sensordata)  # [N, nsensordata]
         self.actuator_force = t(d.actuator_force)  # [N, nu]
         self.geom_xpos = t(d.geom_xpos)  # [N, ngeom, 3]
+        self.geom_xmat = t(d.geom_xmat)  # [N, ngeom, 3, 3]
         self.xpos = t(d.xpos)  # [N, nbody, 3]
         self.time = t(d.time)  # [N]
         self.nefc = t(d.nefc)  # [N] constraint rows the last physics step asked for

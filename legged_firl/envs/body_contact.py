@@ -1,0 +1,97 @@
+"""Base and thigh ground contact for the fall rule: from touch sensors, or from geometry where they do not collide.
+
+With every collision geom colliding (``physics.terrain_contacts = "all"``, the default) the base and thigh
+touch sensors say it (:class:`SensedContact`).
+
+With ``physics.terrain_contacts = "feet_shanks"`` only the feet and shanks collide with the heightfield
+(the contact diet: a box against a heightfield is the most expensive collision pair there is). The base
+and thighs touch the ground only when the robot falls, and the fall rule ends the episode at that
+touch, so their contact forces never act for longer than one control interval. What the fall rule
+needs from them is whether they touch, and that is read here from the terrain's ground truth: a grid
+of points on each box's surface (no two more than ``spacing_m`` apart along an edge), and the box
+touches where any of them is at or below the terrain's height under it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import torch
+
+from legged_firl.robots import BASE_GEOM, THIGH_GEOM_FMT
+from legged_firl.sim import BASE_SENSOR, THIGH_SENSOR_FMT, SimWorld
+from legged_firl.terrain.ground_truth import GroundTruth
+
+SPACING_M = 0.1
+"""Largest gap between neighbouring sample points along a box edge."""
+
+
+def box_surface_points(half_size: tuple[float, float, float], spacing_m: float = SPACING_M) -> torch.Tensor:
+    """[P, 3] points on the surface of a box of ``half_size`` in its own frame: a grid, interior removed."""
+    axes = []
+    for h in half_size:
+        count = max(2, math.ceil(2 * h / spacing_m) + 1)
+        axes.append(torch.linspace(-h, h, count))
+    points = []
+    for i, j, k in itertools.product(*(range(len(a)) for a in axes)):
+        on_face = i in (0, len(axes[0]) - 1) or j in (0, len(axes[1]) - 1) or k in (0, len(axes[2]) - 1)
+        if on_face:
+            points.append((axes[0][i], axes[1][j], axes[2][k]))
+    return torch.tensor(points, dtype=torch.float32)
+
+
+class SensedContact:
+    """Base and thigh contact from the model's touch sensors against the terrain geom."""
+
+    def __init__(self, sim: SimWorld, legs: tuple[str, ...] | list[str], device: str) -> None:
+        self._base_col = sim.sensor_slice(BASE_SENSOR).start
+        self._thigh_cols = torch.tensor(
+            [sim.sensor_slice(THIGH_SENSOR_FMT.format(leg=leg)).start for leg in legs], device=device
+        )
+
+    def read(self, sim: SimWorld, ground: GroundTruth) -> tuple[torch.Tensor, torch.Tensor]:
+        """([N] base touches, [N] any thigh touches) after the last physics substep."""
+        data = sim.sensordata
+        return data[:, self._base_col] > 0.5, (data[:, self._thigh_cols] > 0.5).any(-1)
+
+
+class BodyContact:
+    """Which of a set of box geoms are at or below the terrain, per world."""
+
+    def __init__(self, geom_ids: list[int], half_sizes: list[tuple[float, float, float]], device: str) -> None:
+        self.geom_ids = torch.tensor(geom_ids, device=device)
+        grids = [box_surface_points(h) for h in half_sizes]
+        self.counts = [len(g) for g in grids]
+        self.points = torch.cat(grids).to(device)  # [P, 3], every box's points in its own frame
+        self.owner = torch.cat([torch.full((n,), i) for i, n in enumerate(self.counts)]).to(device)  # [P]
+
+    def touching(self, geom_xpos: torch.Tensor, geom_xmat: torch.Tensor, ground: GroundTruth) -> torch.Tensor:
+        """[N, G] bool: box g of world n has a surface point at or below the terrain.
+
+        ``geom_xpos`` [N, ngeom, 3] and ``geom_xmat`` [N, ngeom, 3, 3] are MuJoCo's (geom frame to world).
+        """
+        pos = geom_xpos[:, self.geom_ids][:, self.owner]  # [N, P, 3]
+        rot = geom_xmat[:, self.geom_ids][:, self.owner]  # [N, P, 3, 3]
+        world = pos + (rot @ self.points[None, :, :, None])[..., 0]  # [N, P, 3]
+        below = world[..., 2] <= ground.height(world[..., :2].reshape(-1, 2)).reshape(world.shape[:2])  # [N, P]
+        per_box = torch.zeros(pos.shape[0], len(self.counts), dtype=torch.int32, device=pos.device)
+        per_box.index_add_(1, self.owner, below.int())
+        return per_box > 0
+
+    def read(self, sim: SimWorld, ground: GroundTruth) -> tuple[torch.Tensor, torch.Tensor]:
+        """([N] base touches, [N] any thigh touches): the first box is the base, the others the thighs."""
+        touching = self.touching(sim.geom_xpos, sim.geom_xmat, ground)
+        return touching[:, 0], touching[:, 1:].any(-1)
+
+
+def body_contact_for(
+    model, legs: tuple[str, ...] | list[str], sim: SimWorld, terrain_contacts: str, device: str
+) -> SensedContact | BodyContact:
+    """The reader ``physics.terrain_contacts`` asks for: sensors for ``"all"``, geometry for ``"feet_shanks"``."""
+    if terrain_contacts == "all":
+        return SensedContact(sim, legs, device)
+    names = [BASE_GEOM, *(THIGH_GEOM_FMT.format(leg=leg) for leg in legs)]
+    ids = [int(model.geom(name).id) for name in names]
+    sizes = [(float(model.geom_size[i][0]), float(model.geom_size[i][1]), float(model.geom_size[i][2])) for i in ids]
+    return BodyContact(ids, sizes, device)
