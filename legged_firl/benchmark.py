@@ -9,7 +9,8 @@
   ``update_s`` is the part of an iteration spent in the algorithm's update (timed around ``alg.update``,
   synchronised), the rest is collection.
 - ``collision_sets`` (``--collision-sets``): bare physics from the env's own states with some of the
-  robot's terrain collisions switched off (the base, the thighs, the shanks, all but the feet): what
+  robot's terrain collisions switched off (the base, the thighs, the shanks, base and thighs as
+  ``physics.terrain_contacts = "feet_shanks"`` does, all but the feet): what
   each kind of collision pair costs, the data for a contact diet. These models differ in physics;
   the figure is speed only.
 Ratios: ``physics_ratio = env_physics / bare`` (the env's overhead on the physics itself) and
@@ -68,6 +69,7 @@ COLLISION_SETS: dict[str, tuple[str, ...]] = {
     "no base": ("base",),
     "no thighs": ("thigh",),
     "no shanks": ("shank",),
+    "feet + shanks": ("base", "thigh"),
     "feet only": ("base", "thigh", "shank"),
 }
 """Named sets of collision geom kinds switched off (kinds as :func:`_geom_kind` names them)."""
