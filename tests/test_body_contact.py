@@ -6,6 +6,7 @@ import math
 
 import pytest
 import torch
+from host_traffic import HostTraffic
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -81,12 +82,16 @@ def test_a_diet_model_lets_the_base_through_and_the_fall_rule_still_sees_it():
         )
     base = model.geom(BASE_GEOM)
     assert base.contype == 0
+    env.step(torch.zeros(4, env.num_actions))  # a first step makes its per-device caches (as a graph's warm-up does)
     # upside down, the base's back 4 cm into the ground, the legs in the air
     qpos = env.sim.qpos.clone()
     qpos[:, 3:7] = torch.tensor([math.cos(math.pi / 2), math.sin(math.pi / 2), 0.0, 0.0])
     qpos[:, 2] = env.ground.height(qpos[:, :2]) + float(base.size[2]) - 0.04
     env.sim.reset_worlds(torch.ones(4, dtype=torch.bool), qpos, torch.zeros_like(env.sim.qvel))
-    env.step(torch.zeros(4, env.num_actions))
+    traffic = HostTraffic()
+    with traffic:  # the geometric reading adds no host data or read-backs to the step (a GPU graph's rule)
+        env.step(torch.zeros(4, env.num_actions))
+    assert not traffic.hits, dict(traffic.hits)
     record = env.last_record
     assert record is not None and record.fall.all()
     assert (record.fall_reason == FALL_REASONS.index("base_contact")).all()

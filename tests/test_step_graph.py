@@ -102,3 +102,16 @@ def test_the_host_traffic_guard_sees_host_data_and_read_backs():
         x[0] = 0.0  # a Python scalar is filled on the device: fine
     ops = sorted(op for op, _ in traffic.hits)
     assert ops == ["_local_scalar_dense", "index", "lift_fresh"]
+
+
+def test_the_cuda_only_plane_solver_makes_no_host_traffic():
+    # the foothold estimator takes this closed form only on CUDA, so the CPU regression run never passes it
+    from host_traffic import HostTraffic
+
+    from legged_firl.estimation.geometry import smallest_eigenpair_sym3
+
+    a = torch.randn(16, 3, 3, generator=torch.Generator().manual_seed(0))
+    traffic = HostTraffic()
+    with traffic:
+        smallest_eigenpair_sym3(a @ a.transpose(1, 2))
+    assert not traffic.hits, dict(traffic.hits)
