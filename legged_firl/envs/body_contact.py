@@ -60,22 +60,22 @@ class BodyContact:
     """Which of a set of box geoms are at or below the terrain, per world."""
 
     def __init__(self, geom_ids: list[int], half_sizes: list[tuple[float, float, float]], device: str) -> None:
-        self.geom_ids = torch.tensor(geom_ids, device=device)
         grids = [box_surface_points(h) for h in half_sizes]
-        self.counts = [len(g) for g in grids]
+        self.num_boxes = len(grids)
         self.points = torch.cat(grids).to(device)  # [P, 3], every box's points in its own frame
-        self.owner = torch.cat([torch.full((n,), i) for i, n in enumerate(self.counts)]).to(device)  # [P]
+        self.owner = torch.cat([torch.full((len(g),), i) for i, g in enumerate(grids)]).to(device)  # [P] box index
+        self.point_geom = torch.tensor(geom_ids, device=device)[self.owner]  # [P] the geom each point is on
 
     def touching(self, geom_xpos: torch.Tensor, geom_xmat: torch.Tensor, ground: GroundTruth) -> torch.Tensor:
         """[N, G] bool: box g of world n has a surface point at or below the terrain.
 
         ``geom_xpos`` [N, ngeom, 3] and ``geom_xmat`` [N, ngeom, 3, 3] are MuJoCo's (geom frame to world).
         """
-        pos = geom_xpos[:, self.geom_ids][:, self.owner]  # [N, P, 3]
-        rot = geom_xmat[:, self.geom_ids][:, self.owner]  # [N, P, 3, 3]
+        pos = geom_xpos[:, self.point_geom]  # [N, P, 3]
+        rot = geom_xmat[:, self.point_geom]  # [N, P, 3, 3]
         world = pos + (rot @ self.points[None, :, :, None])[..., 0]  # [N, P, 3]
         below = world[..., 2] <= ground.height(world[..., :2].reshape(-1, 2)).reshape(world.shape[:2])  # [N, P]
-        per_box = torch.zeros(pos.shape[0], len(self.counts), dtype=torch.int32, device=pos.device)
+        per_box = torch.zeros(pos.shape[0], self.num_boxes, dtype=torch.int32, device=pos.device)
         per_box.index_add_(1, self.owner, below.int())
         return per_box > 0
 

@@ -87,19 +87,31 @@ def measure_load(env: LocomotionEnv, steps: int, action_std: float, seed: int = 
     return out
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Print the per-row table."""
-    from legged_firl.envs.task import load_task, split_overrides
-
-    parser = argparse.ArgumentParser(prog="python -m legged_firl.eval.contact_load", description=__doc__.split("\n")[0])
+def diagnostic_parser(prog: str, description: str, action_std: float) -> argparse.ArgumentParser:
+    """The arguments the per-world load diagnostics share: task, worlds, control steps, action std, --set."""
+    parser = argparse.ArgumentParser(prog=prog, description=description)
     parser.add_argument("task")
     parser.add_argument("--worlds", type=int, default=64)
     parser.add_argument("--steps", type=int, default=300)
-    parser.add_argument("--action-std", type=float, default=1.0)
+    parser.add_argument("--action-std", type=float, default=action_std)
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    args = parser.parse_args(argv)
+    return parser
+
+
+def diagnostic_env(args: argparse.Namespace) -> LocomotionEnv:
+    """The task's env on the CPU with the curriculum off (worlds on every row) and ``--set`` applied."""
+    from legged_firl.envs.task import load_task, split_overrides
+
     task = load_task(args.task, split_overrides(["curriculum.enabled=false", *args.set]))
-    env = LocomotionEnv(task, num_envs=args.worlds, device="cpu")
+    return LocomotionEnv(task, num_envs=args.worlds, device="cpu")
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Print the per-row table."""
+    parser = diagnostic_parser("python -m legged_firl.eval.contact_load", __doc__.split("\n")[0], action_std=1.0)
+    args = parser.parse_args(argv)
+    env = diagnostic_env(args)
+    task = env.task
     print(
         f"{args.task}: {args.worlds} worlds x {args.steps} control steps, actions N(0, {args.action_std}^2);"
         f" limits nconmax {task.physics.nconmax} (per-world share), njmax {task.physics.njmax}"

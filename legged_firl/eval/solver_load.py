@@ -15,7 +15,6 @@ physics.iterations=K`` measures.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from dataclasses import dataclass
 
@@ -25,6 +24,7 @@ import torch
 import warp as wp
 
 from legged_firl.envs.locomotion_env import LocomotionEnv
+from legged_firl.eval.contact_load import diagnostic_env, diagnostic_parser
 
 REFERENCE_LS_ITERATIONS = 50
 
@@ -116,23 +116,16 @@ def measure_caps(
 
 def main(argv: list[str] | None = None) -> None:
     """Print the per-cap table."""
-    from legged_firl.envs.task import load_task, split_overrides
-
-    parser = argparse.ArgumentParser(prog="python -m legged_firl.eval.solver_load", description=__doc__.split("\n")[0])
-    parser.add_argument("task")
-    parser.add_argument("--worlds", type=int, default=64)
-    parser.add_argument("--steps", type=int, default=300)
+    parser = diagnostic_parser("python -m legged_firl.eval.solver_load", __doc__.split("\n")[0], action_std=0.5)
     parser.add_argument("--every", type=int, default=10, help="compare the caps every K control steps")
     parser.add_argument("--caps", type=int, nargs="+", default=[2, 4, 6, 10])
     parser.add_argument("--reference", type=int, default=100, help="iterations of the reference solve")
-    parser.add_argument("--action-std", type=float, default=0.5)
-    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args(argv)
     bad = [c for c in args.caps if c < 1] + ([args.reference] if args.reference < max(args.caps) else [])
     if bad or args.every < 1:
         parser.error(f"--caps must be >= 1, --reference >= every cap and --every >= 1 (got {bad or args.every})")
-    task = load_task(args.task, split_overrides(["curriculum.enabled=false", *args.set]))
-    env = LocomotionEnv(task, num_envs=args.worlds, device="cpu")
+    env = diagnostic_env(args)
+    task = env.task
     print(
         f"{args.task}: {args.worlds} worlds x {args.steps} control steps, actions N(0, {args.action_std}^2), caps"
         f" compared every {args.every} steps against {args.reference} iterations; the task runs"
