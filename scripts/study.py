@@ -93,6 +93,9 @@ def build_parser() -> OneLineArgumentParser:
         help="the study plan these runs are made under (e.g. docs/study-plan.md): its sha256 goes into every"
         " run.json, and a claim naming the plan counts only runs that carry it",
     )
+    run.add_argument(
+        "--step-graph", action="store_true", help="train with train.py --step-graph (cuda: one graph per env step)"
+    )
     run.add_argument("--dry-run", action="store_true", help="print the train.py command lines and exit")
     report = sub.add_parser("report", help="tables, figures and verdicts of the finished runs")
     report.add_argument(
@@ -174,6 +177,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         extra_sets=args.set,
         checkpoints=checkpoints,
         conditions=_split(args.conditions) or tuple(layout.CONDITIONS),
+        step_graph=args.step_graph,
     )
     if args.dry_run:
         for run in runs:

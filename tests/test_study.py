@@ -284,6 +284,11 @@ def test_cli_dry_run_and_bad_method_exit_2(tmp_path: Path):
     dry = run_main("study.py", *common, "--methods", "ppo", "--dry-run")
     assert dry.returncode == 0, dry.stderr
     assert "# ramp_climb/ppo/seed0 (to do; 1 iterations, 96 env steps)" in dry.stdout
+    assert "--step-graph" not in dry.stdout
+    graphed = run_main("study.py", *common, "--methods", "ppo", "--device", "cuda", "--step-graph", "--dry-run")
+    assert graphed.returncode == 0 and "--device cuda" in graphed.stdout and "--step-graph" in graphed.stdout
+    on_cpu = run_main("study.py", *common, "--methods", "ppo", "--device", "cpu", "--step-graph")
+    assert on_cpu.returncode == 2 and "--step-graph with --device 'cpu' is not allowed" in on_cpu.stderr
     bad = run_main("study.py", *common, "--methods", "sac")
     assert bad.returncode == 2
     assert len(bad.stderr.strip().splitlines()) == 1 and "'sac' is not an algorithm" in bad.stderr

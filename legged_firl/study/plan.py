@@ -64,6 +64,8 @@ class StudyRun:
     conditions: tuple[str, ...] = field(default=tuple(CONDITIONS))
     """The :data:`CONDITIONS` this call evaluates (``study.py run --conditions``): a run evaluated under
     some is done with those, and a later call with the others adds them (``run.json`` lists what is there)."""
+    step_graph: bool = False
+    """Train with ``train.py --step-graph`` (CUDA: the whole env step replayed as one graph)."""
 
     @property
     def env_steps(self) -> int:
@@ -109,6 +111,7 @@ def plan_study(
     extra_sets: Sequence[str] = (),
     checkpoints: Sequence[int] = (),
     conditions: Sequence[str] = tuple(CONDITIONS),
+    step_graph: bool = False,
 ) -> list[StudyRun]:
     """Every (task, method, seed), task-major then seed then method (so a cut-short study has whole seeds).
 
@@ -135,6 +138,8 @@ def plan_study(
             raise InputError(f"--conditions: {condition!r} is not a condition; allowed: {', '.join(CONDITIONS)}")
     if not conditions:
         raise InputError(f"--conditions needs at least one of: {', '.join(CONDITIONS)}")
+    if step_graph and not device.startswith("cuda"):
+        raise InputError(f"--step-graph with --device {device!r} is not allowed; it needs cuda or cuda:I")
     iterations = iterations_for(env_steps, num_envs)
     ranges.check_int("--env-steps / (--num-envs · 24)", iterations, 1, ranges.MAX_ITERATIONS)
     for checkpoint in checkpoints:
@@ -158,6 +163,7 @@ def plan_study(
             extra_sets=tuple(extra_sets),
             checkpoints=tuple(sorted(set(checkpoints))),
             conditions=tuple(c for c in CONDITIONS if c in conditions),
+            step_graph=step_graph,
         )
         for task in tasks
         for seed in seeds
@@ -182,6 +188,8 @@ def train_argv(
     ]  # fmt: skip
     if resume is not None:
         argv += ["--resume", str(resume)]
+    if run.step_graph:
+        argv.append("--step-graph")
     for spec in run.extra_sets:
         argv += ["--set", spec]
     return argv
