@@ -156,6 +156,7 @@ def _fake_result(root: Path, method: str, seed: int, cvar: float, energy: float,
         "cvar_impact_force": 900.0,
         "torque_p95": 40.0,
         "speed_mps": {"mean": 0.9, "p95": 1.1},
+        "progress_m_mean": 3.25,
         "route": {
             "off_line_share": 1.0 if method == "firl" else 0.0,
             "max_abs_lateral_m": {"mean": 0.4},
@@ -210,12 +211,14 @@ def test_report_tables_raw_and_against_ppo(tmp_path: Path):
     assert not (out / "ramp_climb" / "harder").exists()  # no run was evaluated there
     runs_md = (out / "ramp_climb" / "runs.md").read_text().splitlines()
     # no run was evaluated with sampled actions, so there is no column for the sampled return's CVaR
-    assert runs_md[0] == "| method | seed | eval: success / falls | eval: time-outs | eval: speed (m/s) |"
+    assert runs_md[0] == (
+        "| method | seed | eval: success / falls | eval: time-outs | eval: speed (m/s) | eval: progress (m) |"
+    )
     assert [row.split(" | ")[:2] for row in runs_md[2:]] == [["| firl", str(s)] for s in range(3)] + [
         ["| ppo", str(s)] for s in range(3)
     ]
-    assert runs_md[2] == "| firl | 0 | 1 / 0 | 0 | 0.90 |" and "\n".join(runs_md) in text
-    assert (out / "ramp_climb" / "runs.csv").read_text().splitlines()[1] == "firl,0,1 / 0,0,0.90"
+    assert runs_md[2] == "| firl | 0 | 1 / 0 | 0 | 0.90 | 3.25 |" and "\n".join(runs_md) in text
+    assert (out / "ramp_climb" / "runs.csv").read_text().splitlines()[1] == "firl,0,1 / 0,0,0.90,3.25"
 
 
 def test_report_lists_every_run_with_its_variant_and_checkpoints(tmp_path: Path):
@@ -240,11 +243,11 @@ def test_report_lists_every_run_with_its_variant_and_checkpoints(tmp_path: Path)
     rows = (tmp_path / "docs" / "ramp_climb" / "runs.md").read_text().splitlines()
     assert rows[0] == (
         "| method | variant | seed | eval: success / falls | perturbed: success / falls | stochastic: success / falls"
-        " | eval: time-outs | eval: speed (m/s) | stochastic: return CVaR | it50: success / falls |"
+        " | eval: time-outs | eval: speed (m/s) | eval: progress (m) | stochastic: return CVaR | it50: success / falls |"
     )
     assert rows[2:] == [
-        "| firl |  | 0 | 1 / 0 | 0.5 / 0.125 | – | 0 | 0.90 | – | 0.25 / 0.75 |",
-        "| firl | algo.cvar_alpha=0.5 | 1 | 1 / 0 | – | 0.75 / 0 | 0 | 0.90 | 42 | – |",
+        "| firl |  | 0 | 1 / 0 | 0.5 / 0.125 | – | 0 | 0.90 | 3.25 | – | 0.25 / 0.75 |",
+        "| firl | algo.cvar_alpha=0.5 | 1 | 1 / 0 | – | 0.75 / 0 | 0 | 0.90 | 3.25 | 42 | – |",
     ]
 
 

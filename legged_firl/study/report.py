@@ -274,7 +274,8 @@ def _success_falls(metrics: dict[str, float] | None) -> str:
 
 def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
     """Every run of ``task`` on one row (``OUT/<task>/runs.md`` and ``runs.csv``): success / falls per
-    condition, the eval row's time-outs and speed, the sampled-action return's CVaR (the objective
+    condition, the eval row's time-outs, speed and mean progress (a time-out that stood and one that ran
+    out of time a stride short of the goal read alike as a rate), the sampled-action return's CVaR (the objective
     check, where a run was evaluated with its sampled actions) and success / falls at each evaluated
     checkpoint; README lines."""
     conditions = [c for c in CONDITIONS if any((run / c / "metrics.json").is_file() for run in runs)]
@@ -291,7 +292,12 @@ def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
     header = ["method", *(["variant"] if any(variants) else []), "seed"]
     header += [f"{c}: success / falls" for c in conditions]
     sampled = "stochastic" in conditions
-    header += ["eval: time-outs", "eval: speed (m/s)", *(["stochastic: return CVaR"] if sampled else [])]
+    header += [
+        "eval: time-outs",
+        "eval: speed (m/s)",
+        "eval: progress (m)",
+        *(["stochastic: return CVaR"] if sampled else []),
+    ]
     header += [f"it{n}: success / falls" for n in iterations]
     rows: list[list[str]] = []
     for run, info, variant in listed:
@@ -302,10 +308,12 @@ def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
         }
         evaluated = metrics.get("eval", {})
         speed = evaluated.get("speed_mps.mean")
+        progress = evaluated.get("progress_m_mean")
         objective = metrics.get("stochastic", {}).get("training_return.finsler_cost_cvar")
         row = [str(info["method"]), *([variant] if any(variants) else []), str(info["seed"])]
         row += [_success_falls(metrics.get(c)) for c in conditions]
         row += [_fraction(evaluated.get("timeout_rate")), "–" if speed is None else f"{speed:.2f}"]
+        row += ["–" if progress is None else f"{progress:.2f}"]
         row += ["–" if objective is None else f"{objective:.0f}"] if sampled else []
         row += [_success_falls(metrics.get(f"{CHECKPOINTS_DIR}/it{n}")) for n in iterations]
         rows.append(row)
