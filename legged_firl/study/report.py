@@ -262,8 +262,9 @@ def _checkpoint_curves(task: str, runs: Sequence[Path], out: Path, figures: bool
     ]
 
 
-def _fraction(value: float | None) -> str:
-    return "–" if value is None else f"{value:.3g}"
+def _fraction(value: float | None, spec: str = ".3g") -> str:
+    """``value`` formatted with ``spec``, or "–" where the run has no such number."""
+    return "–" if value is None else format(value, spec)
 
 
 def _success_falls(metrics: dict[str, float] | None) -> str:
@@ -307,14 +308,12 @@ def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
             if (run / name / "metrics.json").is_file()
         }
         evaluated = metrics.get("eval", {})
-        speed = evaluated.get("speed_mps.mean")
-        progress = evaluated.get("progress_m_mean")
         objective = metrics.get("stochastic", {}).get("training_return.finsler_cost_cvar")
         row = [str(info["method"]), *([variant] if any(variants) else []), str(info["seed"])]
         row += [_success_falls(metrics.get(c)) for c in conditions]
-        row += [_fraction(evaluated.get("timeout_rate")), "–" if speed is None else f"{speed:.2f}"]
-        row += ["–" if progress is None else f"{progress:.2f}"]
-        row += ["–" if objective is None else f"{objective:.0f}"] if sampled else []
+        row += [_fraction(evaluated.get("timeout_rate")), _fraction(evaluated.get("speed_mps.mean"), ".2f")]
+        row += [_fraction(evaluated.get("progress_m_mean"), ".2f")]
+        row += [_fraction(objective, ".0f")] if sampled else []
         row += [_success_falls(metrics.get(f"{CHECKPOINTS_DIR}/it{n}")) for n in iterations]
         rows.append(row)
     table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
