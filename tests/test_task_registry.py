@@ -22,6 +22,17 @@ def test_flat_task_loads_with_overrides():
     assert task.algo == {"entropy_coef": 0.0, "alpha": 0.2}  # the task file's own algo table, plus --set
 
 
+def test_the_quadruped_tasks_share_one_exploration_rule_for_every_algorithm():
+    """No entropy bonus on ramp_climb, staircase and platform_beam (the ablation's rule), whatever the method."""
+    from legged_firl.rl.presets import ALGORITHMS, make_train_cfg
+
+    for name in ("ramp_climb", "staircase", "platform_beam"):
+        task = load_task(name)
+        coefs = {algo: make_train_cfg(algo, dict(task.algo))["algorithm"]["entropy_coef"] for algo in ALGORITHMS}
+        assert set(coefs.values()) == {0.0}, (name, coefs)
+    assert make_train_cfg("ppo", dict(load_task("sloped_hopper_12").algo))["algorithm"]["entropy_coef"] == 0.01
+
+
 @pytest.mark.parametrize(
     "override, message",
     [
