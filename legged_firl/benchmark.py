@@ -90,17 +90,13 @@ def _timed(fn, repeats: int, device: str) -> float:
     return time.perf_counter() - start
 
 
-def bare_physics(env, steps: int, from_env_state: bool = False, model=None) -> float:
-    """Physics steps/s of plain captured ``mjw.step`` on a fresh copy of the env's model and data.
-
-    The fresh worlds start from the keyframe (robots standing, few contacts), or, with
-    ``from_env_state``, from the env's current joint state and targets (robots mid-gait or
-    fallen, as the env's own physics sees them): the gap between the two is the contact load.
-    """
+def bare_world(env, from_env_state: bool = False, model=None):
+    """A fresh ``(model, data)`` pair of the env's worlds for bare ``mjw.step``: ``model`` (default: the env's
+    own compiled model on the device) and new data from the keyframe, or, with ``from_env_state``, from the
+    env's current joint state and targets (robots mid-gait or fallen, as the env's own physics sees them)."""
     sim = env.sim
-    device = sim.wp_device
-    m = env.sim.model
-    with wp.ScopedDevice(device):
+    m = sim.model if model is None else model
+    with wp.ScopedDevice(sim.wp_device):
         d = mjw.put_data(
             sim.mj_model,
             _fresh_data(sim.mj_model),
@@ -115,6 +111,17 @@ def bare_physics(env, steps: int, from_env_state: bool = False, model=None) -> f
             wp.to_torch(d.qpos).copy_(sim.qpos)
             wp.to_torch(d.qvel).copy_(sim.qvel)
         _sync(env.device)  # torch's writes land before warp's stream reads them
+    return m, d
+
+
+def bare_physics(env, steps: int, from_env_state: bool = False, model=None) -> float:
+    """Physics steps/s of plain captured ``mjw.step`` on the worlds of :func:`bare_world` (same arguments).
+
+    The gap between the keyframe's figure and the env's states' is the contact load.
+    """
+    sim = env.sim
+    m, d = bare_world(env, from_env_state, model)
+    with wp.ScopedDevice(sim.wp_device):
         mjw.step(m, d)
         graph = sim.capture(lambda: mjw.step(m, d))
 
@@ -146,19 +153,24 @@ def collision_set_physics(env, steps: int) -> dict[str, float]:
     same way, so the figures compare with each other (not with ``bare_physics_steps_per_s``, whose
     model carries the env's per-world randomised fields).
     """
+    return {
+        label: bare_physics(env, steps, from_env_state=True, model=collision_set_model(env, dropped))
+        for label, dropped in COLLISION_SETS.items()
+    }
+
+
+def collision_set_model(env, dropped):
+    """The env's compiled model on its device with the geoms of the kinds in ``dropped`` (``"base"``,
+    ``"thigh"``, ``"shank"``, ``"foot"``) no longer colliding (``contype`` 0)."""
     mj_model = env.sim.mj_model
-    kinds = [_geom_kind(env, mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_GEOM, i)) for i in range(mj_model.ngeom)]
-    out = {}
-    for label, dropped in COLLISION_SETS.items():
-        copy = mj_model.__copy__()
-        for i, kind in enumerate(kinds):
-            if kind in dropped:
-                copy.geom_contype[i] = 0
-        with wp.ScopedDevice(env.sim.wp_device):
-            model = mjw.put_model(copy)
-        model.opt.warn_overflow = env.sim.model.opt.warn_overflow
-        out[label] = bare_physics(env, steps, from_env_state=True, model=model)
-    return out
+    copy = mj_model.__copy__()
+    for i in range(mj_model.ngeom):
+        if _geom_kind(env, mujoco.mj_id2name(mj_model, mujoco.mjtObj.mjOBJ_GEOM, i)) in dropped:
+            copy.geom_contype[i] = 0
+    with wp.ScopedDevice(env.sim.wp_device):
+        model = mjw.put_model(copy)
+    model.opt.warn_overflow = env.sim.model.opt.warn_overflow
+    return model
 
 
 def profile_env_step(env, actions: torch.Tensor, steps: int, row_limit: int = 30) -> str:

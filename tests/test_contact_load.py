@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import re
 
+import mujoco_warp as mjw
 import pytest
 import torch
+import warp as wp
 
-from legged_firl.benchmark import COLLISION_SETS, _geom_kind, collision_set_physics
+from legged_firl.benchmark import COLLISION_SETS, _geom_kind, bare_world, collision_set_model, collision_set_physics
 from legged_firl.envs.task import load_task
 from legged_firl.errors import ConfigError
 from legged_firl.eval.contact_load import contacts_per_world, measure_load
@@ -53,3 +55,21 @@ def test_the_collision_sets_name_every_geom_that_touches_the_terrain(flat_env):
     assert {k: v for k, v in kinds.items() if k} == {"base": 1, "thigh": legs, "shank": legs, "foot": legs}
     speeds = collision_set_physics(flat_env, steps=2)
     assert list(speeds) == list(COLLISION_SETS) and all(v > 0 for v in speeds.values())
+
+
+def test_a_collision_set_is_the_model_its_physics_steps(fresh_flat_env):
+    """The bare physics of a collision set steps that set's model: with every robot geom dropped nothing touches
+    the ground, with none dropped the standing robots touch it with their four feet; the env's model is untouched."""
+    env = fresh_flat_env
+    for _ in range(30):  # the robots settle on their feet
+        env.step(torch.zeros(env.num_envs, env.num_actions))
+    before = env.sim.mj_model.geom_contype.copy()
+    counts = {}
+    for label, dropped in {"none": (), "every": ("base", "thigh", "shank", "foot")}.items():
+        m, d = bare_world(env, from_env_state=True, model=collision_set_model(env, dropped))
+        with wp.ScopedDevice(env.sim.wp_device):
+            for _ in range(3):
+                mjw.step(m, d)
+        counts[label] = int(wp.to_torch(d.nacon)[0])
+    assert counts == {"none": 4 * env.num_envs, "every": 0}
+    assert (env.sim.mj_model.geom_contype == before).all()
