@@ -96,6 +96,8 @@ def test_harder_condition_is_one_row_up_and_stays_on_the_terrain(tmp_path: Path)
     perturbed = plan.play_argv(run, Path("m.pt"), "perturbed", "eval.row=3", SCRIPTS)
     sets = [perturbed[i + 1] for i, arg in enumerate(perturbed) if arg == "--set"]
     assert sets == list(layout.CONDITIONS["perturbed"])
+    both = plan.play_argv(run, Path("m.pt"), "harder_perturbed", "eval.row=3", SCRIPTS)
+    assert [both[i + 1] for i, arg in enumerate(both) if arg == "--set"] == ["eval.row=3", *sets]
     # the same evaluation seed for every method
     assert perturbed[perturbed.index("--seed") + 1] == "1"
 
@@ -682,15 +684,14 @@ def test_a_run_evaluated_under_some_conditions_gets_the_others_later(tmp_path: P
     assert runner.execute_run(first, scripts, env).status == "skipped"
 
     (every,) = _plan(tmp_path, **budget)
-    assert plan.planned_training(every, SCRIPTS) == ("done; to evaluate under harder, stochastic", [])
+    rest = [c for c in layout.CONDITIONS if c not in ("eval", "perturbed")]
+    assert rest == ["harder", "harder_perturbed", "stochastic"]
+    assert plan.planned_training(every, SCRIPTS) == (f"done; to evaluate under {', '.join(rest)}", [])
     outcome = runner.execute_run(every, scripts, env)
-    assert outcome.status == "ok" and outcome.message.endswith("added harder, stochastic")
-    assert len(calls.read_text().splitlines()) == 4  # no condition evaluated twice
+    assert outcome.status == "ok" and outcome.message.endswith(f"added {', '.join(rest)}")
+    assert len(calls.read_text().splitlines()) == 2 + len(rest)  # no condition evaluated twice
     info = json.loads((every.result_dir / layout.DONE_FILE).read_text())
-    assert list(info["conditions"]) == list(layout.CONDITIONS) and set(info["added_conditions"]) == {
-        "harder",
-        "stochastic",
-    }
+    assert list(info["conditions"]) == list(layout.CONDITIONS) and set(info["added_conditions"]) == set(rest)
     assert all((every.result_dir / c / "metrics.json").is_file() for c in layout.CONDITIONS)
 
 

@@ -39,6 +39,8 @@ CONDITIONS: dict[str, tuple[str, ...]] = {
     "harder": ("eval.row=+1",),
     # App. J.3's magnitudes, all at once: action noise 0.1 (its "up to 10 %"), friction −20 %, +10 % base mass
     "perturbed": ("eval.action_noise=0.1", "eval.friction_scale=0.8", "eval.added_mass_frac=0.1"),
+    # Both: the perturbation set one row harder, where a tail of cost has most room to differ
+    "harder_perturbed": ("eval.row=+1", "eval.action_noise=0.1", "eval.friction_scale=0.8", "eval.added_mass_frac=0.1"),
     # The policy as it trained (actions sampled): the return distribution its objective shaped
     "stochastic": ("eval.stochastic=true",),
 }

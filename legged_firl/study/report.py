@@ -212,8 +212,11 @@ def write_report(
             if not dirs:
                 continue
             specs = " ".join(CONDITIONS[condition]) or "the task's eval row"
-            if condition == "harder":
-                specs = f"the eval row + 1; a planar slope {HARDER_SLOPE_DEG:g}° steeper"
+            if "eval.row=+1" in CONDITIONS[condition]:
+                rest = " ".join(spec for spec in CONDITIONS[condition] if spec != "eval.row=+1")
+                specs = f"the eval row + 1; a planar slope {HARDER_SLOPE_DEG:g}° steeper" + (
+                    f"; {rest}" if rest else ""
+                )
             lines += ["", f"## {task}: {condition} ({specs})", ""]
             available = _available_metrics(dirs)
             metrics = [key for key in REPORT_METRICS if key in available]
