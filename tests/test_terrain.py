@@ -172,6 +172,18 @@ def test_support_width_clamps_far_from_drops() -> None:
     assert torch.all(gt.slope_rad(xy) == 0.0)
 
 
+def test_the_height_query_is_the_full_querys_height_bit_for_bit(stairs: TerrainGrid) -> None:
+    """``height`` reads the height map alone (a quarter of the gather); its values are ``query``'s exactly,
+    inside the grid, on its edges and beyond them (clamped)."""
+    gt = GroundTruth(stairs)
+    ny, nx = gt.shape
+    span = torch.tensor([nx, ny], dtype=torch.float32) * gt.resolution_m
+    xy = gt._origin - 1.0 + torch.rand(20000, 2, generator=torch.Generator().manual_seed(0)) * (span + 2.0)
+    xy = torch.cat([xy, gt._origin[None], (gt._origin + span - gt.resolution_m)[None]])
+    assert torch.equal(gt.height(xy), gt.query(xy)["height"])
+    assert float(gt.height(xy).abs().max()) > 0.1  # the steps are in it
+
+
 def test_detour_is_longer_than_the_beam(beam: TerrainGrid) -> None:
     # the detour's centre line is on the structure's top and much further than the straight beam
     start, goal = beam.starts[0, 0, :2], beam.goals[0, 0, :2]

@@ -85,12 +85,16 @@ class GroundTruth:
         maps = np.stack([grid.heights_m.astype(np.float64), gx, gy, sw], axis=-1)  # [ny, nx, 4]
         # one [ny*nx, 4] table so a query gathers all four maps with one index per corner
         self._maps = torch.as_tensor(maps.reshape(ny * nx, 4), dtype=torch.float32, device=self.device)
+        # the height map alone, for the queries that need nothing else (scans, body contact): a quarter of the gather
+        self._heights = self._maps[:, 0].contiguous()
         self._origin = torch.tensor(grid.origin_xy, dtype=torch.float32, device=self.device)  # [2]
         self._hi = torch.tensor([nx - 1, ny - 1], dtype=torch.float32, device=self.device)  # [2] last index
         self._nx = nx
 
-    def _interp(self, xy: torch.Tensor) -> torch.Tensor:
-        """Bilinear interpolation of the four maps at ``xy`` [N, 2] -> [N, 4] (h, gx, gy, support)."""
+    def _interp(self, xy: torch.Tensor, table: torch.Tensor | None = None) -> torch.Tensor:
+        """Bilinear interpolation of the four maps at ``xy`` [N, 2] -> [N, 4] (h, gx, gy, support); of
+        ``table`` ([cells] or [cells, K], e.g. the height map alone) instead -> [N] or [N, K]."""
+        table = self._maps if table is None else table
         f = ((xy.to(self._maps) - self._origin) / self.resolution_m).clamp(min=0.0)  # [N, 2] fractional index
         f = torch.minimum(f, self._hi)
         i0 = torch.minimum(f.floor(), self._hi - 1).long()  # [N, 2]; last cell uses its left corner
@@ -98,11 +102,13 @@ class GroundTruth:
         ix, iy = i0[:, 0], i0[:, 1]
         base = iy * self._nx + ix  # [N]
         corners = torch.stack([base, base + 1, base + self._nx, base + self._nx + 1], dim=1)  # [N, 4]
-        v = self._maps[corners]  # [N, 4 corners, 4 maps]
-        tx, ty = t[:, 0:1], t[:, 1:2]  # [N, 1]
-        bottom = v[:, 0] * (1 - tx) + v[:, 1] * tx  # [N, 4]
-        top = v[:, 2] * (1 - tx) + v[:, 3] * tx  # [N, 4]
-        return bottom * (1 - ty) + top * ty  # [N, 4]
+        v = table[corners]  # [N, 4 corners(, K maps)]
+        tx, ty = t[:, 0], t[:, 1]  # [N]
+        if v.dim() == 3:
+            tx, ty = tx[:, None], ty[:, None]  # [N, 1] against [N, K]
+        bottom = v[:, 0] * (1 - tx) + v[:, 1] * tx  # [N(, K)]
+        top = v[:, 2] * (1 - tx) + v[:, 3] * tx
+        return bottom * (1 - ty) + top * ty
 
     def query(self, xy: torch.Tensor) -> dict[str, torch.Tensor]:
         """All queries at once: ``height`` [N], ``normal`` [N, 3], ``slope_rad`` [N],
@@ -144,7 +150,7 @@ class GroundTruth:
 
     def height(self, xy: torch.Tensor) -> torch.Tensor:
         """Terrain height (m) at ``xy`` [N, 2] -> [N]."""
-        return self._interp(xy)[:, 0]
+        return self._interp(xy, self._heights)
 
     def normal(self, xy: torch.Tensor) -> torch.Tensor:
         """Unit surface normal (z > 0) at ``xy`` [N, 2] -> [N, 3]."""
