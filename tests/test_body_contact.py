@@ -37,6 +37,22 @@ def test_the_sample_points_cover_the_box_surface_and_only_it(hx, hy, hz):
         assert gaps.max() <= SPACING_M + 1e-6 or len(values) == 2 and 2 * size[axis] <= SPACING_M + 1e-6
 
 
+def test_boxes_grouped_by_size_keep_their_own_columns():
+    """Boxes of two sizes, interleaved: each world's column g is box g, whichever size group computed it."""
+    from legged_firl.envs.body_contact import BodyContact
+    from legged_firl.terrain import GroundTruth, TerrainConfig, build_terrain
+
+    ground = GroundTruth(build_terrain(TerrainConfig(recipe="flat", num_rows=1, num_cols=1)))
+    sizes = [(0.3, 0.1, 0.05), (0.05, 0.05, 0.1), (0.3, 0.1, 0.05), (0.05, 0.05, 0.1)]
+    contact = BodyContact([0, 1, 2, 3], sizes, "cpu")
+    heights = torch.tensor([[0.5, 0.05, 0.5, 0.5], [0.02, 0.5, 0.5, 0.08]])  # [N = 2, 4] box centres above z = 0
+    xpos = torch.stack([torch.full_like(heights, 4.0), torch.full_like(heights, 4.0), heights], dim=-1)
+    xmat = torch.eye(3).expand(2, 4, 3, 3)
+    expected = heights <= torch.tensor([h[2] for h in sizes])  # touching where the half height reaches z = 0
+    assert contact.touching(xpos, xmat, ground).tolist() == expected.tolist()
+    assert expected.tolist() == [[False, True, False, False], [True, False, False, True]]
+
+
 def _drop(env: LocomotionEnv, gen: torch.Generator, max_height_m: float) -> None:
     """Every world's robot at a random orientation, its base 0 to ``max_height_m`` above the terrain, one step."""
     n = env.num_envs

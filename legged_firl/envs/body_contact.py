@@ -60,24 +60,28 @@ class BodyContact:
     """Which of a set of box geoms are at or below the terrain, per world."""
 
     def __init__(self, geom_ids: list[int], half_sizes: list[tuple[float, float, float]], device: str) -> None:
-        grids = [box_surface_points(h) for h in half_sizes]
-        self.num_boxes = len(grids)
-        self.points = torch.cat(grids).to(device)  # [P, 3], every box's points in its own frame
-        self.owner = torch.cat([torch.full((len(g),), i) for i, g in enumerate(grids)]).to(device)  # [P] box index
-        self.point_geom = torch.tensor(geom_ids, device=device)[self.owner]  # [P] the geom each point is on
+        self.num_boxes = len(geom_ids)
+        # boxes of one size share one grid of points and one batched rotation (ANYmal: the base, then four thighs)
+        self.groups: list[tuple[list[int], torch.Tensor, torch.Tensor]] = []  # (box indices, [k] geom ids, [P, 3])
+        for size in dict.fromkeys(half_sizes):
+            boxes = [i for i, h in enumerate(half_sizes) if h == size]
+            ids = torch.tensor([geom_ids[i] for i in boxes], device=device)
+            self.groups.append((boxes, ids, box_surface_points(size).to(device)))
+        self.order = torch.tensor([i for boxes, _, _ in self.groups for i in boxes], device=device).argsort()
 
     def touching(self, geom_xpos: torch.Tensor, geom_xmat: torch.Tensor, ground: GroundTruth) -> torch.Tensor:
         """[N, G] bool: box g of world n has a surface point at or below the terrain.
 
         ``geom_xpos`` [N, ngeom, 3] and ``geom_xmat`` [N, ngeom, 3, 3] are MuJoCo's (geom frame to world).
+        One rotation per box and world, applied to all of that box's points at once.
         """
-        pos = geom_xpos[:, self.point_geom]  # [N, P, 3]
-        rot = geom_xmat[:, self.point_geom]  # [N, P, 3, 3]
-        world = pos + (rot @ self.points[None, :, :, None])[..., 0]  # [N, P, 3]
-        below = world[..., 2] <= ground.height(world[..., :2].reshape(-1, 2)).reshape(world.shape[:2])  # [N, P]
-        per_box = torch.zeros(pos.shape[0], self.num_boxes, dtype=torch.int32, device=pos.device)
-        per_box.index_add_(1, self.owner, below.int())
-        return per_box > 0
+        per_group = []
+        for _, ids, points in self.groups:
+            pos = geom_xpos[:, ids]  # [N, k, 3]
+            world = pos[:, :, None] + torch.einsum("nkij,pj->nkpi", geom_xmat[:, ids], points)  # [N, k, P, 3]
+            ground_z = ground.height(world[..., :2].reshape(-1, 2)).reshape(world.shape[:3])  # [N, k, P]
+            per_group.append((world[..., 2] <= ground_z).any(-1))  # [N, k]
+        return torch.cat(per_group, dim=1)[:, self.order]
 
     def read(self, sim: SimWorld, ground: GroundTruth) -> tuple[torch.Tensor, torch.Tensor]:
         """([N] base touches, [N] any thigh touches): the first box is the base, the others the thighs."""
