@@ -62,12 +62,15 @@ class BodyContact:
     def __init__(self, geom_ids: list[int], half_sizes: list[tuple[float, float, float]], device: str) -> None:
         self.num_boxes = len(geom_ids)
         # boxes of one size share one grid of points and one batched rotation (ANYmal: the base, then four thighs)
-        self.groups: list[tuple[list[int], torch.Tensor, torch.Tensor]] = []  # (box indices, [k] geom ids, [P, 3])
+        self.groups: list[tuple[torch.Tensor, torch.Tensor]] = []  # ([k] geom ids, [P, 3] points in the box frame)
+        grouped: list[int] = []  # box indices in the order the groups compute them
         for size in dict.fromkeys(half_sizes):
             boxes = [i for i, h in enumerate(half_sizes) if h == size]
-            ids = torch.tensor([geom_ids[i] for i in boxes], device=device)
-            self.groups.append((boxes, ids, box_surface_points(size).to(device)))
-        self.order = torch.tensor([i for boxes, _, _ in self.groups for i in boxes], device=device).argsort()
+            grouped += boxes
+            self.groups.append(
+                (torch.tensor([geom_ids[i] for i in boxes], device=device), box_surface_points(size).to(device))
+            )
+        self.order = torch.tensor(grouped, device=device).argsort()  # back to the callers' box order
 
     def touching(self, geom_xpos: torch.Tensor, geom_xmat: torch.Tensor, ground: GroundTruth) -> torch.Tensor:
         """[N, G] bool: box g of world n has a surface point at or below the terrain.
@@ -76,7 +79,7 @@ class BodyContact:
         One rotation per box and world, applied to all of that box's points at once.
         """
         per_group = []
-        for _, ids, points in self.groups:
+        for ids, points in self.groups:
             pos = geom_xpos[:, ids]  # [N, k, 3]
             world = pos[:, :, None] + torch.einsum("nkij,pj->nkpi", geom_xmat[:, ids], points)  # [N, k, P, 3]
             ground_z = ground.height(world[..., :2].reshape(-1, 2)).reshape(world.shape[:3])  # [N, k, P]

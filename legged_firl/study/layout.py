@@ -34,13 +34,17 @@ from legged_firl.atomic import atomic_path
 from legged_firl.errors import InputError
 from legged_firl.rl.presets import NUM_STEPS_PER_ENV
 
+HARDER = "eval.row=+1"
+"""The spec that stands for one step harder (:func:`harder_override` resolves it per run)."""
+PERTURBATIONS = ("eval.action_noise=0.1", "eval.friction_scale=0.8", "eval.added_mass_frac=0.1")
+"""App. J.3's magnitudes, all at once: action noise 0.1 (its "up to 10 %"), friction −20 %, +10 % base mass."""
+
 CONDITIONS: dict[str, tuple[str, ...]] = {
     "eval": (),
-    "harder": ("eval.row=+1",),
-    # App. J.3's magnitudes, all at once: action noise 0.1 (its "up to 10 %"), friction −20 %, +10 % base mass
-    "perturbed": ("eval.action_noise=0.1", "eval.friction_scale=0.8", "eval.added_mass_frac=0.1"),
+    "harder": (HARDER,),
+    "perturbed": PERTURBATIONS,
     # Both: the perturbation set one row harder, where a tail of cost has most room to differ
-    "harder_perturbed": ("eval.row=+1", "eval.action_noise=0.1", "eval.friction_scale=0.8", "eval.added_mass_frac=0.1"),
+    "harder_perturbed": (HARDER, *PERTURBATIONS),
     # The policy as it trained (actions sampled): the return distribution its objective shaped
     "stochastic": ("eval.stochastic=true",),
 }

@@ -29,6 +29,7 @@ from legged_firl.study.layout import (
     CHECKPOINTS_DIR,
     CONDITIONS,
     DONE_FILE,
+    HARDER,
     HARDER_SLOPE_DEG,
     STEPS_PER_ENV,
 )
@@ -217,7 +218,7 @@ def play_argv(
         "--device", run.device, "--seed", "1", "--out", str(out),
     ]  # fmt: skip
     for spec in CONDITIONS[condition]:
-        if spec == "eval.row=+1":
+        if spec == HARDER:
             if harder is None:
                 continue
             spec = harder

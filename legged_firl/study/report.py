@@ -48,6 +48,7 @@ from legged_firl.study.layout import (
     CONDITIONS,
     CURVE_PANELS,
     DONE_FILE,
+    HARDER,
     HARDER_SLOPE_DEG,
     SCALARS_FILE,
     STEPS_PER_ENV,
@@ -212,8 +213,8 @@ def write_report(
             if not dirs:
                 continue
             specs = " ".join(CONDITIONS[condition]) or "the task's eval row"
-            if "eval.row=+1" in CONDITIONS[condition]:
-                rest = " ".join(spec for spec in CONDITIONS[condition] if spec != "eval.row=+1")
+            if HARDER in CONDITIONS[condition]:
+                rest = " ".join(spec for spec in CONDITIONS[condition] if spec != HARDER)
                 specs = f"the eval row + 1; a planar slope {HARDER_SLOPE_DEG:g}° steeper" + (
                     f"; {rest}" if rest else ""
                 )
