@@ -249,11 +249,11 @@ def test_report_lists_every_run_with_its_variant_and_checkpoints(tmp_path: Path)
     assert rows[0] == (
         "| method | variant | seed | eval: success / falls | perturbed: success / falls | stochastic: success / falls"
         " | eval: time-outs | eval: speed (m/s) | eval: progress (m) | eval: CVaR₀.₁ cost, failures charged"
-        " | eval: torque at limit (% of steps) | stochastic: return CVaR | it50: success / falls |"
+        " | eval: torque at limit (% of steps) | stochastic: return CVaR₀.₁, Finsler cost | it50: success / falls |"
     )
     assert rows[2:] == [
         "| firl |  | 0 | 1 / 0 | 0.5 / 0.125 | – | 0 | 0.90 | 3.25 | 7.25 | 0.42 | – | 0.25 / 0.75 |",
-        "| firl | algo.cvar_alpha=0.5 | 1 | 1 / 0 | – | 0.75 / 0 | 0 | 0.90 | 3.25 | – | – | 42 | – |",
+        "| firl | algo.cvar_alpha=0.5 | 1 | 1 / 0 | – | 0.75 / 0 | 0 | 0.90 | 3.25 | – | – | 41.6 | – |",
     ]
 
 

@@ -304,7 +304,7 @@ def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
         "eval: progress (m)",
         "eval: CVaR₀.₁ cost, failures charged",
         "eval: torque at limit (% of steps)",
-        *(["stochastic: return CVaR"] if sampled else []),
+        *(["stochastic: return CVaR₀.₁, Finsler cost"] if sampled else []),
     ]
     header += [f"it{n}: success / falls" for n in iterations]
     rows: list[list[str]] = []
@@ -323,7 +323,7 @@ def _per_run_table(task: str, runs: Sequence[Path], out: Path) -> list[str]:
         row += [_fraction(evaluated.get("cvar_cost_timeout_charged"), ".2f")]
         saturation = evaluated.get("torque_saturation")
         row += [_fraction(None if saturation is None else 100 * saturation, ".2f")]
-        row += [_fraction(objective, ".0f")] if sampled else []
+        row += [_fraction(objective, ".3g")] if sampled else []
         row += [_success_falls(metrics.get(f"{CHECKPOINTS_DIR}/it{n}")) for n in iterations]
         rows.append(row)
     table = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
