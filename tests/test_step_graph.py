@@ -1,6 +1,7 @@
 """The rules a whole env step must keep to be replayed as one CUDA graph (legged_firl.sim.step_graph),
 checked on the CPU: the capture's reconciliation on small objects, and on the real envs in
-tests/test_env_regression.py (an emulated graph step gives the eager rollout bit for bit)."""
+tests/test_env_regression.py (an emulated graph step gives the eager rollout bit for bit) and, for the tasks
+with the actor's height scan, at the end of this file."""
 
 from __future__ import annotations
 
@@ -115,3 +116,35 @@ def test_the_cuda_only_plane_solver_makes_no_host_traffic():
     with traffic:
         smallest_eigenpair_sym3(a @ a.transpose(1, 2))
     assert not traffic.hits, dict(traffic.hits)
+
+
+@pytest.mark.parametrize("task_name", ["staircase", "platform_beam"])
+def test_the_scan_tasks_step_replays_as_a_graph_bit_for_bit(task_name: str):
+    # the env regression's tasks are blind; these two add the actor's height scan (and, on the stairs, the
+    # scan-plane estimator), which --step-graph must replay too: an emulated graph step gives the eager step
+    # bit for bit through falls and resets, and reads nothing back from the device
+    from host_traffic import HostTraffic
+
+    from legged_firl.envs.locomotion_env import LocomotionEnv
+    from legged_firl.envs.task import load_task
+
+    task = load_task(task_name, [])
+    eager = LocomotionEnv(task, num_envs=8, device="cpu", seed=3)
+    graphed = LocomotionEnv(task, num_envs=8, device="cpu", seed=3)
+    graphed.enable_step_graph(emulate=True)
+    gen = torch.Generator().manual_seed(0)
+    resets = 0
+    with torch.inference_mode():  # as in training
+        for step in range(80):
+            actions = 2.0 * torch.randn(8, eager.num_actions, generator=gen)
+            obs_e, rew_e, done_e, _ = eager.step(actions)
+            obs_g, rew_g, done_g, _ = graphed.step(actions)
+            for group in ("actor", "critic"):
+                assert torch.equal(obs_e[group], obs_g[group]), f"{group} observations, step {step}"
+            assert torch.equal(rew_e, rew_g) and torch.equal(done_e, done_g), f"step {step}"
+            resets += int(done_e.sum())
+        traffic = HostTraffic()
+        with traffic:
+            graphed.step(torch.ones(8, graphed.num_actions))
+    assert resets > 0, "the rollout never reset a world"
+    assert not traffic.hits, f"{task_name}: host traffic in the step: {dict(traffic.hits)}"
