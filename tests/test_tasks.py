@@ -69,6 +69,27 @@ def test_a_time_out_that_went_less_than_half_way_demotes():
     assert curriculum.demotions(fall, time_out, covered, course, 0.0).tolist() == [True, False, False, False]
 
 
+def test_legged_gyms_distance_rule_promotes_and_demotes_by_distance_not_outcome():
+    # a fall 4 of 5 m along, a fall 1 m along, a time-out 3 m along, a time-out 1 m along, a success, a world still running
+    success = torch.tensor([False, False, False, False, True, False])
+    fall = torch.tensor([True, True, False, False, False, False])
+    time_out = torch.tensor([False, False, True, True, False, False])
+    done = success | fall | time_out
+    covered = torch.tensor([4.0, 1.0, 3.0, 1.0, 5.0, 4.5])
+    course = torch.full((6,), 5.0)
+    down = curriculum.demotions(fall, time_out, covered, course, 0.5, every_fall=False)
+    assert down.tolist() == [False, True, False, True, False, False]
+    up = curriculum.promotions(success, done, covered, course, 0.5)
+    assert up.tolist() == [True, False, True, False, True, False]
+    assert curriculum.promotions(success, done, covered, course, 1.0).tolist() == success.tolist()
+    rows = torch.full((6,), 2)
+    new = curriculum.update_rows(rows, up, down, num_rows=5, generator=torch.Generator().manual_seed(0))
+    assert new.tolist() == [3, 1, 3, 1, 3, 2]
+    # promotion wins where a setting marks a world both ways (promote above 0.1, demote below 0.5)
+    both = curriculum.update_rows(rows, torch.tensor([True] * 6), torch.tensor([True] * 6), 5, torch.Generator())
+    assert both.tolist() == [3] * 6
+
+
 def test_randomisation_in_range_and_seeded(flat_env: LocomotionEnv):
     env = flat_env
     rc = env.task.randomization

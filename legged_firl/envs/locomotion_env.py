@@ -310,10 +310,12 @@ class LocomotionEnv(GoalReachingEnv):
         cur = self.task.curriculum
         if cur.enabled:
             course = torch.linalg.norm(self.goal[:, :2] - self.start_xy, dim=-1)
+            covered = course - out.goal_dist
             demote = curriculum.demotions(
-                out.fall, out.time_out, course - out.goal_dist, course, cur.demote_below_progress
+                out.fall, out.time_out, covered, course, cur.demote_below_progress, cur.every_fall_demotes
             )
-            new_rows = curriculum.update_rows(self.rows, out.success, demote, self.num_rows, self.generator)
+            promote = curriculum.promotions(out.success, out.done, covered, course, cur.promote_above_progress)
+            new_rows = curriculum.update_rows(self.rows, promote, demote, self.num_rows, self.generator)
             self.rows = torch.where(out.done, new_rows, self.rows)
 
     def _extra_log(self, s: State, episodes: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:

@@ -249,14 +249,22 @@ class CurriculumConfig:
     demote_below_progress: float = 0.0
     """A time-out demotes its world one row when it covered less than this fraction of its start-goal
     distance (legged_gym demotes a robot that walked less than half of what its command asked);
-    0 keeps the row on every time-out. Success promotes and a fall demotes either way."""
+    0 keeps the row on every time-out. Success promotes and a fall demotes either way (unless the two
+    options below say otherwise)."""
+    every_fall_demotes: bool = True
+    """A fall demotes its world; false: a fall demotes only by the time-out's distance rule above
+    (legged_gym's rule looks at the distance walked, not at how the episode ended)."""
+    promote_above_progress: float = 1.0
+    """An episode that ended without arriving but covered more than this fraction of its start-goal
+    distance promotes its world as a success does (legged_gym: more than half its terrain's length);
+    1 promotes on success only."""
 
     def validate(self) -> None:
-        """The fraction is in [0, 1]."""
-        if not 0.0 <= self.demote_below_progress <= 1.0:
-            raise ConfigError(
-                f"curriculum.demote_below_progress={self.demote_below_progress!r} is not allowed; must be in [0, 1]"
-            )
+        """The fractions are in [0, 1]."""
+        for name in ("demote_below_progress", "promote_above_progress"):
+            value = getattr(self, name)
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(f"curriculum.{name}={value!r} is not allowed; must be in [0, 1]")
 
 
 @dataclass(kw_only=True)
