@@ -144,3 +144,25 @@ def test_route_returns_of_the_beam_course_follow_from_the_reward():
     # the detour arrives too, but its discounted value is below walking to the beam and standing there
     assert rows["detour bridge"]["undiscounted"] == pytest.approx(straight["undiscounted"], abs=1e-6)
     assert rows["detour bridge"]["discounted"] < rows["walk to the beam's entry, stand there"]["discounted"]
+
+
+def test_the_decision_at_the_beams_entry_weighs_a_fall_against_standing_there():
+    from legged_firl.eval.route_returns import table
+
+    def entry_rows(fall_penalty: float) -> dict[str, dict]:
+        task = load_task("platform_beam", [("reward.fall_penalty", fall_penalty)])
+        return {r["sketch"]: r for r in table(task, speed_mps=0.8, gamma=0.99, from_entry=True)}
+
+    rows = entry_rows(15.0)
+    assert rows["stand at the entry until the time-out"]["discounted"] == 0.0
+    cross, near = rows["from the entry over the beam to the goal"], rows["from the entry: fall 0.3 m on"]
+    # the crossing from 0.3 m before the entry: the rest of the 5-m course minus what was walked to get there
+    from_start = {r["sketch"]: r for r in table(load_task("platform_beam"), speed_mps=0.8, gamma=0.99)}
+    walked = from_start["walk to the beam's entry, stand there"]["undiscounted"]
+    assert cross["undiscounted"] == pytest.approx(from_start["straight to the goal"]["undiscounted"] - walked, abs=0.05)
+    p = near["break_even_fall_p"]
+    assert p == pytest.approx(cross["discounted"] / (cross["discounted"] - near["discounted"]))
+    # at the break-even the two choices are worth the same; a lighter fall penalty makes setting out pay at more risk
+    assert (1 - p) * cross["discounted"] + p * near["discounted"] == pytest.approx(0.0, abs=1e-9)
+    assert entry_rows(5.0)["from the entry: fall 0.3 m on"]["break_even_fall_p"] > p
+    assert entry_rows(3.0)["from the entry: fall half way"]["break_even_fall_p"] == float("inf")  # worth more than standing

@@ -1,11 +1,12 @@
 """Discounted returns of sketched episodes under a task's reward: which behaviour the reward prefers.
 
-``python -m legged_firl.eval.route_returns --task platform_beam [--speed 0.8]`` prints, for the task's
-course (row 0's geometry, column 0), the return of standing until the time-out, of walking the
-straight route to the goal, of walking it and falling at the beam's entry or half way, and (on
-platform_beam) of the detour, each at a constant speed: the per-step progress reward, the
+``python -m legged_firl.eval.route_returns --task platform_beam [--speed 0.8] [--set reward.KEY=VALUE]``
+prints, for the task's course (row 0's geometry, column 0), the return of standing until the time-out,
+of walking the straight route to the goal, of walking it and falling at the beam's entry or half way,
+and (on platform_beam) of the detour, each at a constant speed: the per-step progress reward, the
 undiscounted and the discounted (PPO's γ) return from the start, and the fall probability at which
-setting out is worth no more than standing. Only the task reward's progress, success and fall terms
+setting out is worth no more than standing. On platform_beam a second table starts where a policy
+that has walked to the beam decides: 0.3 m before its entry, setting out against standing there. Only the task reward's progress, success and fall terms
 enter: the cost and regulariser terms depend on the gait (they are logged per step as ``Reward/*``
 in training), and the goal-heading shaping is annealed away.
 """
@@ -14,13 +15,15 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from legged_firl.envs.task import TaskConfig, load_task
+from legged_firl.envs.task import TaskConfig, load_task, split_overrides
+from legged_firl.errors import ConfigError
 from legged_firl.rl.presets import PPOSettings
 from legged_firl.terrain.builders import recipe_params
 from legged_firl.terrain.config import load_recipe
@@ -97,11 +100,29 @@ def sketches(task: TaskConfig) -> tuple[tuple[float, float], list[Sketch]]:
     return goal, out
 
 
-def table(task: TaskConfig, speed_mps: float, gamma: float | None = None) -> list[dict[str, Any]]:
-    """One row per sketch: name, steps, returns, and the break-even fall probability of each fall sketch."""
+def entry_sketches(task: TaskConfig) -> tuple[tuple[float, float], list[Sketch]]:
+    """platform_beam's decision at the beam: the goal and the sketches from 0.3 m before its entry."""
+    spec = load_recipe(task.terrain)
+    p = recipe_params("platform_beam", spec.params)
+    entry, exit_ = p.rim_m + p.platform_length_m, p.rim_m + p.platform_length_m + p.gap_length_m
+    goal, y = (spec.goal.x_m, spec.goal.y_m), spec.start.y_m
+    at = (entry - 0.3, y)
+    return goal, [
+        Sketch("stand at the entry until the time-out", (at,), "timeout"),
+        Sketch("from the entry over the beam to the goal", (at, goal), "success"),
+        Sketch("from the entry: fall 0.3 m on", (at, (entry + 0.3, y)), "fall"),
+        Sketch("from the entry: fall half way", (at, ((entry + exit_) / 2, y)), "fall"),
+    ]
+
+
+def table(
+    task: TaskConfig, speed_mps: float, gamma: float | None = None, from_entry: bool = False
+) -> list[dict[str, Any]]:
+    """One row per sketch: name, steps, returns, and the break-even fall probability of each fall sketch
+    (``from_entry``: platform_beam's sketches from the beam's entry, :func:`entry_sketches`)."""
     gamma = PPOSettings().gamma if gamma is None else gamma
     dt = task.physics.timestep_s * task.control_decimation
-    goal, found = sketches(task)
+    goal, found = entry_sketches(task) if from_entry else sketches(task)
     rows: list[dict[str, Any]] = [
         {"sketch": s.name, **sketch_return(s, goal, task, gamma, dt, speed_mps)} for s in found
     ]
@@ -109,7 +130,9 @@ def table(task: TaskConfig, speed_mps: float, gamma: float | None = None) -> lis
     for row, sketch in zip(rows, found):
         if sketch.end == "fall":
             # setting out (arrive with 1 - p, fall with p) is worth standing's 0 where p = V_arrive / (V_arrive - V_fall)
-            row["break_even_fall_p"] = float(arrive / (arrive - row["discounted"]))
+            # (a fall worth no less than standing: setting out is better at any p, shown as inf)
+            fall = row["discounted"]
+            row["break_even_fall_p"] = float(arrive / (arrive - fall)) if fall < 0 else math.inf
     return rows
 
 
@@ -118,8 +141,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m legged_firl.eval.route_returns", description=__doc__)
     parser.add_argument("--task", default="platform_beam")
     parser.add_argument("--speed", type=float, default=None, help="walking speed (m/s; default: the reward's target)")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override a task field")
     args = parser.parse_args(argv)
-    task = load_task(args.task)
+    try:
+        task = load_task(args.task, split_overrides(args.set))
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     speed = args.speed or task.reward.target_speed_mps or 0.8
     dt = task.physics.timestep_s * task.control_decimation
     rw = task.reward
@@ -128,10 +156,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{speed} m/s: progress {rw.progress * min(speed, rw.target_speed_mps or speed) * dt:.4f} a step, "
         f"success +{rw.success_bonus}, fall -{rw.fall_penalty}, time-out 0, episode {task.episode_length_s} s"
     )
-    print(f"{'sketch':<36} {'steps':>6} {'return':>8} {'discounted':>11} {'break-even P(fall)':>19}")
-    for row in table(task, speed):
-        p = f"{row['break_even_fall_p']:.2f}" if "break_even_fall_p" in row else ""
-        print(f"{row['sketch']:<36} {row['steps']:>6} {row['undiscounted']:>8.2f} {row['discounted']:>11.2f} {p:>19}")
+    for from_entry in (False, True) if task.terrain.recipe == "platform_beam" else (False,):
+        print(f"{'sketch':<42} {'steps':>6} {'return':>8} {'discounted':>11} {'break-even P(fall)':>19}")
+        for row in table(task, speed, from_entry=from_entry):
+            p = f"{row['break_even_fall_p']:.2f}" if "break_even_fall_p" in row else ""
+            p = "any" if p == "inf" else p
+            print(
+                f"{row['sketch']:<42} {row['steps']:>6} {row['undiscounted']:>8.2f} {row['discounted']:>11.2f} {p:>19}"
+            )
     return 0
 
 
