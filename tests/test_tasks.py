@@ -165,4 +165,5 @@ def test_the_decision_at_the_beams_entry_weighs_a_fall_against_standing_there():
     # at the break-even the two choices are worth the same; a lighter fall penalty makes setting out pay at more risk
     assert (1 - p) * cross["discounted"] + p * near["discounted"] == pytest.approx(0.0, abs=1e-9)
     assert entry_rows(5.0)["from the entry: fall 0.3 m on"]["break_even_fall_p"] > p
-    assert entry_rows(3.0)["from the entry: fall half way"]["break_even_fall_p"] == float("inf")  # worth more than standing
+    # at 3 a fall half way along is worth more than standing at the entry: setting out pays at any risk
+    assert entry_rows(3.0)["from the entry: fall half way"]["break_even_fall_p"] == float("inf")
