@@ -37,6 +37,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         " eval.friction_scale / eval.added_mass_kg / eval.added_mass_frac / eval.stochastic (sample actions as in"
         " training)",
     )
+    parser.add_argument(
+        "--step-graph", action="store_true", help="replay each env step as one CUDA graph (CUDA only, as in train.py)"
+    )
     parser.add_argument("--video", action="store_true", help="render 2 episodes of world 0 to OUT/episodes.gif (EGL)")
     parser.add_argument(
         "--rows",
@@ -60,6 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         overrides=args.set,
         seed=args.seed,
         video=args.video,
+        step_graph=args.step_graph,
     )
     if args.rows is not None:
         for line in play_rows(req, args.rows)["lines"]:

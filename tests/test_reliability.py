@@ -275,6 +275,7 @@ BAD_INPUTS = [
         ["--seed 4294967296", "[0, 4294967295]"],
     ),
     ("play_alpha", "play.py", ["--checkpoint", "{good}", "--alpha", "1.5"], ["--alpha 1.5", "(0, 1]"]),
+    ("play_step_graph_cpu", "play.py", ["--checkpoint", "{good}", "--step-graph"], ["--step-graph", "CUDA", "'cpu'"]),
     (
         "play_alpha_not_conditioned",
         "play.py",

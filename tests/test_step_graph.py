@@ -148,3 +148,41 @@ def test_the_scan_tasks_step_replays_as_a_graph_bit_for_bit(task_name: str):
             graphed.step(torch.ones(8, graphed.num_actions))
     assert resets > 0, "the rollout never reset a world"
     assert not traffic.hits, f"{task_name}: host traffic in the step: {dict(traffic.hits)}"
+
+
+def test_an_evaluation_rollout_under_the_step_graph_gives_the_eager_episodes():
+    # play.py --step-graph: the evaluation reads the step's records (torques, base path, costs, the estimator's
+    # support, the reward terms) after each step; under the graph's rules those are the tensors the replay writes
+    # into, so the episodes and returns must equal the eager rollout's bit for bit (here emulated on the CPU)
+    import numpy as np
+
+    from legged_firl.envs.locomotion_env import LocomotionEnv
+    from legged_firl.envs.task import load_task
+    from legged_firl.eval.evaluate import _rollout
+
+    task = load_task("platform_beam", [])
+    envs = [LocomotionEnv(task, num_envs=6, device="cpu", seed=5) for _ in range(2)]
+    envs[1].enable_step_graph(emulate=True)
+    weights = torch.randn(
+        envs[0].get_observations()["actor"].shape[-1], envs[0].num_actions, generator=torch.Generator().manual_seed(1)
+    )
+
+    def policy(obs):  # deterministic in the observations: both rollouts act alike while they agree
+        return (obs["actor"] @ weights).clamp(-3.0, 3.0)
+
+    results = []
+    for env in envs:
+        env.set_rows(torch.full((6,), 6, dtype=torch.long))
+        results.append(_rollout(env, policy, episodes=6, action_noise=0.0))
+    (eager, _, returns_e), (graphed, _, returns_g) = results
+    assert len(eager) == len(graphed) == 6
+    assert np.array_equal(returns_e, returns_g)
+    for a, b in zip(eager, graphed):
+        assert (a.outcome, a.fall_reason, a.final_goal_distance_m) == (
+            b.outcome,
+            b.fall_reason,
+            b.final_goal_distance_m,
+        )
+        for name in ("torque", "base_pos", "foot_force", "cost", "estimator_error_deg", "estimator_one_plane"):
+            assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=name != "estimator_one_plane"), name
+    assert {r.outcome for r in eager} != {"timeout"}, "no episode ended early: the test saw no reset"

@@ -61,6 +61,8 @@ class PlayRequest:
     """Render the first ``VIDEO_EPISODES`` episodes of world 0 to ``OUT/episodes.gif``."""
     overrides: list[str] = field(default_factory=list)
     seed: int = 1
+    step_graph: bool = False
+    """Replay each env step as one CUDA graph (as ``train.py --step-graph``; CUDA only)."""
 
 
 def _perturbed_task(base: dict[str, Any], pairs: list[tuple[str, Any]]) -> tuple[Any, dict[str, Any]]:
@@ -161,6 +163,8 @@ def play(req: PlayRequest) -> dict[str, Any]:
         ranges.check_float("--alpha", req.alpha, 0.0, 1.0, low_open=True)
     ranges.check_seed("--seed", req.seed)
     device = resolve_device(req.device)
+    if req.step_graph and not str(device).startswith("cuda"):
+        raise InputError(f"--step-graph needs a CUDA device; --device is {device!r}")
     ckpt = Path(req.checkpoint)
     loaded = safe_torch_load(ckpt, map_location="cpu")
     infos = loaded.get("infos") or {}
@@ -199,6 +203,8 @@ def play(req: PlayRequest) -> dict[str, Any]:
         eval_opts["added_mass_kg"] = load_base_mass_fraction(env, task, eval_opts["added_mass_frac"])
     row = eval_opts["row"]
     env.set_rows(torch.full((num_envs,), row, dtype=torch.long))
+    if req.step_graph:
+        env.enable_step_graph()
     recorder, video_note = _video_recorder(env) if req.video else (None, None)
     stochastic = bool(eval_opts.get("stochastic", False))
     act = (lambda obs: policy(obs, stochastic_output=True)) if stochastic else policy
@@ -291,35 +297,35 @@ def _rollout(
             # Std as a fraction of one action unit: the actuator's normalised range for the planar
             # models, ``action_scale`` rad of joint-position target for the quadruped.
             actions = actions + action_noise * torch.randn_like(actions)
-        masses = env.robot_mass_kg().cpu().numpy()
-        starts = env.start_xy.cpu().numpy()
-        goals = env.goal[:, :2].cpu().numpy()
+        masses = _host(env.robot_mass_kg())  # copies: under a step graph the step writes these tensors again
+        starts = _host(env.start_xy)
+        goals = _host(env.goal[:, :2])
         obs, _, done, _ = env.step(actions)
         rec = env.last_record
         assert rec is not None  # set by every step
         episode_returns += _step_returns(env, rec.yardstick_cost)
         arrays = {
-            "torque": rec.torque.cpu().numpy(),
-            "joint_vel": rec.joint_vel.cpu().numpy(),
-            "base_pos": rec.base_pos.cpu().numpy(),
-            "rpy": rec.roll_pitch_yaw.cpu().numpy(),
-            "foot_force": rec.foot_force.cpu().numpy(),
-            "cost": rec.yardstick_cost.cpu().numpy(),
+            "torque": _host(rec.torque),
+            "joint_vel": _host(rec.joint_vel),
+            "base_pos": _host(rec.base_pos),
+            "rpy": _host(rec.roll_pitch_yaw),
+            "foot_force": _host(rec.foot_force),
+            "cost": _host(rec.yardstick_cost),
             **(
-                {"cost_est": rec.yardstick_cost_estimated_normal.cpu().numpy()}
+                {"cost_est": _host(rec.yardstick_cost_estimated_normal)}
                 if rec.yardstick_cost_estimated_normal is not None
                 else {}
             ),
-            "est": rec.estimator_error_deg.cpu().numpy(),
+            "est": _host(rec.estimator_error_deg),
         }
         if rec.control_sq is not None:
-            arrays["control_sq"] = rec.control_sq.cpu().numpy()
+            arrays["control_sq"] = _host(rec.control_sq)
         if rec.estimator_one_plane is not None and rec.true_slope_deg is not None:
-            arrays["one_plane"] = rec.estimator_one_plane.cpu().numpy()
-            arrays["slope_deg"] = rec.true_slope_deg.cpu().numpy()
-        dist = rec.goal_distance.cpu().numpy()
-        success, fall, reason = rec.success.cpu().numpy(), rec.fall.cpu().numpy(), rec.fall_reason.cpu().numpy()
-        done_np = done.cpu().numpy()
+            arrays["one_plane"] = _host(rec.estimator_one_plane)
+            arrays["slope_deg"] = _host(rec.true_slope_deg)
+        dist = _host(rec.goal_distance)
+        success, fall, reason = _host(rec.success), _host(rec.fall), _host(rec.fall_reason)
+        done_np = _host(done)
         for w in range(n):
             if len(per_world[w]) >= quota:
                 continue
@@ -371,6 +377,12 @@ def _rollout(
     control = [c for world in per_world_control for c in world][:episodes]
     returns = np.array([r for world in per_world_returns for r in world][:episodes])
     return records[:episodes], control, returns
+
+
+def _host(t: torch.Tensor) -> np.ndarray:
+    """A host copy of ``t``: the step's records may be tensors a step graph writes again at the next replay
+    (on the CPU ``.cpu()`` would return the tensor itself and ``.numpy()`` share its memory)."""
+    return t.detach().to("cpu", copy=True).numpy()
 
 
 def _step_returns(env: EvalEnv, yardstick: torch.Tensor) -> np.ndarray:
