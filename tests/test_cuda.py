@@ -120,6 +120,29 @@ def test_train_with_the_step_graph_on_cuda(tmp_path: Path):
     assert (tmp_path / "graph" / "model_2.pt").is_file()
 
 
+def test_play_with_the_step_graph_on_cuda(tmp_path: Path):
+    run_dir = tmp_path / "run"
+    proc = run_script(
+        "train.py", "--task", "ramp_climb", "--device", "cuda", "--num-envs", str(NUM_ENVS), "--max-iterations", "1",
+        "--run-dir", str(run_dir),
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    reports = []
+    for flags in ([], ["--step-graph"]):
+        out = tmp_path / f"eval{len(flags)}"
+        proc = run_script(
+            "play.py", "--checkpoint", str(run_dir / "model_0.pt"), "--device", "cuda", "--episodes", "8",
+            "--num-envs", "8", "--out", str(out), *flags,
+        )  # fmt: skip
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        reports.append(json.loads((out / "metrics.json").read_text()))
+    eager, graphed = reports
+    assert graphed["episodes"] == eager["episodes"] == 8
+    # CUDA's contact and solver kernels use atomics, so the two agree in what happened, not bit for bit
+    for key in ("success_rate", "fall_rate", "timeout_rate"):
+        assert graphed[key] == pytest.approx(eager[key], abs=0.26), key
+
+
 def test_train_resume_play_export_on_cuda(tmp_path: Path):
     for algo in ("ppo", "firl"):
         run_dir = tmp_path / algo
