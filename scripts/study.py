@@ -97,7 +97,7 @@ def build_parser() -> OneLineArgumentParser:
         " run.json, and a claim naming the plan counts only runs that carry it",
     )
     run.add_argument(
-        "--step-graph", action="store_true", help="train with train.py --step-graph (cuda: one graph per env step)"
+        "--step-graph", action="store_true", help="train and evaluate with --step-graph (cuda: one graph per env step)"
     )
     run.add_argument("--dry-run", action="store_true", help="print the train.py command lines and exit")
     pack = sub.add_parser("pack", help="trained runs' work folders in one small tarball, for --stage eval elsewhere")

@@ -101,6 +101,10 @@ def test_harder_condition_is_one_row_up_and_stays_on_the_terrain(tmp_path: Path)
     assert [both[i + 1] for i, arg in enumerate(both) if arg == "--set"] == ["eval.row=3", *sets]
     # the same evaluation seed for every method
     assert perturbed[perturbed.index("--seed") + 1] == "1"
+    assert "--step-graph" not in perturbed
+    graphed = _plan(tmp_path, device="cuda", step_graph=True)[0]
+    assert "--step-graph" in plan.play_argv(graphed, Path("m.pt"), "eval", "eval.row=3", SCRIPTS)
+    assert "--step-graph" in plan.train_argv(graphed, SCRIPTS)
 
 
 def test_harder_planar_slope_is_three_degrees_steeper_and_play_builds_it(tmp_path: Path):

@@ -66,7 +66,7 @@ class StudyRun:
     """The :data:`CONDITIONS` this call evaluates (``study.py run --conditions``): a run evaluated under
     some is done with those, and a later call with the others adds them (``run.json`` lists what is there)."""
     step_graph: bool = False
-    """Train with ``train.py --step-graph`` (CUDA: the whole env step replayed as one graph)."""
+    """Train and evaluate with ``--step-graph`` (CUDA: the whole env step replayed as one graph)."""
 
     @property
     def env_steps(self) -> int:
@@ -217,6 +217,8 @@ def play_argv(
         "--episodes", str(run.episodes), "--num-envs", str(min(run.episodes, 256)),
         "--device", run.device, "--seed", "1", "--out", str(out),
     ]  # fmt: skip
+    if run.step_graph:
+        argv.append("--step-graph")
     for spec in CONDITIONS[condition]:
         if spec == HARDER:
             if harder is None:
