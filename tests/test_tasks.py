@@ -90,6 +90,30 @@ def test_legged_gyms_distance_rule_promotes_and_demotes_by_distance_not_outcome(
     assert both.tolist() == [3] * 6
 
 
+def test_the_env_moves_rows_by_the_distance_rule_when_asked():
+    # the env's end-of-step wiring: how far along its course each world ended decides its row
+    from legged_firl.envs.base import StepOutcome
+
+    def rows_after(sets: list[tuple[str, object]]) -> list[int]:
+        env = LocomotionEnv(load_task("platform_beam", sets), num_envs=4, device="cpu", seed=0)
+        env.rows = torch.full((4,), 3)
+        course = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1)
+        covered = torch.tensor([0.6, 0.2, 0.7, 0.9])  # a fall, a fall, a time-out, a world still walking
+        no = torch.zeros(4, dtype=torch.bool)
+        fall, time_out = torch.tensor([True, True, False, False]), torch.tensor([False, False, True, False])
+        out = StepOutcome(
+            goal_dist=course * (1 - covered), success=no, fall=fall, fall_reason=torch.full((4,), -1),
+            time_out=time_out, healthy=~no, done=fall | time_out,
+        )  # fmt: skip
+        env._end_step(env._read_state(), out)
+        return env.rows.tolist()
+
+    assert rows_after([]) == [2, 2, 3, 3]  # the task's rule: every fall demotes, a time-out past half keeps its row
+    assert rows_after([("curriculum.every_fall_demotes", False)]) == [3, 2, 3, 3]  # a fall past half keeps its row
+    legged_gym = [("curriculum.every_fall_demotes", False), ("curriculum.promote_above_progress", 0.5)]
+    assert rows_after(legged_gym) == [4, 2, 4, 3]
+
+
 def test_randomisation_in_range_and_seeded(flat_env: LocomotionEnv):
     env = flat_env
     rc = env.task.randomization
