@@ -473,3 +473,18 @@ def test_cli_reads_a_task_files_terrain_table(
     assert terrain_cli.main(["--task", "missing", "--out", str(tmp_path / "out")]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "missing" in err[0] and "stairs_task" in err[0]
+
+
+def test_a_set_on_a_recipe_table_means_the_task_files_dotted_key() -> None:
+    # --set splits at every dot: terrain.params.difficulty.easiest=0.8 arrives as a "difficulty" table, and must
+    # move the easiest row as the task file's "difficulty.easiest" does (it used to reach the builder as a param)
+    from legged_firl.envs.task import load_task
+    from legged_firl.terrain.config import load_recipe
+
+    default = load_recipe(load_task("platform_beam").terrain)
+    task = load_task("platform_beam", [("terrain.params.difficulty.easiest", 0.8), ("terrain.params.start.x_m", 1.2)])
+    spec = load_recipe(task.terrain)
+    assert (default.difficulty.easiest, spec.difficulty.easiest) == (1.0, 0.8)
+    assert spec.difficulty.hardest == default.difficulty.hardest and spec.start.x_m == 1.2
+    with pytest.raises(ConfigError, match="'foo.bar' is not allowed"):
+        load_recipe(load_task("platform_beam", [("terrain.params.foo.bar", 1)]).terrain)

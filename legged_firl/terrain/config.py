@@ -157,6 +157,18 @@ def recipe_path(recipe: str) -> Path:
     return data_dir("terrains") / f"{recipe}.toml"
 
 
+def _flat_params(params: dict[str, Any]) -> dict[str, Any]:
+    """``terrain.params`` with tables written out as dotted keys: ``--set terrain.params.difficulty.easiest=0.8``
+    (a ``difficulty`` table, as ``--set`` splits at every dot) means the task file's ``"difficulty.easiest"``."""
+    flat: dict[str, Any] = {}
+    for key, value in params.items():
+        if isinstance(value, dict):
+            flat.update({f"{key}.{sub}": v for sub, v in value.items()})
+        else:
+            flat[key] = value
+    return flat
+
+
 def load_recipe(cfg: TerrainConfig) -> RecipeSpec:
     """Read ``terrains/<cfg.recipe>.toml``, apply ``cfg.params`` and validate the result."""
     cfg.validate()
@@ -165,7 +177,7 @@ def load_recipe(cfg: TerrainConfig) -> RecipeSpec:
         raise ConfigError(f"terrain.recipe: {cfg.recipe!r} has no recipe file {path}")
     raw = copy.deepcopy(load_toml(path))
     raw.setdefault("params", {})
-    for key, value in cfg.params.items():
+    for key, value in _flat_params(cfg.params).items():
         if "." in key:
             table, _, sub = key.partition(".")
             if table not in _TABLES or "." in sub:
