@@ -201,3 +201,26 @@ def test_resume_with_another_world_count_starts_fresh_worlds_and_says_so(runs, t
     assert "resume: num_envs 8 -> 4: worlds start fresh" in capsys.readouterr().out
     saved = torch.load(tmp_path / "run" / "model_2.pt", weights_only=True)
     assert saved["env_state"]["episode_length_buf"].shape == (4,) and saved["infos"]["num_envs"] == 4
+
+
+def test_a_checkpoint_from_another_device_type_resumes_with_fresh_worlds_and_streams(runs, tmp_path, capsys):
+    # a CUDA run's checkpoint continued on the CPU: its env state and the env generator's state (16 bytes on
+    # CUDA, 5056 on the CPU) cannot be taken over, so the run goes on from fresh worlds and says so
+    from legged_firl.rl.runner import FirlRunner
+    from legged_firl.training import TrainRequest, plan_training, train
+
+    saved = torch.load(runs["base"] / "split" / "model_1.pt", weights_only=True)
+    saved["env_state"]["device_type"] = "cuda"
+    saved["rng"]["env"] = torch.zeros(16, dtype=torch.uint8)  # what a CUDA generator's get_state() returns
+    saved.pop("torch_cuda", None)
+    cuda_like = tmp_path / "model_1.pt"
+    torch.save(saved, cuda_like)
+    plan = plan_training(TrainRequest(resume=str(cuda_like), max_iterations=1, run_dir=str(tmp_path / "run")))
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(FirlRunner, "export_policy_to_jit", lambda *a, **k: None)
+        mp.setattr(FirlRunner, "export_policy_to_onnx", lambda *a, **k: None)
+        train(plan)
+    out = capsys.readouterr().out
+    assert "resume: another device type: worlds start fresh" in out
+    assert "resume: the env's random stream was saved on another device type: it starts anew" in out
+    assert torch.load(tmp_path / "run" / "model_2.pt", weights_only=True)["iter"] == 2

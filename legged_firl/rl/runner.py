@@ -272,7 +272,10 @@ class FirlRunner(OnPolicyRunner):
             torch.cuda.set_rng_state(state["torch_cuda"].cpu(), self.device)
         generator = getattr(self.env, "generator", None)
         if "env" in state and isinstance(generator, torch.Generator):
-            generator.set_state(state["env"].cpu())
+            if state["env"].numel() == generator.get_state().numel():
+                generator.set_state(state["env"].cpu())
+            else:  # a CUDA generator's state on the CPU or back: another stream, not one to continue
+                self.resume_notes.append("the env's random stream was saved on another device type: it starts anew")
 
 
 class TrainingStopped(KeyboardInterrupt):
