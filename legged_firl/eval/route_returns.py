@@ -6,9 +6,10 @@ of walking the straight route to the goal, of walking it and falling at the beam
 and (on platform_beam) of the detour, each at a constant speed: the per-step progress reward, the
 undiscounted and the discounted (PPO's γ) return from the start, and the fall probability at which
 setting out is worth no more than standing. On platform_beam a second table starts where a policy
-that has walked to the beam decides: 0.3 m before its entry, setting out against standing there. Only the task reward's progress, success and fall terms
-enter: the cost and regulariser terms depend on the gait (they are logged per step as ``Reward/*``
-in training), and the goal-heading shaping is annealed away.
+that has walked to the beam decides: 0.3 m before its entry, setting out against standing there.
+Only the task reward's progress, success and fall terms enter: the cost and regulariser terms depend
+on the gait (they are logged per step as ``Reward/*`` in training), and the goal-heading shaping is
+annealed away.
 """
 
 from __future__ import annotations
@@ -146,7 +147,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         task = load_task(args.task, split_overrides(args.set))
     except ConfigError as err:
-        print(f"error: {err}", file=sys.stderr)
+        print(f"route_returns: error: {err}", file=sys.stderr)
         return 2
     speed = args.speed or task.reward.target_speed_mps or 0.8
     dt = task.physics.timestep_s * task.control_decimation
