@@ -829,6 +829,29 @@ def test_curriculum_rows_are_restored_on_resume(tmp_path: Path):
     assert torch.equal(fresh.rows, saved_rows) and resumed.current_learning_iteration == 1
 
 
+def test_fresh_worlds_of_a_resume_stand_on_their_restored_rows(tmp_path: Path):
+    # a resume that cannot take the saved worlds over (another world count or device type) starts fresh
+    # worlds: they must stand on the courses of their restored rows, not on the rows they were spawned on
+    from legged_firl.envs.locomotion_env import LocomotionEnv
+    from legged_firl.envs.task import load_task
+    from legged_firl.rl.presets import make_train_cfg
+    from legged_firl.rl.runner import FirlRunner
+
+    task = load_task("flat", [("terrain.num_rows", 3), ("curriculum.enabled", True)])
+    env = LocomotionEnv(task, num_envs=8, device="cpu", seed=0)
+    runner = FirlRunner(env, make_train_cfg("ppo"), log_dir=None)
+    env.rows = torch.full((8,), 2)  # the curriculum moved every world to the top row
+    runner.save(str(tmp_path / "model_0.pt"))
+    fresh = LocomotionEnv(task, num_envs=4, device="cpu", seed=0)  # another world count: fresh worlds
+    assert (fresh.rows < 2).all()  # spawned on rows 0..initial_max_row
+    resumed = FirlRunner(fresh, make_train_cfg("ppo"), log_dir=None)
+    resumed.load(str(tmp_path / "model_0.pt"))
+    assert any("worlds start fresh" in note for note in resumed.resume_notes)
+    top_row_goals = torch.as_tensor(fresh.grid.goals[2, :, :2], dtype=torch.float32)  # [columns, 2]
+    goal_row = [int(torch.cdist(g[None], top_row_goals).min() < 1e-3) for g in fresh.goal[:, :2].float()]
+    assert fresh.rows.tolist() == [2, 2, 2, 2] and goal_row == [1, 1, 1, 1], fresh.goal
+
+
 def test_resume_with_zero_iterations_saves_nothing(fresh_flat_env, tmp_path: Path):
     """rsl-rl's learn(0) would save the loaded state as model_{K+1}.pt, an iteration never trained
     that a later resume would skip."""

@@ -439,7 +439,9 @@ class LocomotionEnv(GoalReachingEnv):
         return {"rows": self.rows.clone()}
 
     def load_curriculum_state(self, state: dict[str, torch.Tensor]) -> None:
-        """Restore rows saved by :meth:`curriculum_state` (sizes may differ: tiled / cut)."""
+        """Restore rows saved by :meth:`curriculum_state` (sizes may differ: tiled / cut) and respawn every
+        world on its row: a world left on the tile it was spawned on would end its first episode there, and
+        the curriculum would move the restored row by that episode."""
         rows = state["rows"].to(self.device).long()
         reps = (self.num_envs + rows.numel() - 1) // max(rows.numel(), 1)
-        self.rows = rows.repeat(reps)[: self.num_envs].clamp(0, self.num_rows - 1)
+        self.set_rows(rows.repeat(reps)[: self.num_envs])
