@@ -114,6 +114,22 @@ def test_the_env_moves_rows_by_the_distance_rule_when_asked():
     assert rows_after(legged_gym) == [4, 2, 4, 3]
 
 
+def test_an_evaluation_keeps_every_episode_on_its_row():
+    # play.py runs several episodes per world when --episodes exceeds --num-envs (its default: 32 worlds): each
+    # must run on the row asked for; before the pin, a fall demoted the world and its next episode ran a row lower
+    from legged_firl.eval.evaluate import _rollout
+
+    task = load_task("flat", [("terrain.num_rows", 3), ("curriculum.enabled", True)])
+    env = LocomotionEnv(task, num_envs=4, device="cpu", seed=0)
+    env.set_rows(torch.full((4,), 2))
+    gen = torch.Generator().manual_seed(0)
+    records, _, _ = _rollout(env, lambda obs: 3.0 * torch.randn(4, env.num_actions, generator=gen), 12, 0.0)
+    assert len(records) == 12 and sum(r.outcome == "fall" for r in records) >= 4, [r.outcome for r in records]
+    assert env.rows.tolist() == [2, 2, 2, 2]
+    env.reset()  # a full reset keeps pinned rows too
+    assert env.rows.tolist() == [2, 2, 2, 2]
+
+
 def test_randomisation_in_range_and_seeded(flat_env: LocomotionEnv):
     env = flat_env
     rc = env.task.randomization

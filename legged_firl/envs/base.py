@@ -209,6 +209,8 @@ class GoalReachingEnv(VecEnv):
         self.last_record: StepRecord | None = None
         self.records_estimator_support = False
         """Evaluation sets this: records then also say where the estimator's footholds lie on one plane."""
+        self.rows_pinned = False
+        """Set by :meth:`set_rows`: the rows stay as given (no curriculum moves, no new draws on reset)."""
         self.last_reward_terms: dict[str, torch.Tensor] = {}
         """Each reward term of the last step per world [N] (after the weights), while ``keeps_reward_terms``."""
         self.rewards = RewardTerms(self.reward_terms, self, self.task.reward)
@@ -219,8 +221,9 @@ class GoalReachingEnv(VecEnv):
         return self._obs
 
     def reset(self) -> TensorDict:
-        """Reset every world (new draws; the legged env also draws new difficulty rows)."""
-        self._choose_rows()
+        """Reset every world (new draws; the legged env also draws new difficulty rows unless they are pinned)."""
+        if not self.rows_pinned:
+            self._choose_rows()
         self.reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         return self._obs
 
@@ -248,8 +251,10 @@ class GoalReachingEnv(VecEnv):
         self._refresh()
 
     def set_rows(self, rows: torch.Tensor) -> None:
-        """Pin every world to the difficulty rows [N] (evaluation) and reset all worlds."""
+        """Pin every world to the difficulty rows [N] (evaluation: every episode on them, the curriculum
+        moves no world) and reset all worlds."""
         self.rows = rows.to(self.device).long().clamp(0, self.num_rows - 1)
+        self.rows_pinned = True
         self.reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
 
     def enable_step_graph(self, emulate: bool = False) -> None:

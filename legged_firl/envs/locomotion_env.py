@@ -308,7 +308,7 @@ class LocomotionEnv(GoalReachingEnv):
         self.last_actions = self.actions.clone()
         self.last_joint_vel = torch.nan_to_num(s["joint_vel"])
         cur = self.task.curriculum
-        if cur.enabled:
+        if cur.enabled and not self.rows_pinned:
             course = torch.linalg.norm(self.goal[:, :2] - self.start_xy, dim=-1)
             covered = course - out.goal_dist
             demote = curriculum.demotions(
@@ -444,4 +444,5 @@ class LocomotionEnv(GoalReachingEnv):
         the curriculum would move the restored row by that episode."""
         rows = state["rows"].to(self.device).long()
         reps = (self.num_envs + rows.numel() - 1) // max(rows.numel(), 1)
-        self.set_rows(rows.repeat(reps)[: self.num_envs])
+        self.rows = rows.repeat(reps)[: self.num_envs].clamp(0, self.num_rows - 1)
+        self.reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
