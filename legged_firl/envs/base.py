@@ -125,7 +125,7 @@ class EvalEnv(Protocol):
     def get_observations(self) -> TensorDict: ...
     def step(self, actions: torch.Tensor) -> tuple[TensorDict, torch.Tensor, torch.Tensor, dict]: ...
     def enable_step_graph(self, emulate: bool = False) -> None: ...
-    def set_rows(self, rows: torch.Tensor) -> None: ...
+    def set_rows(self, rows: torch.Tensor, pin: bool = True) -> None: ...
     def robot_mass_kg(self) -> torch.Tensor: ...
     def base_mass_kg(self) -> float: ...
     def difficulty(self, row: int) -> tuple[str, float]: ...
@@ -184,9 +184,8 @@ class GoalReachingEnv(VecEnv):
     def set_yardstick_cost(self, cost: CostConfig) -> None:
         """Score every step with ``cost``'s weights as a Finsler cost (default: the task's own cost).
 
-        train.py and play.py give the task file's cost (:func:`legged_firl.envs.task.yardstick_cost`),
-        so a run trained with other ``cost.*`` weights is still measured with the one ruler.
-        """
+        train.py and play.py give the task file's cost (:func:`legged_firl.envs.task.yardstick_cost`), so a
+        run trained with other ``cost.*`` weights is still measured with the one ruler."""
         self._yardstick_cost_cfg = CostConfig(**{**to_dict(cost), "kind": "finsler"})
 
     @property
@@ -209,8 +208,7 @@ class GoalReachingEnv(VecEnv):
         self.last_record: StepRecord | None = None
         self.records_estimator_support = False
         """Evaluation sets this: records then also say where the estimator's footholds lie on one plane."""
-        self.rows_pinned = False
-        """Set by :meth:`set_rows`: the rows stay as given (no curriculum moves, no new draws on reset)."""
+        self.rows_pinned = False  # set_rows(pin=True): no curriculum moves, no new draws on reset
         self.last_reward_terms: dict[str, torch.Tensor] = {}
         """Each reward term of the last step per world [N] (after the weights), while ``keeps_reward_terms``."""
         self.rewards = RewardTerms(self.reward_terms, self, self.task.reward)
@@ -221,9 +219,8 @@ class GoalReachingEnv(VecEnv):
         return self._obs
 
     def reset(self) -> TensorDict:
-        """Reset every world (new draws; the legged env also draws new difficulty rows unless they are pinned)."""
-        if not self.rows_pinned:
-            self._choose_rows()
+        """Reset every world (new draws; the legged env also draws new difficulty rows, unless pinned)."""
+        self._choose_rows()
         self.reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
         return self._obs
 
@@ -250,11 +247,10 @@ class GoalReachingEnv(VecEnv):
         self._reset_worlds(mask)
         self._refresh()
 
-    def set_rows(self, rows: torch.Tensor) -> None:
-        """Pin every world to the difficulty rows [N] (evaluation: every episode on them, the curriculum
-        moves no world) and reset all worlds."""
+    def set_rows(self, rows: torch.Tensor, pin: bool = True) -> None:
+        """Put every world on rows [N] and reset them all; ``pin`` (evaluation) keeps every episode on them."""
         self.rows = rows.to(self.device).long().clamp(0, self.num_rows - 1)
-        self.rows_pinned = True
+        self.rows_pinned = pin
         self.reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
 
     def enable_step_graph(self, emulate: bool = False) -> None:

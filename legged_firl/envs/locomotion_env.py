@@ -192,6 +192,8 @@ class LocomotionEnv(GoalReachingEnv):
 
     # ------------------------------------------------------------------------------ step hooks
     def _choose_rows(self) -> None:
+        if self.rows_pinned:  # an evaluation's rows (set_rows)
+            return
         high = min(self.task.curriculum.initial_max_row, self.num_rows - 1) + 1
         self.rows = torch.randint(0, high, (self.num_envs,), device=self.device, generator=self.generator)
         if not self.task.curriculum.enabled:
@@ -444,5 +446,4 @@ class LocomotionEnv(GoalReachingEnv):
         the curriculum would move the restored row by that episode."""
         rows = state["rows"].to(self.device).long()
         reps = (self.num_envs + rows.numel() - 1) // max(rows.numel(), 1)
-        self.rows = rows.repeat(reps)[: self.num_envs].clamp(0, self.num_rows - 1)
-        self.reset_worlds(torch.ones(self.num_envs, dtype=torch.bool, device=self.device))
+        self.set_rows(rows.repeat(reps)[: self.num_envs], pin=False)

@@ -280,7 +280,7 @@ def _rollout(
     episode_returns = np.zeros((n, 2))
     env.keeps_reward_terms = True  # the returns are summed from the weighted terms
     buffers: list[dict[str, list]] = [_empty_buffer() for _ in range(n)]
-    start_dist = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1).cpu().numpy()
+    episode = _episode_setup(env)  # each world's start, goal, course length and mass, on the host
     env.records_estimator_support = True
     obs = env.get_observations()
     effort_limit = env.effort_limit_nm  # None for the planar models' motors
@@ -297,32 +297,12 @@ def _rollout(
             # Std as a fraction of one action unit: the actuator's normalised range for the planar
             # models, ``action_scale`` rad of joint-position target for the quadruped.
             actions = actions + action_noise * torch.randn_like(actions)
-        masses = _host(env.robot_mass_kg())  # copies: under a step graph the step writes these tensors again
-        starts = _host(env.start_xy)
-        goals = _host(env.goal[:, :2])
         obs, _, done, _ = env.step(actions)
         rec = env.last_record
         assert rec is not None  # set by every step
         episode_returns += _step_returns(env, rec.yardstick_cost)
-        arrays = {
-            "torque": _host(rec.torque),
-            "joint_vel": _host(rec.joint_vel),
-            "base_pos": _host(rec.base_pos),
-            "rpy": _host(rec.roll_pitch_yaw),
-            "foot_force": _host(rec.foot_force),
-            "cost": _host(rec.yardstick_cost),
-            **(
-                {"cost_est": _host(rec.yardstick_cost_estimated_normal)}
-                if rec.yardstick_cost_estimated_normal is not None
-                else {}
-            ),
-            "est": _host(rec.estimator_error_deg),
-        }
-        if rec.control_sq is not None:
-            arrays["control_sq"] = _host(rec.control_sq)
-        if rec.estimator_one_plane is not None and rec.true_slope_deg is not None:
-            arrays["one_plane"] = _host(rec.estimator_one_plane)
-            arrays["slope_deg"] = _host(rec.true_slope_deg)
+        # host copies of the step's records (the estimator-support pair comes together, while evaluating)
+        arrays = {key: _host(value) for key, name in RECORDED.items() if (value := getattr(rec, name)) is not None}
         dist = _host(rec.goal_distance)
         success, fall, reason = _host(rec.success), _host(rec.fall), _host(rec.fall_reason)
         done_np = _host(done)
@@ -332,9 +312,9 @@ def _rollout(
             buf = buffers[w]
             for key, value in arrays.items():
                 buf[key].append(value[w])
-            axis = goals[w] - starts[w]
+            axis = episode["goal"][w] - episode["start"][w]
             axis = axis / max(float(np.linalg.norm(axis)), 1e-6)
-            rel = arrays["base_pos"][w][:2] - starts[w]
+            rel = arrays["base_pos"][w][:2] - episode["start"][w]
             buf["progress"].append(float(rel @ axis))
             buf["lateral"].append(float(rel[0] * -axis[1] + rel[1] * axis[0]))
             if done_np[w]:
@@ -350,11 +330,11 @@ def _rollout(
                         foot_force=np.stack(buf["foot_force"]),
                         cost=np.asarray(buf["cost"]),
                         estimator_error_deg=np.asarray(buf["est"]),
-                        start_goal_distance_m=float(start_dist[w]),
+                        start_goal_distance_m=float(episode["course"][w]),
                         final_goal_distance_m=float(dist[w]),
                         outcome=outcome,
                         fall_reason=FALL_REASONS[int(reason[w])] if outcome == "fall" else None,
-                        mass_kg=float(masses[w]),
+                        mass_kg=float(episode["mass"][w]),
                         effort_limit_nm=effort_limit,
                         lateral=np.asarray(buf["lateral"]),
                         progress=np.asarray(buf["progress"]),
@@ -368,15 +348,31 @@ def _rollout(
                 per_world_returns[w].append(episode_returns[w].copy())
                 episode_returns[w] = 0.0
                 buffers[w] = _empty_buffer()
-        if done_np.any():
-            new_dist = torch.linalg.norm(env.goal[:, :2] - env.start_xy, dim=-1).cpu().numpy()
-            start_dist = np.where(done_np, new_dist, start_dist)
+        if done_np.any():  # the step reset these worlds: their next episode's setup
+            fresh = _episode_setup(env)
+            episode = {k: np.where(done_np.reshape(-1, *[1] * (v.ndim - 1)), fresh[k], v) for k, v in episode.items()}
     records = [r for world in per_world for r in world]
     if not records:
         raise InputError("no episode finished within the step limit")
     control = [c for world in per_world_control for c in world][:episodes]
     returns = np.array([r for world in per_world_returns for r in world][:episodes])
     return records[:episodes], control, returns
+
+
+RECORDED = {
+    "torque": "torque", "joint_vel": "joint_vel", "base_pos": "base_pos", "rpy": "roll_pitch_yaw",
+    "foot_force": "foot_force", "cost": "yardstick_cost", "cost_est": "yardstick_cost_estimated_normal",
+    "est": "estimator_error_deg", "control_sq": "control_sq", "one_plane": "estimator_one_plane",
+    "slope_deg": "true_slope_deg",
+}  # fmt: skip
+"""What :func:`_rollout` keeps of each step's :class:`StepRecord` (its buffer key: the record's field)."""
+
+
+def _episode_setup(env: EvalEnv) -> dict[str, np.ndarray]:
+    """Per world, what a reset draws and its episode keeps: start [N, 2], goal [N, 2], course length [N], mass [N]."""
+    start, goal = env.start_xy, env.goal[:, :2]
+    course = torch.linalg.norm(goal - start, dim=-1)
+    return {"start": _host(start), "goal": _host(goal), "course": _host(course), "mass": _host(env.robot_mass_kg())}
 
 
 def _host(t: torch.Tensor) -> np.ndarray:
@@ -427,22 +423,8 @@ def control_energy_summary(values: list[float]) -> dict[str, float] | None:
 
 
 def _empty_buffer() -> dict[str, list]:
-    keys = (
-        "torque",
-        "joint_vel",
-        "base_pos",
-        "rpy",
-        "foot_force",
-        "cost",
-        "cost_est",
-        "est",
-        "progress",
-        "lateral",
-        "control_sq",
-        "one_plane",
-        "slope_deg",
-    )
-    return {k: [] for k in keys}
+    """One world's episode so far: the recorded fields and its progress and lateral offset along the course."""
+    return {k: [] for k in (*RECORDED, "progress", "lateral")}
 
 
 def _plots(out: Path, env: EvalEnv, records: list, row: int) -> None:
