@@ -403,6 +403,22 @@ def test_max_std_caps_the_action_std_of_every_algorithm(algo: str) -> None:
         make_train_cfg(algo, {"max_std": 0})
 
 
+@pytest.mark.parametrize("algo", ["ppo", "firl"])
+def test_min_std_keeps_the_action_std_up(algo: str) -> None:
+    runner = _runner(algo, {"init_std": 0.2, "min_std": 0.3, "entropy_coef": 0.0}, None)
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner.learn(2)
+    assert float(runner.alg.get_policy().distribution.std_param.detach().min()) == pytest.approx(0.3)
+    free = _runner(algo, {"init_std": 0.2, "entropy_coef": 0.0}, None)
+    with contextlib.redirect_stdout(io.StringIO()):
+        free.learn(2)
+    assert float(free.alg.get_policy().distribution.std_param.detach().max()) < 0.3  # Adam moves it < 0.05 here
+    with pytest.raises(ConfigError, match=r"algo.min_std=0.6 is not allowed; must be at most algo.max_std=0.5"):
+        make_train_cfg(algo, {"min_std": 0.6, "max_std": 0.5})
+    with pytest.raises(ConfigError, match=r"algo.min_std=-1(\.0)? is not allowed; must be > 0"):
+        make_train_cfg(algo, {"min_std": -1})
+
+
 def test_soft_risk_delay_holds_alpha_at_one_then_moves_linearly() -> None:
     from legged_firl.rl.soft_risk import soft_risk_alpha
 

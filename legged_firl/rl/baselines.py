@@ -16,7 +16,7 @@ from tensordict import TensorDict
 from legged_firl.errors import ConfigError
 from legged_firl.rl.cvar import DEFAULT_ALPHA, tail_rank
 from legged_firl.rl.episode_cvar import EpisodeBudget
-from legged_firl.rl.exploration import StdCeilingMixin
+from legged_firl.rl.exploration import StdBoundsMixin
 from legged_firl.rl.losses import normalize_advantages
 from legged_firl.rl.presets import min_cap_value
 from legged_firl.rl.soft_risk import DEFAULT_SOFT_RISK_FRACTION, SoftRiskMixin
@@ -27,11 +27,11 @@ METRIC_SCALE_KEY = "metric_scale"
 """``extras`` key of the per-env positive metric scale ``[N]`` read by :class:`RiemannianPPO`."""
 
 
-class PPOWithTails(EpisodeCostTailsMixin, StdCeilingMixin, PPO):
+class PPOWithTails(EpisodeCostTailsMixin, StdBoundsMixin, PPO):
     """rsl-rl's PPO, unchanged except that it also logs the episode yardstick-cost tails."""
 
 
-class CVaRPPO(SoftRiskMixin, EpisodeCostTailsMixin, StdCeilingMixin, StepwisePPO):
+class CVaRPPO(SoftRiskMixin, EpisodeCostTailsMixin, StdBoundsMixin, StepwisePPO):
     """CVaR-PPO by return capping: Mead et al., "Return Capping: Sample-Efficient CVaR Policy Gradient
     Optimisation" (ICML 2025): plain PPO on episode returns capped at ``C``, ``C`` tracking VaR_α.
 
@@ -156,7 +156,7 @@ class CVaRPPO(SoftRiskMixin, EpisodeCostTailsMixin, StdCeilingMixin, StepwisePPO
         return load_iteration
 
 
-class RiemannianPPO(EpisodeCostTailsMixin, StdCeilingMixin, PPO):
+class RiemannianPPO(EpisodeCostTailsMixin, StdBoundsMixin, PPO):
     """ "Riemannian PPO" here is rsl-rl's PPO with each advantage multiplied by a per-transition weight.
 
     Exactly: after rsl-rl's GAE, ``A_t ← A_t · w_t`` and the batch is renormalised, where
@@ -188,7 +188,7 @@ class RiemannianPPO(EpisodeCostTailsMixin, StdCeilingMixin, PPO):
         st.advantages.copy_(scaled if self.normalize_advantage_per_mini_batch else normalize_advantages(scaled))
 
 
-class QRL(EpisodeCostTailsMixin, StdCeilingMixin, StepwisePPO):
+class QRL(EpisodeCostTailsMixin, StdBoundsMixin, StepwisePPO):
     """PPO (stepwise, no KL penalty) whose value loss adds ``λ△ = 0.1`` times a one-sided multi-step TD bound.
 
     Exactly: for ``triangle_samples`` random pairs ``t < s`` of one env's rollout with no episode

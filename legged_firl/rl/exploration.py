@@ -1,4 +1,4 @@
-"""One exploration rule for every algorithm: an optional ceiling on the policy's action std.
+"""One exploration rule for every algorithm: an optional ceiling and floor on the policy's action std.
 
 With a state-independent (scalar) std and a fixed entropy bonus, an actor whose advantages carry
 little signal lets the bonus dominate and the std grows: on ramp_climb the CVaR actors' std ran from
@@ -8,6 +8,12 @@ initial std"); None, the default, leaves rsl-rl's behaviour unchanged. The proje
 the parameter after the optimiser's steps, not as a clamp inside the distribution: rsl-rl's
 ``std_range`` clamps in the forward pass, whose zero gradient above the bound would freeze a std
 that crossed it.
+
+``algo.min_std`` is the other side: without an entropy bonus (the quadruped tasks' rule) PPO's std
+falls from 0.5 to 0.10-0.12 within 530 iterations at 8192 worlds, and on the stairs and the beam the
+curriculum then stops at the first row that asks for a new skill (docs/benchmarks.md). A floor keeps
+some exploration there without the bonus that let the CVaR actors' std run away. None, the default:
+no floor.
 """
 
 from __future__ import annotations
@@ -19,24 +25,36 @@ import torch
 from legged_firl.errors import ConfigError
 
 
-class StdCeilingMixin:
-    """Algorithm mixin: after each ``update()`` the actor's std is projected to ``<= max_std``.
+class StdBoundsMixin:
+    """Algorithm mixin: after each ``update()`` the actor's std is projected to ``[min_std, max_std]``.
 
-    Put it before rsl-rl's PPO in the bases; it takes the keyword ``max_std`` (None: off) out of the
-    algorithm's arguments. Works with rsl-rl's Gaussian distribution (``std_type`` scalar or log).
+    Put it before rsl-rl's PPO in the bases; it takes the keywords ``max_std`` and ``min_std`` (None:
+    off) out of the algorithm's arguments. Works with rsl-rl's Gaussian distribution (``std_type``
+    scalar or log).
     """
 
     max_std: float | None
     """Ceiling of the action std, or None (no ceiling)."""
+    min_std: float | None
+    """Floor of the action std, or None (no floor)."""
 
-    def __init__(self, *args: object, max_std: float | None = None, **kwargs: object) -> None:
-        """Build the algorithm, then check that its actor has a std parameter to project."""
+    def __init__(
+        self, *args: object, max_std: float | None = None, min_std: float | None = None, **kwargs: object
+    ) -> None:
+        """Build the algorithm, then check the bounds and that its actor has a std parameter to project."""
         super().__init__(*args, **kwargs)  # type: ignore[call-arg]
-        if max_std is not None and not (isinstance(max_std, (int, float)) and max_std > 0):
-            raise ConfigError(f"algo.max_std={max_std!r} is not allowed; must be > 0 or None")
+        for name, value in (("max_std", max_std), ("min_std", min_std)):
+            if value is not None and not (isinstance(value, (int, float)) and value > 0):
+                raise ConfigError(f"algo.{name}={value!r} is not allowed; must be > 0 or None")
+        if max_std is not None and min_std is not None and min_std > max_std:
+            raise ConfigError(f"algo.min_std={min_std!r} is not allowed; must be at most algo.max_std={max_std!r}")
         self.max_std = None if max_std is None else float(max_std)
-        if self.max_std is not None and self._std_parameter() is None:
-            raise ConfigError("algo.max_std needs an actor with rsl-rl's GaussianDistribution (a learnt std parameter)")
+        self.min_std = None if min_std is None else float(min_std)
+        for name in ("max_std", "min_std"):
+            if getattr(self, name) is not None and self._std_parameter() is None:
+                raise ConfigError(
+                    f"algo.{name} needs an actor with rsl-rl's GaussianDistribution (a learnt std parameter)"
+                )
 
     def _std_parameter(self) -> tuple[torch.Tensor, bool] | None:
         """The actor's std parameter and whether it is stored as log std; None if it has none."""
@@ -48,11 +66,12 @@ class StdCeilingMixin:
         return None
 
     def update(self) -> dict[str, float]:
-        """The base algorithm's update, then the projection of the std onto ``(0, max_std]``."""
+        """The base algorithm's update, then the projection of the std onto ``[min_std, max_std]``."""
         loss_dict = super().update()  # type: ignore[misc]
-        found = self._std_parameter() if self.max_std is not None else None
+        found = self._std_parameter() if (self.max_std, self.min_std) != (None, None) else None
         if found is not None:
             parameter, is_log = found
+            low, high = (None if v is None else (math.log(v) if is_log else v) for v in (self.min_std, self.max_std))
             with torch.no_grad():
-                parameter.clamp_(max=math.log(self.max_std) if is_log else self.max_std)  # type: ignore[arg-type]
+                parameter.clamp_(min=low, max=high)  # type: ignore[arg-type]
         return loss_dict

@@ -49,7 +49,7 @@ from legged_firl.errors import ConfigError
 from legged_firl.rl.alpha import RISK_ALPHA_GROUP, RiskAlphaMixin, add_risk_alpha_group
 from legged_firl.rl.cvar import DEFAULT_ALPHA, batch_cvar, rockafellar_uryasev
 from legged_firl.rl.episode_cvar import EpisodeBudget, episode_cvar_advantages, value_at_risk_from_quantiles
-from legged_firl.rl.exploration import StdCeilingMixin
+from legged_firl.rl.exploration import StdBoundsMixin
 from legged_firl.rl.kappa_bias import DEFAULT_HUBER_KAPPA
 from legged_firl.rl.losses import (
     DEFAULT_CRITIC_LAMBDA,
@@ -81,7 +81,7 @@ DEFAULT_RISK_MODE: RiskMode = "episode_cvar"
 DEFAULT_NUM_QUANTILES = 50
 
 
-class FiRLAC(SoftRiskMixin, RiskAlphaMixin, EpisodeCostTailsMixin, StdCeilingMixin, StepwisePPO):
+class FiRLAC(SoftRiskMixin, RiskAlphaMixin, EpisodeCostTailsMixin, StdBoundsMixin, StepwisePPO):
     """Finsler actor–critic: PPO-style actor on CVaR advantages, quantile (or batch-CVaR) critic."""
 
     alpha: float

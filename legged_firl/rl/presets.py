@@ -87,13 +87,21 @@ class PPOSettings:
     """Exploration rule shared by every algorithm: the action std is projected to at most this after
     every update (:mod:`legged_firl.rl.exploration`; ``init_std`` keeps it at or below its start).
     None (the default): no ceiling, rsl-rl's behaviour."""
+    min_std: float | None = None
+    """The same rule's floor: the action std is projected to at least this after every update. None
+    (the default): no floor."""
 
     def validate(self) -> None:
         """Reject values rsl-rl would accept but that make no sense."""
         for name in ("learning_rate", "desired_kl", "clip_param", "max_grad_norm", "init_std"):
             check_positive(f"algo.{name}", getattr(self, name))
-        if self.max_std is not None:
-            check_positive("algo.max_std", self.max_std)
+        for name in ("max_std", "min_std"):
+            if getattr(self, name) is not None:
+                check_positive(f"algo.{name}", getattr(self, name))
+        if self.max_std is not None and self.min_std is not None and self.min_std > self.max_std:
+            raise ConfigError(
+                f"algo.min_std={self.min_std!r} is not allowed; must be at most algo.max_std={self.max_std!r}"
+            )
         check_unit("algo.gamma", self.gamma, low_open=True)
         check_unit("algo.lam", self.lam, low_open=False)
         for name in ("entropy_coef", "value_loss_coef"):
