@@ -106,6 +106,24 @@ def test_episode_metrics_match_hand_computed_values() -> None:
     assert tuple(row) == metrics.EPISODE_COLUMNS
 
 
+def test_stance_width_is_the_median_track_of_each_foot_pair_while_both_stand() -> None:
+    steps = 10
+    lateral = np.tile([0.2, -0.2, 0.15, -0.1], (steps, 1))  # LF, RF, LH, RH across the line
+    lateral[0] = [0.9, -0.9, 0.9, -0.9]  # a step with every foot in the air: not counted
+    contact = np.ones((steps, 4), bool)
+    contact[0] = False
+    contact[1:4, 3] = False  # RH swings: the hind pair stands together on 6 steps
+    record = dataclasses.replace(make_record(steps=steps), foot_lateral=lateral, foot_contact=contact)
+    row = metrics.summarize_episode(record)
+    assert row["front_stance_width_m"] == pytest.approx(0.4) and row["hind_stance_width_m"] == pytest.approx(0.25)
+    never = dataclasses.replace(make_record(steps=steps), foot_lateral=lateral, foot_contact=np.zeros((steps, 4), bool))
+    assert metrics.summarize_episode(never)["front_stance_width_m"] == ""
+    assert metrics.aggregate([record, never, record])["stance_width_m"] == pytest.approx({"front": 0.4, "hind": 0.25})
+    assert "stance_width_m" not in metrics.aggregate([make_record()])  # no feet recorded
+    with pytest.raises(InputError, match="foot_lateral and .foot_contact: give both or neither"):
+        dataclasses.replace(make_record(steps=steps), foot_lateral=lateral)
+
+
 def test_path_length_is_horizontal() -> None:
     # a 3-4-5 step with a vertical jump that must not count
     assert metrics.path_length_m(np.array([[0.0, 0.0, 0.0], [3.0, 4.0, 7.0], [3.0, 4.0, 0.0]])) == pytest.approx(5.0)

@@ -419,6 +419,22 @@ def test_min_std_keeps_the_action_std_up(algo: str) -> None:
         make_train_cfg(algo, {"min_std": -1})
 
 
+def test_compile_mode_compiles_actor_and_critic_and_trains() -> None:
+    """rsl-rl's torch_compile_mode through algo.compile_mode (on the CPU: inductor, about half a minute)."""
+    assert make_train_cfg("ppo")["torch_compile_mode"] is None
+    assert make_train_cfg("ppo", {"compile_mode": "none"})["torch_compile_mode"] is None
+    runner = _runner("ppo", {"compile_mode": "default"}, None)
+    assert isinstance(runner.alg.actor, torch._dynamo.eval_frame.OptimizedModule)
+    assert isinstance(runner.alg.critic, torch._dynamo.eval_frame.OptimizedModule)
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner.learn(2)
+    assert all(torch.isfinite(p).all() for p in runner.alg.get_policy().parameters())
+    with pytest.raises(
+        ConfigError, match=r"algo.compile_mode='reduce-overhead' is not allowed; allowed: none, default"
+    ):
+        make_train_cfg("ppo", {"compile_mode": "reduce-overhead"})
+
+
 def test_soft_risk_delay_holds_alpha_at_one_then_moves_linearly() -> None:
     from legged_firl.rl.soft_risk import soft_risk_alpha
 

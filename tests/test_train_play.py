@@ -137,6 +137,7 @@ def test_play_writes_metrics_plots_and_a_gif(trained, tmp_path: Path):
         assert isinstance(metrics[key], (int, float)), key
     assert metrics["success_rate"] + metrics["fall_rate"] + metrics["timeout_rate"] == pytest.approx(1.0)
     assert metrics["run"]["task"] == "flat" and metrics["run"]["algo"] == "ppo"
+    assert 0.1 < metrics["stance_width_m"]["front"] < 1.2  # ANYmal-C stands with its feet 0.60 m apart
     for png in ("visitation.png", "trajectories.png", "cost_hist.png"):
         assert (out / png).stat().st_size > 1000
     if not _gl_available():

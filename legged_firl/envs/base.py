@@ -14,10 +14,8 @@ host: no ``.item()``, ``.cpu()`` or Python loop over worlds; finished worlds are
 from __future__ import annotations
 
 from abc import abstractmethod
-from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
-import numpy as np
 import torch
 from rsl_rl.env import VecEnv
 from tensordict import TensorDict
@@ -26,6 +24,7 @@ from legged_firl.config import to_dict
 from legged_firl.cost import COST_KINDS, CostConfig, CostInputs, step_cost
 from legged_firl.envs.common import episode_state, load_episode_state
 from legged_firl.envs.episode_stats import EpisodeAverages
+from legged_firl.envs.records import CourseMap, StepOutcome, StepRecord
 from legged_firl.envs.terms import (
     FALL_REASONS,
     FallTerm,
@@ -42,61 +41,6 @@ from legged_firl.sim import SimWorld
 from legged_firl.sim.step_graph import StepGraph
 
 __all__ = ["FALL_REASONS", "CourseMap", "EvalEnv", "GoalReachingEnv", "StepOutcome", "StepRecord"]
-
-
-@dataclass
-class StepRecord:
-    """What happened in the last step, for evaluation (play.py); all [N, ...] tensors on the device."""
-
-    torque: torch.Tensor  # [N, J]
-    joint_vel: torch.Tensor  # [N, J]
-    base_pos: torch.Tensor  # [N, 3]
-    roll_pitch_yaw: torch.Tensor  # [N, 3]
-    foot_force: torch.Tensor  # [N, F]
-    yardstick_cost: torch.Tensor  # [N] Finsler cost of the step with the TRUE terrain normal
-    estimator_error_deg: torch.Tensor  # [N]
-    goal_distance: torch.Tensor  # [N]
-    done: torch.Tensor  # [N] bool
-    success: torch.Tensor  # [N] bool
-    fall: torch.Tensor  # [N] bool
-    time_out: torch.Tensor  # [N] bool
-    fall_reason: torch.Tensor  # [N] long, index into FALL_REASONS (-1: none)
-    control_sq: torch.Tensor | None = None
-    """[N] ‖u‖²·dt of the step (the App. K energy of torque-controlled models); None where not defined."""
-    yardstick_cost_estimated_normal: torch.Tensor | None = None
-    """[N] the yardstick with the estimator's normal instead of the true one (``yardstick_cost``);
-    None where the cost sees the true slope anyway (planar tasks)."""
-    estimator_one_plane: torch.Tensor | None = None
-    """[N] bool: the terrain under all feet and the base is one plane (the estimator's error there is
-    the fit's own, not a foothold straddling a kink); only while ``records_estimator_support``."""
-    true_slope_deg: torch.Tensor | None = None
-    """[N] the terrain's true slope under the base (deg); only while ``records_estimator_support``."""
-
-
-@dataclass
-class StepOutcome:
-    """How each world's step ended, [N] tensors."""
-
-    goal_dist: torch.Tensor
-    """Distance to the goal after the step (signed for a goal line: negative past it)."""
-    success: torch.Tensor
-    fall: torch.Tensor
-    fall_reason: torch.Tensor
-    """Index into FALL_REASONS where ``fall``, else -1."""
-    time_out: torch.Tensor
-    healthy: torch.Tensor
-    """Finite state; an unhealthy world is reset without reward or bootstrap."""
-    done: torch.Tensor
-
-
-@dataclass(frozen=True)
-class CourseMap:
-    """What evaluation plots draw under the trajectories of a row."""
-
-    heights_m: np.ndarray  # [ny, nx]
-    extent: tuple[float, float, float, float]
-    """(x0, x1, y0, y1) of the height map (m)."""
-    goal_xy: tuple[float, float]
 
 
 @runtime_checkable

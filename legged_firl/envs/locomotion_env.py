@@ -1,8 +1,7 @@
 """LocomotionEnv: goal-reaching legged locomotion in batched mujoco-warp worlds, an rsl-rl ``VecEnv``.
 
-The step's order is :class:`~legged_firl.envs.base.GoalReachingEnv`'s; this class says what the
-robot, terrain, state and resets are. Its reward, fall and observation terms are declared in
-:mod:`legged_firl.envs.locomotion_terms`. Nothing in the step synchronises with the host.
+The step's order is :class:`~legged_firl.envs.base.GoalReachingEnv`'s; this class says what the robot, terrain,
+state and resets are (terms: :mod:`legged_firl.envs.locomotion_terms`). The step never synchronises with the host.
 """
 
 from __future__ import annotations
@@ -296,14 +295,16 @@ class LocomotionEnv(GoalReachingEnv):
         }
 
     def _estimator_support(self, s: State) -> dict[str, torch.Tensor]:
-        """Where the estimator's error is the plane fit's own (evaluation only: four extra terrain queries)."""
+        """Where the estimator's error is the plane fit's own, and the feet (evaluation only: four terrain queries)."""
         if not self.records_estimator_support:
             return {}
-        base_xy = s["base_pos"][:, :2]
+        base_xy, foot_xy = s["base_pos"][:, :2], s["foot_pos"][:, :, :2]
         base = {"normal": s["true_normal"], "height": s["ground_height"]}
         return {
-            "estimator_one_plane": self.ground.on_one_plane(base_xy, base, s["foot_pos"][:, :, :2]),
+            "estimator_one_plane": self.ground.on_one_plane(base_xy, base, foot_xy),
             "true_slope_deg": torch.rad2deg(s["true_slope_rad"]),
+            "foot_xy": foot_xy,
+            "foot_contact": s["foot_contact"],
         }
 
     def _end_step(self, s: State, out: StepOutcome) -> None:

@@ -68,6 +68,11 @@ class EpisodeRecord:
     """``[T]`` bool: the terrain under all feet and the base was one plane; None where not recorded."""
     true_slope_deg: np.ndarray | None = None
     """``[T]`` the terrain's true slope under the base (deg); given with ``estimator_one_plane``."""
+    foot_lateral: np.ndarray | None = None
+    """``[T, F]`` each foot's lateral coordinate from the start→goal line (m; legs in the robot's order, for
+    a quadruped LF, RF, LH, RH); None where not recorded."""
+    foot_contact: np.ndarray | None = None
+    """``[T, F]`` bool: the foot touches the terrain; given with ``foot_lateral``."""
 
     def __post_init__(self) -> None:
         for name in ("dt", "start_goal_distance_m", "final_goal_distance_m", "mass_kg", "gravity"):
@@ -103,6 +108,15 @@ class EpisodeRecord:
         if self.lateral is not None:
             self.lateral = _array(self.lateral, "lateral", 1, (steps,))
             self.progress = _array(self.progress, "progress", 1, (steps,))
+        if (self.foot_lateral is None) != (self.foot_contact is None):
+            raise InputError("EpisodeRecord.foot_lateral and .foot_contact: give both or neither")
+        if self.foot_lateral is not None:
+            self.foot_lateral = _array(self.foot_lateral, "foot_lateral", 2)
+            if self.foot_lateral.shape[0] != steps:
+                raise InputError(
+                    f"EpisodeRecord.foot_lateral: shape {list(self.foot_lateral.shape)}, expected [{steps}, F]"
+                )
+            self.foot_contact = _array(self.foot_contact, "foot_contact", 2, self.foot_lateral.shape).astype(bool)
         if self.outcome not in OUTCOMES:
             raise InputError(f"EpisodeRecord.outcome: {self.outcome!r} is not allowed; allowed: {', '.join(OUTCOMES)}")
         if self.outcome == "fall" and self.fall_reason not in FALL_REASONS:

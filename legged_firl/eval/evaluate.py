@@ -317,6 +317,9 @@ def _rollout(
             rel = arrays["base_pos"][w][:2] - episode["start"][w]
             buf["progress"].append(float(rel @ axis))
             buf["lateral"].append(float(rel[0] * -axis[1] + rel[1] * axis[0]))
+            if "foot_xy" in arrays:  # each foot's offset from the start→goal line
+                feet = arrays["foot_xy"][w] - episode["start"][w]  # [F, 2]
+                buf["foot_lateral"].append(feet[:, 0] * -axis[1] + feet[:, 1] * axis[0])
             if done_np[w]:
                 outcome = "success" if success[w] else ("fall" if fall[w] else "timeout")
                 per_world[w].append(
@@ -341,6 +344,8 @@ def _rollout(
                         cost_estimated_normal=np.asarray(buf["cost_est"]) if buf["cost_est"] else None,
                         estimator_one_plane=np.asarray(buf["one_plane"], dtype=bool) if buf["one_plane"] else None,
                         true_slope_deg=np.asarray(buf["slope_deg"]) if buf["slope_deg"] else None,
+                        foot_lateral=np.stack(buf["foot_lateral"]) if buf["foot_lateral"] else None,
+                        foot_contact=np.stack(buf["foot_contact"]) if buf["foot_lateral"] else None,
                     )
                 )
                 if buf["control_sq"]:
@@ -363,7 +368,7 @@ RECORDED = {
     "torque": "torque", "joint_vel": "joint_vel", "base_pos": "base_pos", "rpy": "roll_pitch_yaw",
     "foot_force": "foot_force", "cost": "yardstick_cost", "cost_est": "yardstick_cost_estimated_normal",
     "est": "estimator_error_deg", "control_sq": "control_sq", "one_plane": "estimator_one_plane",
-    "slope_deg": "true_slope_deg",
+    "slope_deg": "true_slope_deg", "foot_xy": "foot_xy", "foot_contact": "foot_contact",
 }  # fmt: skip
 """What :func:`_rollout` keeps of each step's :class:`StepRecord` (its buffer key: the record's field)."""
 
@@ -424,7 +429,7 @@ def control_energy_summary(values: list[float]) -> dict[str, float] | None:
 
 def _empty_buffer() -> dict[str, list]:
     """One world's episode so far: the recorded fields and its progress and lateral offset along the course."""
-    return {k: [] for k in (*RECORDED, "progress", "lateral")}
+    return {k: [] for k in (*RECORDED, "progress", "lateral", "foot_lateral")}
 
 
 def _plots(out: Path, env: EvalEnv, records: list, row: int) -> None:

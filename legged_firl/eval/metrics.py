@@ -63,6 +63,10 @@ Over a set of ``n`` episodes (:func:`aggregate`):
   reads tens of degrees). Reported: ``max_abs_lateral_m`` ``{"mean", "p95"}``, ``heading_abs_deg``
   (mean over episodes) and ``off_line_share``, the fraction of episodes that left the line by more
   than :data:`ROUTE_OFF_LINE_M` (on platform_beam: the detour instead of the beam).
+- ``stance_width_m`` (quadrupeds, where the records carry the feet): ``{"front", "hind"}``, the median
+  over episodes of each episode's median left-right distance (m) across the start→goal line between
+  the two feet of the pair, over the steps both stand (a gait's track width: on a beam, compare it
+  with the beam's width).
 
 Every value is a finite float or int (or null where stated), so the report is strict JSON.
 """
@@ -124,9 +128,14 @@ EPISODE_COLUMNS: tuple[str, ...] = (
     "mass_kg",
     "max_abs_lateral_m",
     "heading_abs_deg",
+    "front_stance_width_m",
+    "hind_stance_width_m",
 )
 """Keys of :func:`summarize_episode`, in ``episodes.csv`` column order (after ``episode``); the
-route columns are ``""`` for a record without tile-frame coordinates."""
+route and stance columns are ``""`` for a record without tile-frame coordinates or feet."""
+
+STANCE_PAIRS: dict[str, tuple[int, int]] = {"front": (0, 1), "hind": (2, 3)}
+"""Left and right foot of each pair in a quadruped's leg order (LF, RF, LH, RH)."""
 
 
 def episode_energy_j(rec: EpisodeRecord) -> float:
@@ -191,7 +200,22 @@ def summarize_episode(rec: EpisodeRecord) -> dict[str, float | int | str]:
         "estimator_error_deg_mean": float(np.mean(rec.estimator_error_deg)),
         "mass_kg": rec.mass_kg,
         **route_of_episode(rec),
+        **stance_of_episode(rec),
     }
+
+
+def stance_of_episode(rec: EpisodeRecord) -> dict[str, float | str]:
+    """Median left-right distance across the course line (m) of the front and of the hind feet over the steps
+    both feet of the pair stand; ``""`` without four recorded feet or where the pair never stood together."""
+    out: dict[str, float | str] = {f"{pair}_stance_width_m": "" for pair in STANCE_PAIRS}
+    if rec.foot_lateral is None or rec.foot_contact is None or rec.foot_lateral.shape[1] != 4:
+        return out
+    for pair, (left, right) in STANCE_PAIRS.items():
+        both = rec.foot_contact[:, left] & rec.foot_contact[:, right]
+        if both.any():
+            width = np.abs(rec.foot_lateral[both, left] - rec.foot_lateral[both, right])
+            out[f"{pair}_stance_width_m"] = float(np.median(width))
+    return out
 
 
 def route_of_episode(rec: EpisodeRecord) -> dict[str, float | str]:
@@ -264,6 +288,10 @@ def aggregate(records: list[EpisodeRecord], alpha: float = DEFAULT_ALPHA, failur
             "heading_abs_deg": float(np.mean(column("heading_abs_deg"))),
             "off_line_share": float(np.mean(lateral > ROUTE_OFF_LINE_M)),
         }
+    for pair in STANCE_PAIRS:  # median over the episodes that have a width
+        widths = [float(row[f"{pair}_stance_width_m"]) for row in rows if row[f"{pair}_stance_width_m"] != ""]
+        if widths:
+            extra.setdefault("stance_width_m", {})[pair] = float(np.median(widths))
     succeeded = np.array([outcome == "success" for outcome in outcomes])  # [n]
     metrics = {
         "episodes": n,

@@ -39,7 +39,9 @@ _RISK_MODEL = "legged_firl.rl.alpha:RiskConditionedMLPModel"
 _QUANTILE_CRITIC = "legged_firl.rl.quantile_critic:QuantileCritic"
 _GAUSSIAN = "rsl_rl.modules.distribution:GaussianDistribution"
 
-_NETWORK_KEYS = ("hidden_dims", "activation", "init_std", "obs_normalization")
+_NETWORK_KEYS = ("hidden_dims", "activation", "init_std", "obs_normalization", "compile_mode")
+COMPILE_MODES = (None, "none", "default", "max-autotune-no-cudagraphs")
+"""``algo.compile_mode`` values: rsl-rl's ``torch_compile_mode`` without the CUDA-graph modes it refuses."""
 """Settings that go to the actor/critic sections instead of the algorithm section."""
 
 
@@ -90,6 +92,9 @@ class PPOSettings:
     min_std: float | None = None
     """The same rule's floor: the action std is projected to at least this after every update. None
     (the default): no floor."""
+    compile_mode: str | None = None
+    """``torch.compile`` mode for actor and critic (rsl-rl's ``torch_compile_mode``: ``default`` or
+    ``max-autotune-no-cudagraphs``); it changes speed, not what is computed. None (the default): eager."""
 
     def validate(self) -> None:
         """Reject values rsl-rl would accept but that make no sense."""
@@ -108,6 +113,9 @@ class PPOSettings:
             check_at_least(f"algo.{name}", getattr(self, name), 0)
         for name in ("num_learning_epochs", "num_mini_batches"):
             check_at_least(f"algo.{name}", getattr(self, name), 1)
+        if self.compile_mode not in COMPILE_MODES:
+            allowed = ", ".join(str(m) for m in COMPILE_MODES[1:])
+            raise ConfigError(f"algo.compile_mode={self.compile_mode!r} is not allowed; allowed: {allowed}")
         if not self.hidden_dims or any(d < 1 for d in self.hidden_dims):
             raise ConfigError(f"algo.hidden_dims={self.hidden_dims!r} is not allowed; need positive layer sizes")
 
@@ -352,4 +360,5 @@ def make_train_cfg(
         "save_interval": 50,
         "logger": "tensorboard",
         "check_for_nan": True,
+        "torch_compile_mode": None if settings.compile_mode == "none" else settings.compile_mode,
     }
