@@ -120,6 +120,42 @@ def test_train_with_the_step_graph_on_cuda(tmp_path: Path):
     assert (tmp_path / "graph" / "model_2.pt").is_file()
 
 
+def test_the_graphed_update_agrees_with_rsl_rls_update_on_cuda():
+    """algo.update_graph on the card: captured after the warm-up, replayed, and rsl-rl's numbers (GPU
+    reductions are not bit-reproducible, so within float32 tolerance), with rsl-rl's adaptive rate."""
+    import contextlib
+    import io
+
+    from rl_fake_env import PointGoalEnv
+    from rsl_rl.runners import OnPolicyRunner
+
+    from legged_firl.rl.presets import make_train_cfg
+
+    runs = {}
+    for graphed in (False, True):
+        torch.manual_seed(0)
+        env = PointGoalEnv(num_envs=64, max_episode_length=6, seed=0, device="cuda")
+        settings = {"hidden_dims": [32, 32], "schedule": "adaptive", "update_graph": graphed}
+        cfg = make_train_cfg("ppo", settings, num_steps_per_env=8)
+        with contextlib.redirect_stdout(io.StringIO()):
+            runner = OnPolicyRunner(env, cfg, log_dir=None, device="cuda")
+            runner.learn(3)
+        runs[graphed] = runner
+    assert runs[True].alg._static.graph is not None  # 60 mini-batch steps: 3 eager, then one graph
+    for a, b in zip(runs[False].alg.actor.parameters(), runs[True].alg.actor.parameters()):
+        assert torch.allclose(a, b, rtol=1e-3, atol=1e-4)
+    assert runs[True].alg.learning_rate == pytest.approx(runs[False].alg.learning_rate, rel=1e-4)
+
+
+def test_train_with_the_graphed_update_on_cuda(tmp_path: Path):
+    proc = run_script(
+        "train.py", "--task", "ramp_climb", "--device", "cuda", "--num-envs", str(NUM_ENVS), "--max-iterations", "3",
+        "--step-graph", "--set", "algo.update_graph=true", "--run-dir", str(tmp_path / "graphs"),
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (tmp_path / "graphs" / "model_2.pt").is_file()
+
+
 def test_play_with_the_step_graph_on_cuda(tmp_path: Path):
     run_dir = tmp_path / "run"
     proc = run_script(

@@ -22,12 +22,13 @@ from legged_firl.rl.presets import min_cap_value
 from legged_firl.rl.soft_risk import DEFAULT_SOFT_RISK_FRACTION, SoftRiskMixin
 from legged_firl.rl.stepwise_ppo import LossTerms, StepwisePPO, record_extra
 from legged_firl.rl.tails import EpisodeCostTailsMixin
+from legged_firl.rl.update_graph import UpdateGraphMixin
 
 METRIC_SCALE_KEY = "metric_scale"
 """``extras`` key of the per-env positive metric scale ``[N]`` read by :class:`RiemannianPPO`."""
 
 
-class PPOWithTails(EpisodeCostTailsMixin, StdBoundsMixin, PPO):
+class PPOWithTails(EpisodeCostTailsMixin, StdBoundsMixin, UpdateGraphMixin, PPO):
     """rsl-rl's PPO, unchanged except that it also logs the episode yardstick-cost tails."""
 
 
@@ -156,7 +157,7 @@ class CVaRPPO(SoftRiskMixin, EpisodeCostTailsMixin, StdBoundsMixin, StepwisePPO)
         return load_iteration
 
 
-class RiemannianPPO(EpisodeCostTailsMixin, StdBoundsMixin, PPO):
+class RiemannianPPO(EpisodeCostTailsMixin, StdBoundsMixin, UpdateGraphMixin, PPO):
     """ "Riemannian PPO" here is rsl-rl's PPO with each advantage multiplied by a per-transition weight.
 
     Exactly: after rsl-rl's GAE, ``A_t ← A_t · w_t`` and the batch is renormalised, where

@@ -92,6 +92,10 @@ class PPOSettings:
     min_std: float | None = None
     """The same rule's floor: the action std is projected to at least this after every update. None
     (the default): no floor."""
+    update_graph: bool = False
+    """rsl-rl's update with every mini-batch step on the device and, on CUDA, one graph replay per step
+    (:mod:`legged_firl.rl.update_graph`; ``ppo`` and ``ppo_finsler``). The same formulas and order as
+    rsl-rl's; the numbers differ by the float32 rounding of the learning rate. Off by default."""
     compile_mode: str | None = None
     """``torch.compile`` mode for actor and critic (rsl-rl's ``torch_compile_mode``: ``default`` or
     ``max-autotune-no-cudagraphs``); it changes speed, not what is computed. None (the default): eager."""
@@ -113,6 +117,8 @@ class PPOSettings:
             check_at_least(f"algo.{name}", getattr(self, name), 0)
         for name in ("num_learning_epochs", "num_mini_batches"):
             check_at_least(f"algo.{name}", getattr(self, name), 1)
+        if self.update_graph and self.compile_mode not in (None, "none"):
+            raise ConfigError(f"algo.update_graph=true is not allowed with algo.compile_mode={self.compile_mode!r}")
         if self.compile_mode not in COMPILE_MODES:
             allowed = ", ".join(str(m) for m in COMPILE_MODES[1:])
             raise ConfigError(f"algo.compile_mode={self.compile_mode!r} is not allowed; allowed: {allowed}")
@@ -251,6 +257,8 @@ class Algorithm:
 
 _FIRL_AC = "legged_firl.rl.firl_ac:FiRLAC"
 _PPO_WITH_TAILS = "legged_firl.rl.baselines:PPOWithTails"
+_RSL_RL_UPDATE = (_PPO_WITH_TAILS, "legged_firl.rl.baselines:RiemannianPPO")
+"""The algorithms whose update is rsl-rl's own, which ``algo.update_graph`` can run on the device."""
 
 REGISTRY: dict[str, Algorithm] = {
     "firl": Algorithm(_FIRL_AC, FiRLSettings, "finsler", "FiRL-AC: CVaR quantile critic + Finsler cost"),
@@ -337,6 +345,11 @@ def make_train_cfg(
     preset = check_algo(algo)
     settings = resolve_settings(algo, overrides)
     algorithm = {k: v for k, v in dataclasses.asdict(settings).items() if k not in _NETWORK_KEYS}
+    if algorithm.pop("update_graph"):  # only the classes that take it see the key
+        if preset.class_name not in _RSL_RL_UPDATE:
+            allowed = ", ".join(name for name, a in REGISTRY.items() if a.class_name in _RSL_RL_UPDATE)
+            raise ConfigError(f"algo.update_graph=true is not allowed for {algo}; allowed for: {allowed}")
+        algorithm["update_graph"] = True
     if algorithm.get("alpha_range", ...) is None:
         del algorithm["alpha_range"]
     network = {

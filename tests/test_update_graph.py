@@ -1,0 +1,95 @@
+"""algo.update_graph: rsl-rl's PPO update with every step on the device (graphed on CUDA) gives rsl-rl's numbers."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from pathlib import Path
+
+import pytest
+import torch
+from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
+from rsl_rl.runners import OnPolicyRunner
+
+from legged_firl.errors import ConfigError
+from legged_firl.rl.presets import make_train_cfg
+
+
+def _runner(overrides: dict, algo: str = "ppo", seed: int = 0) -> OnPolicyRunner:
+    torch.manual_seed(seed)
+    env = PointGoalEnv(num_envs=16, max_episode_length=6, seed=seed)
+    cfg = make_train_cfg(algo, {"hidden_dims": [16, 16], **overrides}, num_steps_per_env=8)
+    with contextlib.redirect_stdout(io.StringIO()):
+        return OnPolicyRunner(env, cfg, log_dir=None)
+
+
+def _learn(runner: OnPolicyRunner, iterations: int) -> None:
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner.learn(iterations)
+
+
+@pytest.mark.parametrize(
+    ("algo", "desired_kl"), [("ppo", None), ("ppo", 0.01), ("ppo", 1e-7), ("riemannian_ppo", 0.01)]
+)
+def test_the_device_update_gives_rsl_rls_numbers(algo: str, desired_kl: float | None) -> None:
+    """Three iterations from one seed: parameters and rate as rsl-rl's (None: the fixed rate; else rsl-rl's
+    adaptive schedule; 1e-7: every step's KL is above twice it, so the rate shrinks to its floor)."""
+    schedule = {} if desired_kl is None else {"schedule": "adaptive", "desired_kl": desired_kl}
+    eager = _runner(schedule, algo)  # seeded when built: build, then learn, one at a time
+    _learn(eager, 3)
+    graphed = _runner({**schedule, "update_graph": True}, algo)
+    _learn(graphed, 3)
+    for name in ("actor", "critic"):
+        for (key, a), b in zip(getattr(eager.alg, name).named_parameters(), getattr(graphed.alg, name).parameters()):
+            assert torch.allclose(a, b, rtol=1e-4, atol=1e-6), f"{name}.{key}"
+    assert graphed.alg.learning_rate == pytest.approx(eager.alg.learning_rate, rel=1e-5)
+    if desired_kl is None:
+        assert eager.alg.learning_rate == pytest.approx(3e-4)
+    elif desired_kl < 1e-3:
+        assert eager.alg.learning_rate == pytest.approx(1e-5)  # every step's KL was above 2x: the floor
+    else:
+        assert eager.alg.learning_rate != pytest.approx(3e-4)  # the rule moved it
+    with pytest.raises(AssertionError):  # the comparison can fail: another seed's run is not the same
+        other = _runner({**schedule, "update_graph": True}, algo, seed=1)
+        _learn(other, 3)
+        assert all(
+            torch.allclose(a, b, rtol=1e-4, atol=1e-6)
+            for a, b in zip(eager.alg.actor.parameters(), other.alg.actor.parameters())
+        )
+
+
+def test_the_normaliser_statistics_stay_where_the_graph_reads_them() -> None:
+    runner = _runner({"update_graph": True})
+    _learn(runner, 1)
+    kept = runner.alg._static.buffers["actor.obs_normalizer._std"]
+    before = kept.clone()
+    _learn(runner, 1)
+    normalizer = runner.alg.actor.obs_normalizer
+    assert normalizer._std is kept  # rsl-rl rebinds _std = sqrt(_var); the update copies it back in place
+    assert torch.equal(kept, torch.sqrt(normalizer._var)) and not torch.equal(kept, before)
+
+
+def test_checkpoints_cross_between_device_and_eager_updates(tmp_path: Path) -> None:
+    graphed = _runner({"update_graph": True, "schedule": "adaptive", "desired_kl": 1e-7})
+    _learn(graphed, 1)
+    graphed.save(str(tmp_path / "graphed.pt"))
+    eager = _runner({})
+    eager.load(str(tmp_path / "graphed.pt"))
+    assert isinstance(eager.alg.optimizer.param_groups[0]["lr"], float)
+    _learn(eager, 1)  # an eager run resumes a device-update checkpoint
+    again = _runner({"update_graph": True, "schedule": "adaptive"})
+    again.load(str(tmp_path / "graphed.pt"))
+    rate = again.alg.optimizer.param_groups[0]["lr"]
+    assert isinstance(rate, torch.Tensor) and float(rate) == pytest.approx(1e-5)  # the loaded rate, on the device
+    assert again.alg.learning_rate == pytest.approx(1e-5)
+    _learn(again, 1)
+
+
+def test_the_update_graph_refuses_what_it_cannot_run() -> None:
+    with pytest.raises(ConfigError, match=r"algo.update_graph=true is not allowed for firl; allowed for: ppo, "):
+        make_train_cfg("firl", {"update_graph": True})
+    with pytest.raises(ConfigError, match=r"algo.update_graph=true is not allowed with algo.compile_mode='default'"):
+        make_train_cfg("ppo", {"update_graph": True, "compile_mode": "default"})
+    with pytest.raises(ConfigError, match=r"algo.update_graph: expected true or false, got 'yes'"):
+        make_train_cfg("ppo", {"update_graph": "yes"})
+    assert "update_graph" not in make_train_cfg("firl")["algorithm"]  # the classes without it never see the key
