@@ -121,8 +121,9 @@ def test_train_with_the_step_graph_on_cuda(tmp_path: Path):
 
 
 def test_the_graphed_update_agrees_with_rsl_rls_update_on_cuda():
-    """algo.update_graph on the card: captured after the warm-up, replayed, and rsl-rl's numbers (GPU
-    reductions are not bit-reproducible, so within float32 tolerance), with rsl-rl's adaptive rate."""
+    """algo.update_graph on the card: one rollout and update (20 mini-batch steps: 3 eager, the capture, 16
+    replays) give rsl-rl's numbers within float32 tolerance, with rsl-rl's adaptive rate. One update only:
+    rsl-rl's forward samples actions it never uses, so later rollouts draw other random numbers."""
     import contextlib
     import io
 
@@ -139,9 +140,9 @@ def test_the_graphed_update_agrees_with_rsl_rls_update_on_cuda():
         cfg = make_train_cfg("ppo", settings, num_steps_per_env=8)
         with contextlib.redirect_stdout(io.StringIO()):
             runner = OnPolicyRunner(env, cfg, log_dir=None, device="cuda")
-            runner.learn(3)
+            runner.learn(1)
         runs[graphed] = runner
-    assert runs[True].alg._static.graph is not None  # 60 mini-batch steps: 3 eager, then one graph
+    assert runs[True].alg._static.graph is not None
     for a, b in zip(runs[False].alg.actor.parameters(), runs[True].alg.actor.parameters()):
         assert torch.allclose(a, b, rtol=1e-3, atol=1e-4)
     assert runs[True].alg.learning_rate == pytest.approx(runs[False].alg.learning_rate, rel=1e-4)

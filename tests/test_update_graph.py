@@ -32,13 +32,15 @@ def _learn(runner: OnPolicyRunner, iterations: int) -> None:
     ("algo", "desired_kl"), [("ppo", None), ("ppo", 0.01), ("ppo", 1e-7), ("riemannian_ppo", 0.01)]
 )
 def test_the_device_update_gives_rsl_rls_numbers(algo: str, desired_kl: float | None) -> None:
-    """Three iterations from one seed: parameters and rate as rsl-rl's (None: the fixed rate; else rsl-rl's
-    adaptive schedule; 1e-7: every step's KL is above twice it, so the rate shrinks to its floor)."""
+    """One rollout and update from one seed (20 mini-batch steps): parameters and rate as rsl-rl's (None: the
+    fixed rate; else rsl-rl's adaptive schedule; 1e-7: every step's KL is above twice it, so the rate shrinks to
+    its floor). One update only: rsl-rl's forward also samples actions it never uses, the device update does
+    not, so the random stream of the next rollouts differs."""
     schedule = {} if desired_kl is None else {"schedule": "adaptive", "desired_kl": desired_kl}
     eager = _runner(schedule, algo)  # seeded when built: build, then learn, one at a time
-    _learn(eager, 3)
+    _learn(eager, 1)
     graphed = _runner({**schedule, "update_graph": True}, algo)
-    _learn(graphed, 3)
+    _learn(graphed, 1)
     for name in ("actor", "critic"):
         for (key, a), b in zip(getattr(eager.alg, name).named_parameters(), getattr(graphed.alg, name).parameters()):
             assert torch.allclose(a, b, rtol=1e-4, atol=1e-6), f"{name}.{key}"
@@ -51,11 +53,36 @@ def test_the_device_update_gives_rsl_rls_numbers(algo: str, desired_kl: float | 
         assert eager.alg.learning_rate != pytest.approx(3e-4)  # the rule moved it
     with pytest.raises(AssertionError):  # the comparison can fail: another seed's run is not the same
         other = _runner({**schedule, "update_graph": True}, algo, seed=1)
-        _learn(other, 3)
+        _learn(other, 1)
         assert all(
             torch.allclose(a, b, rtol=1e-4, atol=1e-6)
             for a, b in zip(eager.alg.actor.parameters(), other.alg.actor.parameters())
         )
+
+
+def _mean_action_return(runner: OnPolicyRunner, steps: int = 40) -> float:
+    """Summed reward of the mean actions over ``steps`` steps of a fresh env (its own seed)."""
+    env = PointGoalEnv(num_envs=64, max_episode_length=6, seed=7)
+    obs, total = env.get_observations(), 0.0
+    policy = runner.get_inference_policy()
+    for _ in range(steps):
+        with torch.inference_mode():
+            obs, rewards, _, _ = env.step(policy(obs))
+        total += float(rewards.sum())
+    return total / 64
+
+
+def test_the_device_update_keeps_training() -> None:
+    """Over 40 updates (their rollouts drawn from another random stream than rsl-rl's) the device update
+    learns the point walk as rsl-rl's does: the mean action's return rises well above the untrained one."""
+    untrained = _mean_action_return(_runner({}))
+    learned = {}
+    for graphed in (False, True):
+        runner = _runner({"update_graph": graphed})
+        _learn(runner, 40)
+        learned[graphed] = _mean_action_return(runner)
+    assert learned[False] > untrained + 1.0, (untrained, learned)  # the bar is one rsl-rl's update clears
+    assert learned[True] > untrained + 1.0 and learned[True] > 0.8 * learned[False], (untrained, learned)
 
 
 def test_the_normaliser_statistics_stay_where_the_graph_reads_them() -> None:

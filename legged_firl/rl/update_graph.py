@@ -15,7 +15,10 @@ On the CPU the same body runs eagerly every step (the tests hold it against rsl-
 A replay reads the memory the capture saw, so: each update first copies the rollout into static
 full-batch buffers (``compute_returns`` rebinds the advantages), and after rsl-rl's normaliser update
 (which rebinds ``_std``) every rebound buffer of actor and critic is copied back into the tensor the
-graph reads. The numbers differ from rsl-rl's update only by float32 rounding of the learning rate.
+graph reads. rsl-rl's forward in its update samples actions it never uses (a random draw that a capture
+refuses); this step updates the distribution without sampling. So one update from a rollout gives rsl-rl's
+numbers up to the float32 rounding of the rate, and later rollouts draw other random numbers than they would
+after rsl-rl's update (the tests hold both: one update against rsl-rl's, forty against its learning).
 """
 
 from __future__ import annotations
@@ -141,7 +144,7 @@ class UpdateGraphMixin:
             with torch.no_grad():
                 advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
         actor, critic = self.actor, self.critic  # type: ignore[attr-defined]
-        actor(obs, stochastic_output=True)
+        actor.distribution.update(actor.mlp(actor.get_latent(obs)))  # rsl-rl's forward, less its unused sample
         log_prob = actor.get_output_log_prob(s.actions[rows])
         values = critic(obs)
         entropy = actor.output_entropy
