@@ -62,6 +62,8 @@ class BenchRequest:
     """If > 0, add a torch.profiler table of that many env steps per world count (key ``profile``)."""
     collision_sets: bool = False
     """Also time bare physics with some robot geoms' terrain collision off (quadruped tasks)."""
+    update_graph: bool = False
+    """Also train with ``algo.update_graph`` (after the step graph's training where ``step_graph``)."""
 
 
 COLLISION_SETS: dict[str, tuple[str, ...]] = {
@@ -279,6 +281,13 @@ def measure(req: BenchRequest) -> dict[str, Any]:
             graph_sps = num_envs * req.steps / _timed(partial(env.step, actions), req.steps, device)
             graph_train_sps = steps_per_iter * req.train_iterations / _train(env, cfg, req.train_iterations, device)[0]
 
+        updates_graphed = None  # (training env steps/s, update s) with algo.update_graph
+        if req.update_graph:
+            graphed_cfg = presets.make_train_cfg(req.algo, {**task.algo, "update_graph": True})
+            graphed_cfg["check_for_nan"] = False
+            seconds, times = _train(env, graphed_cfg, req.train_iterations, device)
+            updates_graphed = (steps_per_iter * req.train_iterations / seconds, sum(times) / max(len(times), 1))
+
         env_sps = num_envs * req.steps / env_s
         env_physics = num_envs * env.sim.decimation * req.steps / physics_s
         rows.append(
@@ -300,6 +309,8 @@ def measure(req: BenchRequest) -> dict[str, Any]:
                 "env_steps_per_s_eager": eager_sps,
                 "env_steps_per_s_step_graph": graph_sps,
                 "train_steps_per_s_step_graph": graph_train_sps,
+                "train_steps_per_s_update_graph": None if updates_graphed is None else updates_graphed[0],
+                "update_s_update_graph": None if updates_graphed is None else updates_graphed[1],
                 "profile": profile_table,
                 "collision_sets": sets,
             }
@@ -333,6 +344,8 @@ def table(report: dict[str, Any]) -> str:
         "graph train/s",
         "iter s",
         "update s",
+        "updgr train/s",
+        "updgr upd s",
     ]
     lines = [
         f"{report['task']} / {report['algo']} on {report['device']} ({report['device_name']})",
@@ -352,6 +365,8 @@ def table(report: dict[str, Any]) -> str:
             "-" if r["train_steps_per_s_step_graph"] is None else f"{r['train_steps_per_s_step_graph']:.0f}",
             f"{r['train_iteration_s']:.3f}",
             f"{r['update_s']:.3f}",
+            "-" if r.get("train_steps_per_s_update_graph") is None else f"{r['train_steps_per_s_update_graph']:.0f}",
+            "-" if r.get("update_s_update_graph") is None else f"{r['update_s_update_graph']:.3f}",
         ]
         lines.append("  ".join(f"{v:>13}" for v in vals))
     for r in report["results"]:

@@ -38,6 +38,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="also time bare physics with the base's, thighs', shanks' terrain collisions off (quadruped tasks)",
     )
+    parser.add_argument(
+        "--update-graph",
+        action="store_true",
+        help="also train with algo.update_graph=true (the PPO update on the device; one graph per step on cuda)",
+    )
     parser.add_argument("--out", default=None, help="JSON file to write (default: print only)")
     args = parser.parse_args(argv)
     from legged_firl import ranges
@@ -64,6 +69,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             step_graph=args.step_graph,
             profile_steps=args.profile_steps,
             collision_sets=args.collision_sets,
+            update_graph=args.update_graph,
         )
     )
     print(table(report))
