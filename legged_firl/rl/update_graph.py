@@ -194,7 +194,10 @@ class UpdateGraphMixin:
                 self._step(s)
             s.eager_steps += 1
             return
-        self.optimizer.zero_grad(set_to_none=True)  # type: ignore[attr-defined]  # backward then writes fresh grads
+        self.optimizer.zero_grad(set_to_none=True)  # backward then writes fresh grads
+        actor = self.actor  # type: ignore[attr-defined]
+        with torch.no_grad():  # free the last eager step's autograd graph, which the actor's distribution kept
+            actor.distribution.update(actor.mlp(actor.get_latent(s.obs[s.rows])))
         graph = torch.cuda.CUDAGraph()
         with torch.cuda.graph(graph):
             self._step(s)
