@@ -120,10 +120,12 @@ def test_train_with_the_step_graph_on_cuda(tmp_path: Path):
     assert (tmp_path / "graph" / "model_2.pt").is_file()
 
 
-def test_the_graphed_update_agrees_with_rsl_rls_update_on_cuda():
-    """algo.update_graph on the card: one rollout and update (20 mini-batch steps: 3 eager, the capture, 16
-    replays) give rsl-rl's numbers within float32 tolerance, with rsl-rl's adaptive rate. One update only:
-    rsl-rl's forward samples actions it never uses, so later rollouts draw other random numbers."""
+@pytest.mark.parametrize(("algo", "epochs"), [("ppo", 5), ("firl", 1)])
+def test_the_graphed_update_agrees_with_the_eager_update_on_cuda(algo: str, epochs: int):
+    """algo.update_graph on the card: one rollout and update (ppo: 20 mini-batch steps, 3 eager, the capture,
+    16 replays; firl: one epoch, so that its permutation is drawn as the eager update draws it) give the eager
+    update's numbers within float32 tolerance, with rsl-rl's adaptive rate. One update only: the eager forward
+    samples actions it never uses, so later rollouts draw other random numbers."""
     import contextlib
     import io
 
@@ -137,14 +139,15 @@ def test_the_graphed_update_agrees_with_rsl_rls_update_on_cuda():
         torch.manual_seed(0)
         env = PointGoalEnv(num_envs=64, max_episode_length=6, seed=0, device="cuda")
         settings = {"hidden_dims": [32, 32], "schedule": "adaptive", "update_graph": graphed}
-        cfg = make_train_cfg("ppo", settings, num_steps_per_env=8)
+        cfg = make_train_cfg(algo, {**settings, "num_learning_epochs": epochs}, num_steps_per_env=8)
         with contextlib.redirect_stdout(io.StringIO()):
             runner = OnPolicyRunner(env, cfg, log_dir=None, device="cuda")
             runner.learn(1)
         runs[graphed] = runner
     assert runs[True].alg._static.graph is not None
-    for a, b in zip(runs[False].alg.actor.parameters(), runs[True].alg.actor.parameters()):
-        assert torch.allclose(a, b, rtol=1e-3, atol=1e-4)
+    for name in ("actor", "critic"):
+        for a, b in zip(getattr(runs[False].alg, name).parameters(), getattr(runs[True].alg, name).parameters()):
+            assert torch.allclose(a, b, rtol=1e-3, atol=1e-4), name
     assert runs[True].alg.learning_rate == pytest.approx(runs[False].alg.learning_rate, rel=1e-4)
 
 

@@ -28,6 +28,20 @@ def _learn(runner: OnPolicyRunner, iterations: int) -> None:
         runner.learn(iterations)
 
 
+def _eager_and_graphed(settings: dict, algo: str) -> tuple[OnPolicyRunner, OnPolicyRunner]:
+    """One rollout and update each, eager and with the update graph, from one seed (built, then learnt, one at a
+    time: the runner is seeded when built); asserts that their parameters and rates agree."""
+    eager = _runner(settings, algo)
+    _learn(eager, 1)
+    graphed = _runner({**settings, "update_graph": True}, algo)
+    _learn(graphed, 1)
+    for name in ("actor", "critic"):
+        for (key, a), b in zip(getattr(eager.alg, name).named_parameters(), getattr(graphed.alg, name).parameters()):
+            assert torch.allclose(a, b, rtol=1e-4, atol=1e-6), f"{name}.{key}"
+    assert graphed.alg.learning_rate == pytest.approx(eager.alg.learning_rate, rel=1e-5)
+    return eager, graphed
+
+
 @pytest.mark.parametrize(
     ("algo", "desired_kl"), [("ppo", None), ("ppo", 0.01), ("ppo", 1e-7), ("riemannian_ppo", 0.01)]
 )
@@ -37,14 +51,7 @@ def test_the_device_update_gives_rsl_rls_numbers(algo: str, desired_kl: float | 
     its floor). One update only: rsl-rl's forward also samples actions it never uses, the device update does
     not, so the random stream of the next rollouts differs."""
     schedule = {} if desired_kl is None else {"schedule": "adaptive", "desired_kl": desired_kl}
-    eager = _runner(schedule, algo)  # seeded when built: build, then learn, one at a time
-    _learn(eager, 1)
-    graphed = _runner({**schedule, "update_graph": True}, algo)
-    _learn(graphed, 1)
-    for name in ("actor", "critic"):
-        for (key, a), b in zip(getattr(eager.alg, name).named_parameters(), getattr(graphed.alg, name).parameters()):
-            assert torch.allclose(a, b, rtol=1e-4, atol=1e-6), f"{name}.{key}"
-    assert graphed.alg.learning_rate == pytest.approx(eager.alg.learning_rate, rel=1e-5)
+    eager, _ = _eager_and_graphed(schedule, algo)
     if desired_kl is None:
         assert eager.alg.learning_rate == pytest.approx(3e-4)
     elif desired_kl < 1e-3:
@@ -58,6 +65,25 @@ def test_the_device_update_gives_rsl_rls_numbers(algo: str, desired_kl: float | 
             torch.allclose(a, b, rtol=1e-4, atol=1e-6)
             for a, b in zip(eager.alg.actor.parameters(), other.alg.actor.parameters())
         )
+
+
+STEPWISE = [
+    ("firl", {}),
+    ("firl", {"cvar_estimator": "rockafellar_uryasev"}),
+    ("firl", {"schedule": "adaptive", "desired_kl": 1e-7}),
+    ("qr_ac", {}),
+    ("cvar_ppo", {}),
+]
+
+
+@pytest.mark.parametrize(("algo", "overrides"), STEPWISE, ids=[f"{a}-{sorted(o)}" for a, o in STEPWISE])
+def test_the_device_update_gives_the_stepwise_algorithms_numbers(algo: str, overrides: dict) -> None:
+    """One rollout and one epoch of four mini-batch steps from one seed: the algorithm's own update. (One
+    epoch: ``StepwisePPO`` draws each epoch's permutation after the previous epoch's unused action samples.)"""
+    eager, graphed = _eager_and_graphed({"num_learning_epochs": 1, **overrides}, algo)
+    assert graphed.alg.env_steps == eager.alg.env_steps > 0
+    _learn(graphed, 2)  # more updates: the per-update state (KL coefficient, soft-risk α) moves on
+    assert all(torch.isfinite(p).all() for p in graphed.alg.actor.parameters())
 
 
 def _mean_action_return(runner: OnPolicyRunner, steps: int = 40) -> float:
@@ -113,10 +139,10 @@ def test_checkpoints_cross_between_device_and_eager_updates(tmp_path: Path) -> N
 
 
 def test_the_update_graph_refuses_what_it_cannot_run() -> None:
-    with pytest.raises(ConfigError, match=r"algo.update_graph=true is not allowed for firl; allowed for: ppo, "):
-        make_train_cfg("firl", {"update_graph": True})
+    with pytest.raises(ConfigError, match=r"algo.update_graph=true is not allowed for qrl; allowed for: .*firl"):
+        make_train_cfg("qrl", {"update_graph": True})
     with pytest.raises(ConfigError, match=r"algo.update_graph=true is not allowed with algo.compile_mode='default'"):
         make_train_cfg("ppo", {"update_graph": True, "compile_mode": "default"})
     with pytest.raises(ConfigError, match=r"algo.update_graph: expected true or false, got 'yes'"):
         make_train_cfg("ppo", {"update_graph": "yes"})
-    assert "update_graph" not in make_train_cfg("firl")["algorithm"]  # the classes without it never see the key
+    assert "update_graph" not in make_train_cfg("qrl")["algorithm"]  # a class without it never sees the key

@@ -22,7 +22,7 @@ from legged_firl.rl.presets import min_cap_value
 from legged_firl.rl.soft_risk import DEFAULT_SOFT_RISK_FRACTION, SoftRiskMixin
 from legged_firl.rl.stepwise_ppo import LossTerms, StepwisePPO, record_extra
 from legged_firl.rl.tails import EpisodeCostTailsMixin
-from legged_firl.rl.update_graph import UpdateGraphMixin
+from legged_firl.rl.update_graph import StepwiseUpdateGraphMixin, UpdateGraphMixin
 
 METRIC_SCALE_KEY = "metric_scale"
 """``extras`` key of the per-env positive metric scale ``[N]`` read by :class:`RiemannianPPO`."""
@@ -32,7 +32,7 @@ class PPOWithTails(EpisodeCostTailsMixin, StdBoundsMixin, UpdateGraphMixin, PPO)
     """rsl-rl's PPO, unchanged except that it also logs the episode yardstick-cost tails."""
 
 
-class CVaRPPO(SoftRiskMixin, EpisodeCostTailsMixin, StdBoundsMixin, StepwisePPO):
+class CVaRPPO(SoftRiskMixin, EpisodeCostTailsMixin, StdBoundsMixin, StepwiseUpdateGraphMixin, StepwisePPO):
     """CVaR-PPO by return capping: Mead et al., "Return Capping: Sample-Efficient CVaR Policy Gradient
     Optimisation" (ICML 2025): plain PPO on episode returns capped at ``C``, ``C`` tracking VaR_α.
 

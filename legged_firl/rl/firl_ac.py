@@ -63,6 +63,7 @@ from legged_firl.rl.quantile_critic import QuantileCritic
 from legged_firl.rl.soft_risk import DEFAULT_SOFT_RISK_FRACTION, SoftRiskMixin
 from legged_firl.rl.stepwise_ppo import LossTerms, StepwisePPO, record_extra
 from legged_firl.rl.tails import EpisodeCostTailsMixin
+from legged_firl.rl.update_graph import StepwiseUpdateGraphMixin
 
 CVaREstimator = Literal["quantile", "rockafellar_uryasev", "batch"]
 """How ``ρ̂_α`` is estimated: from the critic's quantiles, by RU with a VaR head, or over the batch (eq. 10)."""
@@ -81,7 +82,9 @@ DEFAULT_RISK_MODE: RiskMode = "episode_cvar"
 DEFAULT_NUM_QUANTILES = 50
 
 
-class FiRLAC(SoftRiskMixin, RiskAlphaMixin, EpisodeCostTailsMixin, StdBoundsMixin, StepwisePPO):
+class FiRLAC(
+    SoftRiskMixin, RiskAlphaMixin, EpisodeCostTailsMixin, StdBoundsMixin, StepwiseUpdateGraphMixin, StepwisePPO
+):
     """Finsler actor–critic: PPO-style actor on CVaR advantages, quantile (or batch-CVaR) critic."""
 
     alpha: float

@@ -93,9 +93,9 @@ class PPOSettings:
     """The same rule's floor: the action std is projected to at least this after every update. None
     (the default): no floor."""
     update_graph: bool = False
-    """rsl-rl's update with every mini-batch step on the device and, on CUDA, one graph replay per step
-    (:mod:`legged_firl.rl.update_graph`; ``ppo`` and ``ppo_finsler``). The same formulas and order as
-    rsl-rl's; the numbers differ by the float32 rounding of the learning rate. Off by default."""
+    """The update with every mini-batch step on the device and, on CUDA, one graph replay per step
+    (:mod:`legged_firl.rl.update_graph`; every algorithm but ``qrl``). The same formulas and order; the
+    numbers differ by the float32 rounding of the learning rate and the unused action sample. Off by default."""
     compile_mode: str | None = None
     """``torch.compile`` mode for actor and critic (rsl-rl's ``torch_compile_mode``: ``default`` or
     ``max-autotune-no-cudagraphs``); it changes speed, not what is computed. None (the default): eager."""
@@ -257,8 +257,13 @@ class Algorithm:
 
 _FIRL_AC = "legged_firl.rl.firl_ac:FiRLAC"
 _PPO_WITH_TAILS = "legged_firl.rl.baselines:PPOWithTails"
-_RSL_RL_UPDATE = (_PPO_WITH_TAILS, "legged_firl.rl.baselines:RiemannianPPO")
-"""The algorithms whose update is rsl-rl's own, which ``algo.update_graph`` can run on the device."""
+_GRAPHABLE_UPDATE = (
+    _PPO_WITH_TAILS,
+    "legged_firl.rl.baselines:RiemannianPPO",
+    _FIRL_AC,
+    "legged_firl.rl.baselines:CVaRPPO",
+)
+"""The algorithms whose update ``algo.update_graph`` can run on the device (not ``qrl``: its loss draws samples)."""
 
 REGISTRY: dict[str, Algorithm] = {
     "firl": Algorithm(_FIRL_AC, FiRLSettings, "finsler", "FiRL-AC: CVaR quantile critic + Finsler cost"),
@@ -346,8 +351,8 @@ def make_train_cfg(
     settings = resolve_settings(algo, overrides)
     algorithm = {k: v for k, v in dataclasses.asdict(settings).items() if k not in _NETWORK_KEYS}
     if algorithm.pop("update_graph"):  # only the classes that take it see the key
-        if preset.class_name not in _RSL_RL_UPDATE:
-            allowed = ", ".join(name for name, a in REGISTRY.items() if a.class_name in _RSL_RL_UPDATE)
+        if preset.class_name not in _GRAPHABLE_UPDATE:
+            allowed = ", ".join(name for name, a in REGISTRY.items() if a.class_name in _GRAPHABLE_UPDATE)
             raise ConfigError(f"algo.update_graph=true is not allowed for {algo}; allowed for: {allowed}")
         algorithm["update_graph"] = True
     if algorithm.get("alpha_range", ...) is None:

@@ -21,6 +21,7 @@ import torch.nn as nn
 from rsl_rl.algorithms import PPO
 from rsl_rl.models import MLPModel
 from rsl_rl.storage import RolloutStorage
+from tensordict import TensorDict
 
 from legged_firl.errors import ConfigError
 from legged_firl.rl.losses import clipped_surrogate, clipped_value_loss, kl_coef, normalize_advantages
@@ -137,12 +138,12 @@ class StepwisePPO(PPO):
 
     # ---- step 2: actor loss ---------------------------------------------------------------------
 
-    def _actor_loss(self, batch: RolloutStorage.Batch, kl_penalty_coef: float) -> LossTerms:
+    def _actor_loss(self, batch: RolloutStorage.Batch, kl_penalty_coef: float | torch.Tensor) -> LossTerms:
         """Clipped surrogate + β_KL·KL(π_old‖π) − entropy bonus; also drives the adaptive learning rate."""
         advantages = batch.advantages
         if self.normalize_advantage_per_mini_batch:
             advantages = normalize_advantages(advantages)  # type: ignore[arg-type]
-        self.actor(batch.observations, stochastic_output=True)
+        self._policy_forward(batch.observations)  # type: ignore[arg-type]
         log_prob = self.actor.get_output_log_prob(batch.actions)  # type: ignore[arg-type]
         entropy = self.actor.output_entropy.mean()
         kl = self.actor.get_kl_divergence(batch.old_distribution_params, self.actor.output_distribution_params).mean()  # type: ignore[arg-type]
@@ -151,6 +152,10 @@ class StepwisePPO(PPO):
         surrogate = clipped_surrogate(log_prob, batch.old_actions_log_prob, advantages, self.clip_param)  # type: ignore[arg-type]
         total = surrogate + kl_penalty_coef * kl - self.entropy_coef * entropy
         return LossTerms(total, {"surrogate": surrogate, "kl": kl, "entropy": entropy})
+
+    def _policy_forward(self, observations: TensorDict) -> None:
+        """The actor's forward that sets its distribution for the batch (rsl-rl's, which also samples)."""
+        self.actor(observations, stochastic_output=True)
 
     def _adapt_learning_rate(self, kl_mean: torch.Tensor) -> None:
         """rsl-rl's adaptive schedule: shrink the rate 1.5× above 2·desired KL, grow it below half."""

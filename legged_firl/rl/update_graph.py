@@ -27,9 +27,11 @@ import dataclasses
 
 import torch
 import torch.nn as nn
+from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
 from legged_firl.errors import ConfigError
+from legged_firl.rl.stepwise_ppo import StepwisePPO
 
 WARMUP = 3
 """Eager mini-batch steps before the capture (cuBLAS handles, Adam's state and autograd's workspaces are made
@@ -49,12 +51,26 @@ class _Static:
     old_params: tuple[torch.Tensor, ...]
     rows: torch.Tensor
     """[mini-batch] long: the rows of the step's mini-batch."""
-    sums: torch.Tensor
-    """[3]: value loss, surrogate loss and entropy summed over the update's steps."""
     buffers: dict[str, torch.Tensor]
     """Actor and critic buffers (``actor.…``, ``critic.…``) as the first step saw them."""
+    sums: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)
+    """Each logged loss term summed over the update's steps (0-dim tensors, made by the first eager step)."""
+    extras: dict[str, torch.Tensor] = dataclasses.field(default_factory=dict)
+    """Full-batch copies of the algorithm's extra per-transition tensors (the stepwise algorithms)."""
+    kl_coef: torch.Tensor | None = None
+    """The stepwise algorithms' KL-penalty coefficient of this update (0-dim)."""
     eager_steps: int = 0
     graph: torch.cuda.CUDAGraph | None = None
+    fresh: bool = False
+    """Capture anew at the next step (an update of an algorithm that captures once per update)."""
+
+
+def _add(s: _Static, terms: dict[str, torch.Tensor]) -> None:
+    """Add each term (detached) to its running sum, made at the first (eager) step that logs it."""
+    for name, value in terms.items():
+        if name not in s.sums:
+            s.sums[name] = torch.zeros((), device=value.device)
+        s.sums[name] += value.detach().float()
 
 
 class UpdateGraphMixin:
@@ -116,7 +132,6 @@ class UpdateGraphMixin:
             old_log_prob=st.actions_log_prob.flatten(0, 1).clone(),
             old_params=tuple(p.flatten(0, 1).clone() for p in st.distribution_params),
             rows=torch.zeros(mini_batch, dtype=torch.long, device=self.device),  # type: ignore[attr-defined]
-            sums=torch.zeros(3, device=self.device),  # type: ignore[attr-defined]
             buffers={f"{m}.{n}": b for m, mod in modules.items() for n, b in mod.named_buffers()},
         )
 
@@ -133,7 +148,8 @@ class UpdateGraphMixin:
             dst.copy_(src.flatten(0, 1))
         for dst, src in zip(s.old_params, st.distribution_params):
             dst.copy_(src.flatten(0, 1))
-        s.sums.zero_()
+        for total in s.sums.values():
+            total.zero_()
 
     def _step(self, s: _Static) -> None:
         """One mini-batch step of rsl-rl's PPO on the rows in ``s.rows``; nothing is read back."""
@@ -174,11 +190,11 @@ class UpdateGraphMixin:
         nn.utils.clip_grad_norm_(actor.parameters(), self.max_grad_norm)  # type: ignore[attr-defined]
         nn.utils.clip_grad_norm_(critic.parameters(), self.max_grad_norm)  # type: ignore[attr-defined]
         self.optimizer.step()  # type: ignore[attr-defined]
-        s.sums += torch.stack([value_loss.detach(), surrogate_loss.detach(), entropy.mean().detach()])
+        _add(s, {"value": value_loss, "surrogate": surrogate_loss, "entropy": entropy.mean()})
 
     def _run_step(self, s: _Static) -> None:
         """The step eagerly (the CPU; the first CUDA steps, on a side stream), captured once, then replayed."""
-        if s.graph is not None:
+        if s.graph is not None and not s.fresh:
             s.graph.replay()
             return
         cuda = torch.device(self.device).type == "cuda"  # type: ignore[attr-defined]
@@ -201,7 +217,7 @@ class UpdateGraphMixin:
         graph = torch.cuda.CUDAGraph()
         with torch.cuda.graph(graph):
             self._step(s)
-        s.graph = graph
+        s.graph, s.fresh = graph, False
         graph.replay()  # a capture records the step without running it
 
     def _restore_buffers(self, s: _Static) -> None:
@@ -236,10 +252,14 @@ class UpdateGraphMixin:
         self.actor.update_normalization(obs)  # type: ignore[attr-defined]
         self.critic.update_normalization(obs)  # type: ignore[attr-defined]
         self._restore_buffers(s)
-        value, surrogate, entropy = (s.sums / (epochs * mini_batches)).tolist()  # the update's one read-back
-        self.learning_rate = float(self.optimizer.param_groups[0]["lr"])  # type: ignore[attr-defined]
         st.clear()
-        return {"value": value, "surrogate": surrogate, "entropy": entropy}
+        return self._read_back(s, epochs * mini_batches)
+
+    def _read_back(self, s: _Static, steps: int) -> dict[str, float]:
+        """The mean of each logged term and the rate: the update's one read from the device."""
+        self.learning_rate = float(self.optimizer.param_groups[0]["lr"])
+        means = (torch.stack(list(s.sums.values())) / steps).tolist()
+        return dict(zip(s.sums, means))
 
     def save(self) -> dict:
         """rsl-rl's checkpoint with the optimizer's rate as a number, loadable by an eager run."""
@@ -256,3 +276,93 @@ class UpdateGraphMixin:
             self.learning_rate = float(self.optimizer.param_groups[0]["lr"])  # type: ignore[attr-defined]
             self._rate_on_device()
         return load_iteration
+
+
+class StepwiseUpdateGraphMixin(UpdateGraphMixin, StepwisePPO):
+    """The same for :class:`~legged_firl.rl.stepwise_ppo.StepwisePPO` algorithms (a StepwisePPO itself, so that
+    the mixin's ``__init__`` runs before rsl-rl's PPO, which calls no further ``__init__``).
+
+    The step is the algorithm's own hooks (``_actor_loss``, ``_critic_loss``) on a batch cut from the static
+    buffers, with a new permutation per epoch as ``StepwisePPO`` draws them. What those hooks read of the
+    algorithm's Python state may change between updates (the soft-risk α, the annealed KL coefficient), so on
+    CUDA each update captures its first step anew and replays it for the rest; within an update nothing of it
+    changes. Not for algorithms whose losses draw random numbers (``qrl``), refused in the settings.
+    """
+
+    def _make_static(self) -> _Static:
+        s = super()._make_static()
+        s.extras = {name: t.flatten(0, 1).clone() for name, t in self._rollout_extras().items()}  # type: ignore[attr-defined]
+        s.kl_coef = torch.zeros((), device=self.device)  # type: ignore[attr-defined]
+        return s
+
+    def _fill(self, s: _Static) -> None:
+        super()._fill(s)
+        for name, tensor in self._rollout_extras().items():  # type: ignore[attr-defined]
+            s.extras[name].copy_(tensor.flatten(0, 1))
+
+    def _policy_forward(self, observations: TensorDict) -> None:
+        """Without ``update_graph`` rsl-rl's forward; with it, the distribution without the unused sample."""
+        if not self.update_graph:
+            super()._policy_forward(observations)  # type: ignore[misc]
+            return
+        actor = self.actor  # type: ignore[attr-defined]
+        actor.distribution.update(actor.mlp(actor.get_latent(observations)))
+
+    def _adapt_learning_rate(self, kl_mean: torch.Tensor) -> None:
+        """rsl-rl's adaptive rule; with ``update_graph`` on the device (the rate tensor Adam reads)."""
+        if not self.update_graph:
+            super()._adapt_learning_rate(kl_mean)  # type: ignore[misc]
+            return
+        rate = self.optimizer.param_groups[0]["lr"]
+        desired = self.desired_kl  # type: ignore[attr-defined]
+        lower, higher = torch.clamp(rate / 1.5, min=1e-5), torch.clamp(rate * 1.5, max=1e-2)
+        grow = (kl_mean < desired / 2.0) & (kl_mean > 0.0)
+        rate.copy_(torch.where(kl_mean > desired * 2.0, lower, torch.where(grow, higher, rate)))
+
+    def _step(self, s: _Static) -> None:
+        """One mini-batch step of the algorithm's losses on the rows in ``s.rows``; nothing is read back."""
+        rows = s.rows
+        batch = RolloutStorage.Batch(
+            observations=s.obs[rows],
+            actions=s.actions[rows],
+            values=s.values[rows],
+            advantages=s.advantages[rows],
+            returns=s.returns[rows],
+            old_actions_log_prob=s.old_log_prob[rows],
+            old_distribution_params=tuple(p[rows] for p in s.old_params),
+        )
+        extra = {name: tensor[rows] for name, tensor in s.extras.items()}
+        actor_terms = self._actor_loss(batch, s.kl_coef if s.kl_coef is not None else 0.0)
+        critic_terms = self._critic_loss(batch, extra)  # type: ignore[attr-defined]
+        (actor_terms.total + self.value_loss_coef * critic_terms.total).backward()  # type: ignore[attr-defined]
+        nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)  # type: ignore[attr-defined]
+        nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)  # type: ignore[attr-defined]
+        self.optimizer.step()
+        _add(s, {**actor_terms.logs, **critic_terms.logs})
+
+    def update(self) -> dict[str, float]:
+        """``StepwisePPO``'s update (``update_graph`` off), or its epochs of device-side steps."""
+        if not self.update_graph:
+            return super().update()
+        kl_penalty_coef = self.current_kl_coef()  # type: ignore[attr-defined]
+        if self._static is None:
+            self._static = self._make_static()
+        s = self._static
+        self._fill(s)
+        s.kl_coef.fill_(kl_penalty_coef)  # type: ignore[union-attr]
+        s.fresh = True
+        st = self.storage  # type: ignore[attr-defined]
+        mini_batches, epochs = self.num_mini_batches, self.num_learning_epochs  # type: ignore[attr-defined]
+        size = s.rows.numel()
+        for _ in range(epochs):
+            order = torch.randperm(mini_batches * size, device=self.device)  # type: ignore[attr-defined]
+            for i in range(mini_batches):
+                s.rows.copy_(order[i * size : (i + 1) * size])
+                self._run_step(s)
+        self._update_normalizers()  # type: ignore[attr-defined]
+        self._restore_buffers(s)
+        self.env_steps += st.num_envs * st.num_transitions_per_env * self.gpu_world_size  # type: ignore[attr-defined]
+        st.clear()
+        loss_dict = self._read_back(s, epochs * mini_batches)
+        loss_dict["kl_coef"] = kl_penalty_coef
+        return loss_dict
