@@ -1,6 +1,8 @@
-"""rsl-rl's PPO update with every mini-batch step on the device, and on CUDA one graph replay per step.
+"""The PPO update with every mini-batch step on the device, and on CUDA one graph replay per step.
 
-Opt-in: ``algo.update_graph = true`` (``ppo`` and ``ppo_finsler``, whose update is rsl-rl's). rsl-rl's
+Opt-in: ``algo.update_graph = true``: :class:`UpdateGraphMixin` for the algorithms whose update is rsl-rl's
+(``ppo``, ``ppo_finsler``, ``riemannian_ppo``), :class:`StepwiseUpdateGraphMixin` for the stepwise ones
+(``firl``, ``anf``, ``qr_ac``, ``cvar_ppo``; not ``qrl``, whose loss draws random pairs). rsl-rl's
 update launches some hundreds of small kernels per mini-batch (forward and backward of actor and
 critic, the losses, gradient clipping, Adam) and reads every logged loss back to the host; at 8192
 worlds it took 0.21 s of a 0.58-s iteration on an H100, bound by launches, not by arithmetic.
