@@ -40,9 +40,9 @@ _QUANTILE_CRITIC = "legged_firl.rl.quantile_critic:QuantileCritic"
 _GAUSSIAN = "rsl_rl.modules.distribution:GaussianDistribution"
 
 _NETWORK_KEYS = ("hidden_dims", "activation", "init_std", "obs_normalization", "compile_mode")
+"""Settings that go to the actor/critic sections (``compile_mode``: the runner's) instead of the algorithm section."""
 COMPILE_MODES = (None, "none", "default", "max-autotune-no-cudagraphs")
 """``algo.compile_mode`` values: rsl-rl's ``torch_compile_mode`` without the CUDA-graph modes it refuses."""
-"""Settings that go to the actor/critic sections instead of the algorithm section."""
 
 
 @dataclasses.dataclass(kw_only=True)
