@@ -12,6 +12,10 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 READS_BACK = {"_local_scalar_dense", "nonzero", "masked_select", "is_nonzero", "item"}
+RANDOM = {"normal", "uniform", "bernoulli", "randperm", "randint", "random", "multinomial", "rand", "randn",
+          "exponential", "geometric", "cauchy", "log_normal"}  # fmt: skip
+"""Random draws (ops named so, with or without a trailing ``_``), which a CUDA graph capture of the update refuses
+from the default generator."""
 
 
 class HostTraffic(TorchDispatchMode):
@@ -20,10 +24,14 @@ class HostTraffic(TorchDispatchMode):
     def __init__(self) -> None:
         super().__init__()
         self.hits: collections.Counter = collections.Counter()
+        self.random: collections.Counter = collections.Counter()
+        """``random[op]``: how often each random draw ran (reported, not counted as host traffic)."""
 
     def __torch_dispatch__(self, func, types, args=(), kwargs=None):
         out = func(*args, **(kwargs or {}))
         name = func.__name__.split(".")[0]
+        if name.rstrip("_") in RANDOM:
+            self.random[name] += 1
         moved = name == "_to_copy" and "device" in (kwargs or {})
         from_host = name == "lift_fresh" and out.dim() > 0  # 0-dim: a Python scalar, filled on the device
         masked = name in ("index", "index_put", "index_put_") and any(

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 import torch
+from host_traffic import HostTraffic
 from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 from rsl_rl.runners import OnPolicyRunner
 
@@ -109,6 +110,22 @@ def test_the_device_update_keeps_training() -> None:
         learned[graphed] = _mean_action_return(runner)
     assert learned[False] > untrained + 1.0, (untrained, learned)  # the bar is one rsl-rl's update clears
     assert learned[True] > untrained + 1.0 and learned[True] > 0.8 * learned[False], (untrained, learned)
+
+
+@pytest.mark.parametrize(("algo", "overrides"), [("ppo", {"schedule": "adaptive"}), ("firl", {}), ("cvar_ppo", {})])
+def test_the_device_step_reads_nothing_back_and_draws_nothing(algo: str, overrides: dict) -> None:
+    """What a CUDA capture refuses, found on the CPU: a read-back (``.item()``, a boolean mask), host data made into
+    a tensor, or a random draw (the eager forward's action sample was one) inside the mini-batch step."""
+    runner = _runner({**overrides, "update_graph": True}, algo)
+    _learn(runner, 1)  # builds the static buffers; the storage keeps the rollout's data
+    alg, draws = runner.alg, HostTraffic()
+    with draws:
+        alg.optimizer.zero_grad(set_to_none=True)
+        alg._step(alg._static)
+    # Adam on the CPU reads its tensor rate back (``capturable``, which does not, is CUDA only)
+    hits = {key: n for key, n in draws.hits.items() if "self.optimizer.step()" not in key[1]}
+    assert not hits, hits
+    assert not draws.random, draws.random
 
 
 def test_the_normaliser_statistics_stay_where_the_graph_reads_them() -> None:
