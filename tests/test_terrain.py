@@ -150,6 +150,23 @@ def test_beam_width_right_within_one_cell(beam: TerrainGrid) -> None:
             assert np.all(np.abs(section[~on_beam]) < 1e-4)  # the drop beside it goes to the ground
 
 
+def test_rows_given_one_by_one_set_each_rows_beam() -> None:
+    """``difficulty.rows``: uneven rows (5 cm apart near the end), built as given; refused when they do not
+    move from easiest to hardest or do not match the row count."""
+    rows = [0.6, 0.45, 0.4]
+    grid = build_terrain(
+        TerrainConfig(recipe="platform_beam", num_rows=3, num_cols=1, params={"difficulty.rows": rows})
+    )
+    assert grid.difficulty.tolist() == pytest.approx(rows)
+    for r, width in enumerate(rows):
+        section, top = _beam_cross_section(grid, r, 0)
+        assert abs(np.sum(np.abs(section - top) < 1e-4) * RES - width) <= RES, (r, width)
+    with pytest.raises(ConfigError, match=r"difficulty.rows: \[0.4, 0.45, 0.6\] is not allowed; allowed: .* falling"):
+        build_terrain(TerrainConfig(recipe="platform_beam", num_rows=3, params={"difficulty.rows": rows[::-1]}))
+    with pytest.raises(ConfigError, match=r"difficulty.rows: 3 values for terrain.num_rows=4; allowed: one value"):
+        build_terrain(TerrainConfig(recipe="platform_beam", num_rows=4, params={"difficulty.rows": rows}))
+
+
 def test_support_width_is_half_the_beam_at_its_centre_line(beam: TerrainGrid) -> None:
     gt = GroundTruth(beam)
     for r, width in enumerate(beam.difficulty):

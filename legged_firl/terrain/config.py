@@ -76,7 +76,8 @@ def terrain_config(data: dict[str, Any], where: str = "terrain") -> TerrainConfi
 class DifficultySpec:
     """The recipe's difficulty axis: row ``r`` of ``R`` gets ``easiest + (hardest - easiest) * r / (R - 1)``.
 
-    The value may grow (ramp angle, step height) or shrink (beam width) with difficulty.
+    The value may grow (ramp angle, step height) or shrink (beam width) with difficulty. ``rows`` replaces the
+    even spacing by one value per row (e.g. rows closer together near a task's eval row).
     """
 
     name: str
@@ -85,12 +86,24 @@ class DifficultySpec:
     """Value of row 0."""
     hardest: float
     """Value of the last row."""
+    rows: list[float] | None = None
+    """One value per row, easiest first, moving strictly the way ``easiest`` → ``hardest`` does (then those two
+    are not used); None: evenly spaced."""
 
     def validate(self) -> None:
-        """Raise ``ConfigError`` for a negative value."""
+        """Raise ``ConfigError`` for a negative value or ``rows`` that do not move from easiest to hardest."""
         for name in ("easiest", "hardest"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"difficulty.{name}: {getattr(self, name)!r} is not allowed; allowed: >= 0")
+        if self.rows is None:
+            return
+        sign = 1.0 if self.hardest >= self.easiest else -1.0
+        steps = [sign * (b - a) for a, b in zip(self.rows, self.rows[1:])]
+        if not self.rows or min(self.rows) < 0 or any(step <= 0 for step in steps):
+            way = "rising" if sign > 0 else "falling"
+            raise ConfigError(
+                f"difficulty.rows: {self.rows!r} is not allowed; allowed: values >= 0, strictly {way} from the easiest row"
+            )
 
 
 @dataclass(kw_only=True)
@@ -193,7 +206,14 @@ def load_recipe(cfg: TerrainConfig) -> RecipeSpec:
 
 
 def difficulty_values(spec: DifficultySpec, num_rows: int) -> list[float]:
-    """Difficulty value per row, from ``easiest`` (row 0) to ``hardest`` (last row); ``easiest`` for one row."""
+    """Difficulty value per row: ``spec.rows``, or from ``easiest`` (row 0) to ``hardest`` (last row) evenly;
+    ``easiest`` for one row."""
+    if spec.rows is not None:
+        if len(spec.rows) != num_rows:
+            raise ConfigError(
+                f"difficulty.rows: {len(spec.rows)} values for terrain.num_rows={num_rows}; allowed: one value per row"
+            )
+        return [float(v) for v in spec.rows]
     if num_rows == 1:
         return [spec.easiest]
     return [spec.easiest + (spec.hardest - spec.easiest) * r / (num_rows - 1) for r in range(num_rows)]
