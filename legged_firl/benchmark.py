@@ -236,6 +236,13 @@ def _train(env: Any, cfg: dict[str, Any], iterations: int, device: str) -> tuple
     return time.perf_counter() - t0, update_times
 
 
+def _bench_train_cfg(algo: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """The train config of ``algo`` with ``settings``, without rsl-rl's per-iteration NaN check (a host sync)."""
+    cfg = presets.make_train_cfg(algo, dict(settings))
+    cfg["check_for_nan"] = False
+    return cfg
+
+
 def measure(req: BenchRequest) -> dict[str, Any]:
     """Run every measurement for each world count; returns the JSON-ready report."""
     device = resolve_device(req.device)
@@ -266,8 +273,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
             eager_sps = num_envs * eager_steps / _timed(partial(eager_env.step, actions), eager_steps, device)
             del eager_env
 
-        cfg = presets.make_train_cfg(req.algo, dict(task.algo))
-        cfg["check_for_nan"] = False
+        cfg = _bench_train_cfg(req.algo, task.algo)
         steps_per_iter = cfg["num_steps_per_env"] * num_envs
         train_s, update_times = _train(env, cfg, req.train_iterations, device)
 
@@ -283,8 +289,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
 
         updates_graphed = None  # (training env steps/s, update s) with algo.update_graph
         if req.update_graph:
-            graphed_cfg = presets.make_train_cfg(req.algo, {**task.algo, "update_graph": True})
-            graphed_cfg["check_for_nan"] = False
+            graphed_cfg = _bench_train_cfg(req.algo, {**task.algo, "update_graph": True})
             seconds, times = _train(env, graphed_cfg, req.train_iterations, device)
             updates_graphed = (steps_per_iter * req.train_iterations / seconds, sum(times) / max(len(times), 1))
 

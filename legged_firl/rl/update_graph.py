@@ -67,6 +67,18 @@ class _Static:
     """Capture anew at the next step (an update of an algorithm that captures once per update)."""
 
 
+def _set_distribution(actor: nn.Module, observations: TensorDict) -> None:
+    """rsl-rl's ``forward(stochastic_output=True)`` less its action sample: the distribution for ``observations``."""
+    actor.distribution.update(actor.mlp(actor.get_latent(observations)))  # type: ignore[operator, union-attr]
+
+
+def _adapt_rate(rate: torch.Tensor, kl: torch.Tensor, desired: float) -> None:
+    """rsl-rl's adaptive rule on the device: the rate ÷ 1.5 (≥ 1e-5) above 2·desired KL, × 1.5 (≤ 1e-2) below half."""
+    lower, higher = torch.clamp(rate / 1.5, min=1e-5), torch.clamp(rate * 1.5, max=1e-2)
+    grow = (kl < desired / 2.0) & (kl > 0.0)
+    rate.copy_(torch.where(kl > desired * 2.0, lower, torch.where(grow, higher, rate)))
+
+
 def _add(s: _Static, terms: dict[str, torch.Tensor]) -> None:
     """Add each term (detached) to its running sum, made at the first (eager) step that logs it."""
     for name, value in terms.items():
@@ -162,7 +174,7 @@ class UpdateGraphMixin:
             with torch.no_grad():
                 advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
         actor, critic = self.actor, self.critic  # type: ignore[attr-defined]
-        actor.distribution.update(actor.mlp(actor.get_latent(obs)))  # rsl-rl's forward, less its unused sample
+        _set_distribution(actor, obs)
         log_prob = actor.get_output_log_prob(s.actions[rows])
         values = critic(obs)
         entropy = actor.output_entropy
@@ -170,11 +182,7 @@ class UpdateGraphMixin:
             with torch.no_grad():
                 old = tuple(p[rows] for p in s.old_params)
                 kl = torch.mean(actor.get_kl_divergence(old, actor.output_distribution_params))
-                rate = self.optimizer.param_groups[0]["lr"]  # type: ignore[attr-defined]
-                desired = self.desired_kl  # type: ignore[attr-defined]
-                lower, higher = torch.clamp(rate / 1.5, min=1e-5), torch.clamp(rate * 1.5, max=1e-2)
-                grow = (kl < desired / 2.0) & (kl > 0.0)
-                rate.copy_(torch.where(kl > desired * 2.0, lower, torch.where(grow, higher, rate)))
+                _adapt_rate(self.optimizer.param_groups[0]["lr"], kl, self.desired_kl)  # type: ignore[attr-defined]
         clip = self.clip_param  # type: ignore[attr-defined]
         ratio = torch.exp(log_prob - torch.squeeze(s.old_log_prob[rows]))
         surrogate = -torch.squeeze(advantages) * ratio
@@ -188,11 +196,15 @@ class UpdateGraphMixin:
         else:
             value_loss = (returns - values).pow(2).mean()
         loss = surrogate_loss + self.value_loss_coef * value_loss - self.entropy_coef * entropy.mean()  # type: ignore[attr-defined]
-        loss.backward()
-        nn.utils.clip_grad_norm_(actor.parameters(), self.max_grad_norm)  # type: ignore[attr-defined]
-        nn.utils.clip_grad_norm_(critic.parameters(), self.max_grad_norm)  # type: ignore[attr-defined]
-        self.optimizer.step()  # type: ignore[attr-defined]
+        self._backward_and_step(loss)
         _add(s, {"value": value_loss, "surrogate": surrogate_loss, "entropy": entropy.mean()})
+
+    def _backward_and_step(self, loss: torch.Tensor) -> None:
+        """Backward, rsl-rl's gradient clipping of actor and critic, Adam's step."""
+        loss.backward()
+        nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)  # type: ignore[attr-defined]
+        nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)  # type: ignore[attr-defined]
+        self.optimizer.step()
 
     def _run_step(self, s: _Static) -> None:
         """The step eagerly (the CPU; the first CUDA steps, on a side stream), captured once, then replayed."""
@@ -213,9 +225,8 @@ class UpdateGraphMixin:
             s.eager_steps += 1
             return
         self.optimizer.zero_grad(set_to_none=True)  # backward then writes fresh grads
-        actor = self.actor  # type: ignore[attr-defined]
         with torch.no_grad():  # free the last eager step's autograd graph, which the actor's distribution kept
-            actor.distribution.update(actor.mlp(actor.get_latent(s.obs[s.rows])))
+            _set_distribution(self.actor, s.obs[s.rows])  # type: ignore[attr-defined]
         graph = torch.cuda.CUDAGraph()
         with torch.cuda.graph(graph):
             self._step(s)
@@ -234,19 +245,25 @@ class UpdateGraphMixin:
                 kept.copy_(current)
                 setattr(module, leaf, kept)
 
+    _order_each_epoch = False
+    """Draw a new permutation per epoch (``StepwisePPO``) instead of one for all epochs (rsl-rl)."""
+
     def update(self) -> dict[str, float]:
-        """rsl-rl's update (``update_graph`` off), or the same epochs of device-side steps."""
+        """The base update (``update_graph`` off), or the same epochs of device-side steps."""
         if not self.update_graph:
             return super().update()  # type: ignore[misc]
         if self._static is None:
             self._static = self._make_static()
         s = self._static
         self._fill(s)
+        self._begin_update(s)
         st = self.storage  # type: ignore[attr-defined]
         mini_batches, epochs = self.num_mini_batches, self.num_learning_epochs  # type: ignore[attr-defined]
         size = s.rows.numel()
-        order = torch.randperm(mini_batches * size, requires_grad=False, device=self.device)  # type: ignore[attr-defined]
+        order = None
         for _ in range(epochs):
+            if order is None or self._order_each_epoch:
+                order = torch.randperm(mini_batches * size, device=self.device)  # type: ignore[attr-defined]
             for i in range(mini_batches):
                 s.rows.copy_(order[i * size : (i + 1) * size])
                 self._run_step(s)
@@ -255,13 +272,16 @@ class UpdateGraphMixin:
         self.critic.update_normalization(obs)  # type: ignore[attr-defined]
         self._restore_buffers(s)
         st.clear()
-        return self._read_back(s, epochs * mini_batches)
-
-    def _read_back(self, s: _Static, steps: int) -> dict[str, float]:
-        """The mean of each logged term and the rate: the update's one read from the device."""
         self.learning_rate = float(self.optimizer.param_groups[0]["lr"])
-        means = (torch.stack(list(s.sums.values())) / steps).tolist()
-        return dict(zip(s.sums, means))
+        means = (torch.stack(list(s.sums.values())) / (epochs * mini_batches)).tolist()  # the update's one read
+        return self._end_update(dict(zip(s.sums, means)))
+
+    def _begin_update(self, s: _Static) -> None:
+        """Per-update state the step reads, set before its first step (none for rsl-rl's update)."""
+
+    def _end_update(self, loss_dict: dict[str, float]) -> dict[str, float]:
+        """The update's bookkeeping after its steps; returns the logged terms."""
+        return loss_dict
 
     def save(self) -> dict:
         """rsl-rl's checkpoint with the optimizer's rate as a number, loadable by an eager run."""
@@ -302,24 +322,21 @@ class StepwiseUpdateGraphMixin(UpdateGraphMixin, StepwisePPO):
         for name, tensor in self._rollout_extras().items():  # type: ignore[attr-defined]
             s.extras[name].copy_(tensor.flatten(0, 1))
 
+    _order_each_epoch = True
+
     def _policy_forward(self, observations: TensorDict) -> None:
         """Without ``update_graph`` rsl-rl's forward; with it, the distribution without the unused sample."""
-        if not self.update_graph:
-            super()._policy_forward(observations)  # type: ignore[misc]
-            return
-        actor = self.actor  # type: ignore[attr-defined]
-        actor.distribution.update(actor.mlp(actor.get_latent(observations)))
+        if self.update_graph:
+            _set_distribution(self.actor, observations)
+        else:
+            super()._policy_forward(observations)
 
     def _adapt_learning_rate(self, kl_mean: torch.Tensor) -> None:
         """rsl-rl's adaptive rule; with ``update_graph`` on the device (the rate tensor Adam reads)."""
-        if not self.update_graph:
-            super()._adapt_learning_rate(kl_mean)  # type: ignore[misc]
-            return
-        rate = self.optimizer.param_groups[0]["lr"]
-        desired = self.desired_kl  # type: ignore[attr-defined]
-        lower, higher = torch.clamp(rate / 1.5, min=1e-5), torch.clamp(rate * 1.5, max=1e-2)
-        grow = (kl_mean < desired / 2.0) & (kl_mean > 0.0)
-        rate.copy_(torch.where(kl_mean > desired * 2.0, lower, torch.where(grow, higher, rate)))
+        if self.update_graph:
+            _adapt_rate(self.optimizer.param_groups[0]["lr"], kl_mean, self.desired_kl)  # type: ignore[arg-type]
+        else:
+            super()._adapt_learning_rate(kl_mean)
 
     def _step(self, s: _Static) -> None:
         """One mini-batch step of the algorithm's losses on the rows in ``s.rows``; nothing is read back."""
@@ -336,35 +353,17 @@ class StepwiseUpdateGraphMixin(UpdateGraphMixin, StepwisePPO):
         extra = {name: tensor[rows] for name, tensor in s.extras.items()}
         actor_terms = self._actor_loss(batch, s.kl_coef if s.kl_coef is not None else 0.0)
         critic_terms = self._critic_loss(batch, extra)  # type: ignore[attr-defined]
-        (actor_terms.total + self.value_loss_coef * critic_terms.total).backward()  # type: ignore[attr-defined]
-        nn.utils.clip_grad_norm_(self.actor.parameters(), self.max_grad_norm)  # type: ignore[attr-defined]
-        nn.utils.clip_grad_norm_(self.critic.parameters(), self.max_grad_norm)  # type: ignore[attr-defined]
-        self.optimizer.step()
+        self._backward_and_step(actor_terms.total + self.value_loss_coef * critic_terms.total)
         _add(s, {**actor_terms.logs, **critic_terms.logs})
 
-    def update(self) -> dict[str, float]:
-        """``StepwisePPO``'s update (``update_graph`` off), or its epochs of device-side steps."""
-        if not self.update_graph:
-            return super().update()
-        kl_penalty_coef = self.current_kl_coef()  # type: ignore[attr-defined]
-        if self._static is None:
-            self._static = self._make_static()
-        s = self._static
-        self._fill(s)
-        s.kl_coef.fill_(kl_penalty_coef)  # type: ignore[union-attr]
+    def _begin_update(self, s: _Static) -> None:
+        """This update's KL coefficient into the step's tensor; on CUDA its first step is captured anew."""
+        self._kl_penalty_coef = self.current_kl_coef()
+        s.kl_coef.fill_(self._kl_penalty_coef)  # type: ignore[union-attr]
         s.fresh = True
-        st = self.storage  # type: ignore[attr-defined]
-        mini_batches, epochs = self.num_mini_batches, self.num_learning_epochs  # type: ignore[attr-defined]
-        size = s.rows.numel()
-        for _ in range(epochs):
-            order = torch.randperm(mini_batches * size, device=self.device)  # type: ignore[attr-defined]
-            for i in range(mini_batches):
-                s.rows.copy_(order[i * size : (i + 1) * size])
-                self._run_step(s)
-        self._update_normalizers()  # type: ignore[attr-defined]
-        self._restore_buffers(s)
-        self.env_steps += st.num_envs * st.num_transitions_per_env * self.gpu_world_size  # type: ignore[attr-defined]
-        st.clear()
-        loss_dict = self._read_back(s, epochs * mini_batches)
-        loss_dict["kl_coef"] = kl_penalty_coef
-        return loss_dict
+
+    def _end_update(self, loss_dict: dict[str, float]) -> dict[str, float]:
+        """``StepwisePPO``'s bookkeeping: the env-step counter of the KL schedule, the coefficient logged."""
+        st = self.storage
+        self.env_steps += st.num_envs * st.num_transitions_per_env * self.gpu_world_size
+        return {**loss_dict, "kl_coef": self._kl_penalty_coef}
