@@ -120,12 +120,17 @@ def test_train_with_the_step_graph_on_cuda(tmp_path: Path):
     assert (tmp_path / "graph" / "model_2.pt").is_file()
 
 
-@pytest.mark.parametrize(("algo", "epochs"), [("ppo", 5), ("firl", 1)])
-def test_the_graphed_update_agrees_with_the_eager_update_on_cuda(algo: str, epochs: int):
-    """algo.update_graph on the card: one rollout and update (ppo: 20 mini-batch steps, 3 eager, the capture,
-    16 replays; firl: one epoch, so that its permutation is drawn as the eager update draws it) give the eager
-    update's numbers within float32 tolerance, with rsl-rl's adaptive rate. One update only: the eager forward
-    samples actions it never uses, so later rollouts draw other random numbers."""
+@pytest.mark.parametrize(
+    ("algo", "epochs", "extra"),
+    [("ppo", 5, {}), ("firl", 1, {}), ("firl", 1, {"cvar_estimator": "rockafellar_uryasev"})],
+)
+def test_the_graphed_update_agrees_with_the_eager_update_on_cuda(algo: str, epochs: int, extra: dict):
+    """algo.update_graph on the card: two iterations (ppo: 20 mini-batch steps per update, 3 eager, the capture,
+    then replays, the second update all replays; firl: one epoch, so that its permutation is drawn as the eager
+    update draws it; captured once, anew only where the Rockafellar–Uryasev loss reads a moved α) give the eager
+    updates' numbers within float32 tolerance, with rsl-rl's adaptive rate and FiRL's annealed KL coefficient.
+    The global stream is reseeded before the second iteration, since the eager forward samples actions it never
+    uses and would otherwise leave the second rollout other random numbers."""
     import contextlib
     import io
 
@@ -138,13 +143,21 @@ def test_the_graphed_update_agrees_with_the_eager_update_on_cuda(algo: str, epoc
     for graphed in (False, True):
         torch.manual_seed(0)
         env = PointGoalEnv(num_envs=64, max_episode_length=6, seed=0, device="cuda")
-        settings = {"hidden_dims": [32, 32], "schedule": "adaptive", "update_graph": graphed}
+        settings = {"hidden_dims": [32, 32], "schedule": "adaptive", "update_graph": graphed, **extra}
         cfg = make_train_cfg(algo, {**settings, "num_learning_epochs": epochs}, num_steps_per_env=8)
         with contextlib.redirect_stdout(io.StringIO()):
             runner = OnPolicyRunner(env, cfg, log_dir=None, device="cuda")
+            if hasattr(runner.alg, "plan_iterations"):
+                runner.alg.plan_iterations(2)  # the KL anneal and soft-risk α move between the two updates
+            runner.learn(1)
+            first_graph = runner.alg._static.graph if graphed else None
+            torch.manual_seed(1)
             runner.learn(1)
         runs[graphed] = runner
-    assert runs[True].alg._static.graph is not None
+    static = runs[True].alg._static
+    assert static.graph is not None
+    if not extra:  # nothing the step reads as a number moved: the second update replays the first one's graph
+        assert static.graph is first_graph
     for name in ("actor", "critic"):
         for a, b in zip(getattr(runs[False].alg, name).parameters(), getattr(runs[True].alg, name).parameters()):
             assert torch.allclose(a, b, rtol=1e-3, atol=1e-4), name

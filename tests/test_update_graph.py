@@ -29,13 +29,25 @@ def _learn(runner: OnPolicyRunner, iterations: int) -> None:
         runner.learn(iterations)
 
 
-def _eager_and_graphed(settings: dict, algo: str) -> tuple[OnPolicyRunner, OnPolicyRunner]:
-    """One rollout and update each, eager and with the update graph, from one seed (built, then learnt, one at a
-    time: the runner is seeded when built); asserts that their parameters and rates agree."""
+def _learn_reseeded(runner: OnPolicyRunner, iterations: int) -> None:
+    """``iterations`` iterations, planned as the whole run, the global stream reseeded before each after the first: rsl-rl's forward in
+    its update samples actions it never uses, the device update does not, so without the reseed the next
+    rollout of the two would draw other random numbers."""
+    if hasattr(runner.alg, "plan_iterations"):
+        runner.alg.plan_iterations(iterations)  # the KL anneal and soft-risk α move between these updates
+    for it in range(iterations):
+        if it:
+            torch.manual_seed(it)
+        _learn(runner, 1)
+
+
+def _eager_and_graphed(settings: dict, algo: str, iterations: int = 2) -> tuple[OnPolicyRunner, OnPolicyRunner]:
+    """Rollouts and updates, eager and with the update graph, from one seed (built, then learnt, one at a time:
+    the runner is seeded when built); asserts that their parameters and rates agree after them."""
     eager = _runner(settings, algo)
-    _learn(eager, 1)
+    _learn_reseeded(eager, iterations)
     graphed = _runner({**settings, "update_graph": True}, algo)
-    _learn(graphed, 1)
+    _learn_reseeded(graphed, iterations)
     for name in ("actor", "critic"):
         for (key, a), b in zip(getattr(eager.alg, name).named_parameters(), getattr(graphed.alg, name).parameters()):
             assert torch.allclose(a, b, rtol=1e-4, atol=1e-6), f"{name}.{key}"
@@ -47,10 +59,9 @@ def _eager_and_graphed(settings: dict, algo: str) -> tuple[OnPolicyRunner, OnPol
     ("algo", "desired_kl"), [("ppo", None), ("ppo", 0.01), ("ppo", 1e-7), ("riemannian_ppo", 0.01)]
 )
 def test_the_device_update_gives_rsl_rls_numbers(algo: str, desired_kl: float | None) -> None:
-    """One rollout and update from one seed (20 mini-batch steps): parameters and rate as rsl-rl's (None: the
-    fixed rate; else rsl-rl's adaptive schedule; 1e-7: every step's KL is above twice it, so the rate shrinks to
-    its floor). One update only: rsl-rl's forward also samples actions it never uses, the device update does
-    not, so the random stream of the next rollouts differs."""
+    """Two rollouts and updates from one seed (20 mini-batch steps each): parameters and rate as rsl-rl's (None:
+    the fixed rate; else rsl-rl's adaptive schedule; 1e-7: every step's KL is above twice it, so the rate shrinks
+    to its floor)."""
     schedule = {} if desired_kl is None else {"schedule": "adaptive", "desired_kl": desired_kl}
     eager, _ = _eager_and_graphed(schedule, algo)
     if desired_kl is None:
@@ -61,7 +72,7 @@ def test_the_device_update_gives_rsl_rls_numbers(algo: str, desired_kl: float | 
         assert eager.alg.learning_rate != pytest.approx(3e-4)  # the rule moved it
     with pytest.raises(AssertionError):  # the comparison can fail: another seed's run is not the same
         other = _runner({**schedule, "update_graph": True}, algo, seed=1)
-        _learn(other, 1)
+        _learn_reseeded(other, 2)
         assert all(
             torch.allclose(a, b, rtol=1e-4, atol=1e-6)
             for a, b in zip(eager.alg.actor.parameters(), other.alg.actor.parameters())
@@ -79,8 +90,9 @@ STEPWISE = [
 
 @pytest.mark.parametrize(("algo", "overrides"), STEPWISE, ids=[f"{a}-{sorted(o)}" for a, o in STEPWISE])
 def test_the_device_update_gives_the_stepwise_algorithms_numbers(algo: str, overrides: dict) -> None:
-    """One rollout and one epoch of four mini-batch steps from one seed: the algorithm's own update. (One
-    epoch: ``StepwisePPO`` draws each epoch's permutation after the previous epoch's unused action samples.)"""
+    """Two rollouts, each with one epoch of four mini-batch steps, from one seed: the algorithm's own updates,
+    with the KL coefficient and soft-risk α moved between them. (One epoch: ``StepwisePPO`` draws each epoch's
+    permutation after the previous epoch's unused action samples.)"""
     eager, graphed = _eager_and_graphed({"num_learning_epochs": 1, **overrides}, algo)
     assert graphed.alg.env_steps == eager.alg.env_steps > 0
     _learn(graphed, 2)  # more updates: the per-update state (KL coefficient, soft-risk α) moves on
@@ -163,3 +175,26 @@ def test_the_update_graph_refuses_what_it_cannot_run() -> None:
     with pytest.raises(ConfigError, match=r"algo.update_graph: expected true or false, got 'yes'"):
         make_train_cfg("ppo", {"update_graph": "yes"})
     assert "update_graph" not in make_train_cfg("qrl")["algorithm"]  # a class without it never sees the key
+
+
+@pytest.mark.parametrize(
+    ("overrides", "moves"),
+    [
+        ({}, False),
+        ({"cvar_estimator": "rockafellar_uryasev"}, True),
+        ({"cvar_estimator": "rockafellar_uryasev", "alpha_range": [0.1, 1.0]}, False),
+    ],
+)
+def test_the_stepwise_graph_is_recaptured_only_where_its_loss_reads_a_moved_number(overrides: dict, moves: bool):
+    """On CUDA the captured step holds the Python numbers it read: the key of those numbers follows the soft-risk
+    α exactly where the loss reads α as a number (Rockafellar–Uryasev without α among the critic's inputs); the
+    quantile loss reads none, so its graph is captured once."""
+    runner = _runner({"update_graph": True, "num_learning_epochs": 1, **overrides}, "firl")
+    runner.alg.plan_iterations(4)
+    keys, alphas = [], []
+    for _ in range(3):
+        keys.append(runner.alg._step_key())
+        alphas.append(runner.alg.current_alpha)
+        _learn(runner, 1)
+    assert len(set(alphas)) == 3, alphas  # the premise: α moved before every update
+    assert len(set(keys)) == 3 if moves else keys == [(), (), ()], keys

@@ -33,6 +33,7 @@ from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
 from legged_firl.errors import ConfigError
+from legged_firl.rl.alpha import RISK_ALPHA_GROUP
 from legged_firl.rl.stepwise_ppo import StepwisePPO
 
 WARMUP = 3
@@ -64,7 +65,9 @@ class _Static:
     eager_steps: int = 0
     graph: torch.cuda.CUDAGraph | None = None
     fresh: bool = False
-    """Capture anew at the next step (an update of an algorithm that captures once per update)."""
+    """Capture anew at the next step (the Python values the step reads have moved since its capture)."""
+    key: tuple | None = None
+    """The stepwise algorithms' :meth:`~StepwiseUpdateGraphMixin._step_key` at the last capture."""
 
 
 def _set_distribution(actor: nn.Module, observations: TensorDict) -> None:
@@ -305,10 +308,11 @@ class StepwiseUpdateGraphMixin(UpdateGraphMixin, StepwisePPO):
     the mixin's ``__init__`` runs before rsl-rl's PPO, which calls no further ``__init__``).
 
     The step is the algorithm's own hooks (``_actor_loss``, ``_critic_loss``) on a batch cut from the static
-    buffers, with a new permutation per epoch as ``StepwisePPO`` draws them. What those hooks read of the
-    algorithm's Python state may change between updates (the soft-risk α, the annealed KL coefficient), so on
-    CUDA each update captures its first step anew and replays it for the rest; within an update nothing of it
-    changes. Not for algorithms whose losses draw random numbers (``qrl``), refused in the settings.
+    buffers, with a new permutation per epoch as ``StepwisePPO`` draws them. What those hooks read that moves
+    between updates is either a tensor filled in place before the first step (the annealed KL coefficient) or
+    named by :meth:`_step_key` (the Rockafellar–Uryasev loss's soft-risk α, a Python float); on CUDA the step is
+    captured once and anew only when that key changes, and replayed otherwise. Not for algorithms whose losses
+    draw random numbers (``qrl``), refused in the settings.
     """
 
     def _make_static(self) -> _Static:
@@ -356,11 +360,26 @@ class StepwiseUpdateGraphMixin(UpdateGraphMixin, StepwisePPO):
         self._backward_and_step(actor_terms.total + self.value_loss_coef * critic_terms.total)
         _add(s, {**actor_terms.logs, **critic_terms.logs})
 
+    def _step_key(self) -> tuple:
+        """The Python values the step reads that may move between updates (a capture holds them as constants).
+
+        The critic's risk level where the critic loss reads it as a number: the Rockafellar–Uryasev VaR-head
+        loss without α among the critic's inputs (the soft-risk schedule moves it each update early in a run).
+        The quantile and batch losses read no such value; everything else the hooks read is fixed at
+        construction or a tensor. An algorithm whose step reads another moving number must add it here.
+        """
+        critic = self.critic  # type: ignore[attr-defined]
+        if getattr(self, "cvar_estimator", None) == "rockafellar_uryasev" and RISK_ALPHA_GROUP not in critic.obs_groups:
+            return (float(critic.alpha),)
+        return ()
+
     def _begin_update(self, s: _Static) -> None:
-        """This update's KL coefficient into the step's tensor; on CUDA its first step is captured anew."""
+        """This update's KL coefficient into the step's tensor; a new capture if :meth:`_step_key` moved."""
         self._kl_penalty_coef = self.current_kl_coef()
         s.kl_coef.fill_(self._kl_penalty_coef)  # type: ignore[union-attr]
-        s.fresh = True
+        key = self._step_key()
+        if key != s.key:
+            s.fresh, s.key = True, key
 
     def _end_update(self, loss_dict: dict[str, float]) -> dict[str, float]:
         """``StepwisePPO``'s bookkeeping: the env-step counter of the KL schedule, the coefficient logged."""
