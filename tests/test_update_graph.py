@@ -30,9 +30,9 @@ def _learn(runner: OnPolicyRunner, iterations: int) -> None:
 
 
 def _learn_reseeded(runner: OnPolicyRunner, iterations: int) -> None:
-    """``iterations`` iterations, planned as the whole run, the global stream reseeded before each after the first: rsl-rl's forward in
-    its update samples actions it never uses, the device update does not, so without the reseed the next
-    rollout of the two would draw other random numbers."""
+    """``iterations`` iterations, planned as the whole run, the global stream reseeded before each after the
+    first: rsl-rl's forward in its update samples actions it never uses, the device update does not, so without
+    the reseed the next rollout of the two would draw other random numbers."""
     if hasattr(runner.alg, "plan_iterations"):
         runner.alg.plan_iterations(iterations)  # the KL anneal and soft-risk α move between these updates
     for it in range(iterations):
