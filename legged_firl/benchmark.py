@@ -8,6 +8,8 @@
 - ``train_steps_per_s``: rsl-rl iterations (collection + update) of the chosen algorithm;
   ``update_s`` is the part of an iteration spent in the algorithm's update (timed around ``alg.update``,
   synchronised), the rest is collection.
+- ``profile_iteration`` (``--profile-iteration``): torch.profiler tables of one training iteration in the last
+  setting trained, and its waits for the device (``host_reads``).
 - ``collision_sets`` (``--collision-sets``): bare physics from the env's own states with some of the
   robot's terrain collisions switched off (the base, the thighs, the shanks, base and thighs as
   ``physics.terrain_contacts = "feet_shanks"`` does, all but the feet): what
@@ -64,6 +66,8 @@ class BenchRequest:
     """Also time bare physics with some robot geoms' terrain collision off (quadruped tasks)."""
     update_graph: bool = False
     """Also train with ``algo.update_graph`` (after the step graph's training where ``step_graph``)."""
+    profile_iteration: bool = False
+    """Also profile one training iteration in the last setting trained (key ``profile_iteration``)."""
 
 
 COLLISION_SETS: dict[str, tuple[str, ...]] = {
@@ -197,6 +201,40 @@ def profile_env_step(env, actions: torch.Tensor, steps: int, row_limit: int = 30
     return prof.key_averages().table(sort_by=sort, row_limit=row_limit)
 
 
+HOST_READS = ("aten::_local_scalar_dense", "cudaStreamSynchronize", "cudaDeviceSynchronize", "cudaEventSynchronize")
+"""Profiler events of a wait for the device: a tensor read as a Python number, and CUDA's synchronisations."""
+
+
+def profile_iteration(env: Any, cfg: dict[str, Any], device: str, row_limit: int = 25) -> dict[str, Any]:
+    """torch.profiler tables of one training iteration (rollout, returns, update and the logger writing to a
+    scratch folder, as in ``train.py``) after a warm-up iteration: where an iteration's time goes beyond the env
+    step. ``host_reads`` counts the iteration's waits for the device by event (:data:`HOST_READS`): each one
+    stops the host from queueing work ahead, and a CUDA graph capture refuses them."""
+    import contextlib
+    import io
+    import tempfile
+
+    from torch.profiler import ProfilerActivity, profile
+
+    cuda = device.startswith("cuda")
+    activities = [ProfilerActivity.CPU, *([ProfilerActivity.CUDA] if cuda else [])]
+    with tempfile.TemporaryDirectory(prefix="bench_profile_") as log_dir, contextlib.redirect_stdout(io.StringIO()):
+        runner = FirlRunner(env, cfg, log_dir=log_dir, device=device)  # rsl-rl prints each iteration's summary
+        runner.learn(1)
+        _sync(device)
+        with profile(activities=activities) as prof:
+            runner.learn(1)
+            _sync(device)
+        runner.close_writer()
+    events = prof.key_averages()
+    counts = {e.key: e.count for e in events if e.key in HOST_READS}
+    return {
+        "host_reads": {key: counts.get(key, 0) for key in HOST_READS},
+        "by_self_cpu_time": events.table(sort_by="self_cpu_time_total", row_limit=row_limit),
+        "by_device_time": events.table(sort_by="self_cuda_time_total", row_limit=row_limit) if cuda else None,
+    }
+
+
 def _fresh_data(model):
     import mujoco
 
@@ -289,9 +327,10 @@ def measure(req: BenchRequest) -> dict[str, Any]:
 
         updates_graphed = None  # (training env steps/s, update s) with algo.update_graph
         if req.update_graph:
-            graphed_cfg = _bench_train_cfg(req.algo, {**task.algo, "update_graph": True})
-            seconds, times = _train(env, graphed_cfg, req.train_iterations, device)
+            cfg = _bench_train_cfg(req.algo, {**task.algo, "update_graph": True})
+            seconds, times = _train(env, cfg, req.train_iterations, device)
             updates_graphed = (steps_per_iter * req.train_iterations / seconds, sum(times) / max(len(times), 1))
+        iteration_profile = profile_iteration(env, cfg, device) if req.profile_iteration else None
 
         env_sps = num_envs * req.steps / env_s
         env_physics = num_envs * env.sim.decimation * req.steps / physics_s
@@ -317,6 +356,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
                 "train_steps_per_s_update_graph": None if updates_graphed is None else updates_graphed[0],
                 "update_s_update_graph": None if updates_graphed is None else updates_graphed[1],
                 "profile": profile_table,
+                "profile_iteration": iteration_profile,
                 "collision_sets": sets,
             }
         )
@@ -374,6 +414,11 @@ def table(report: dict[str, Any]) -> str:
             "-" if r.get("update_s_update_graph") is None else f"{r['update_s_update_graph']:.3f}",
         ]
         lines.append("  ".join(f"{v:>13}" for v in vals))
+    for r in report["results"]:
+        if r.get("profile_iteration"):
+            reads = ", ".join(f"{k} {v}" for k, v in r["profile_iteration"]["host_reads"].items())
+            lines.append(f"one training iteration, {r['num_envs']} worlds: waits for the device: {reads}")
+            lines.append(r["profile_iteration"]["by_self_cpu_time"])
     for r in report["results"]:
         if r.get("collision_sets"):
             sets = r["collision_sets"]

@@ -43,6 +43,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="also train with algo.update_graph=true (the PPO update on the device; one graph per step on cuda)",
     )
+    parser.add_argument(
+        "--profile-iteration",
+        action="store_true",
+        help="also profile one training iteration in the last setting trained (tables and host reads in the JSON)",
+    )
     parser.add_argument("--out", default=None, help="JSON file to write (default: print only)")
     args = parser.parse_args(argv)
     from legged_firl import ranges
@@ -70,6 +75,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             profile_steps=args.profile_steps,
             collision_sets=args.collision_sets,
             update_graph=args.update_graph,
+            profile_iteration=args.profile_iteration,
         )
     )
     print(table(report))
