@@ -32,6 +32,7 @@ import mujoco_warp as mjw
 import torch
 import warp as wp
 
+from legged_firl.bench_profile import profile_env_step, profile_iteration, sync
 from legged_firl.envs.locomotion_env import LocomotionEnv
 from legged_firl.envs.planar_task import PlanarTaskConfig
 from legged_firl.envs.task import load_task, split_overrides
@@ -81,18 +82,12 @@ COLLISION_SETS: dict[str, tuple[str, ...]] = {
 """Named sets of collision geom kinds switched off (kinds as :func:`_geom_kind` names them)."""
 
 
-def _sync(device: str) -> None:
-    if device.startswith("cuda"):
-        torch.cuda.synchronize(device)
-    wp.synchronize()
-
-
 def _timed(fn, repeats: int, device: str) -> float:
-    _sync(device)
+    sync(device)
     start = time.perf_counter()
     for _ in range(repeats):
         fn()
-    _sync(device)
+    sync(device)
     return time.perf_counter() - start
 
 
@@ -116,7 +111,7 @@ def bare_world(env, from_env_state: bool = False, model=None):
             ctrl.copy_(sim.ctrl)
             wp.to_torch(d.qpos).copy_(sim.qpos)
             wp.to_torch(d.qvel).copy_(sim.qvel)
-        _sync(env.device)  # torch's writes land before warp's stream reads them
+        sync(env.device)  # torch's writes land before warp's stream reads them
     return m, d
 
 
@@ -179,62 +174,6 @@ def collision_set_model(env, dropped):
     return model
 
 
-def profile_env_step(env, actions: torch.Tensor, steps: int, row_limit: int = 30) -> str:
-    """torch.profiler table of ``steps`` env steps: the ops (and warp graph) that take the time.
-
-    Sorted by device time on CUDA (self CPU time on the CPU). The captured physics graph shows as
-    one ``cudaGraphLaunch``; everything else in the table is the env's own glue around it.
-    """
-    from torch.profiler import ProfilerActivity, profile
-
-    activities = [ProfilerActivity.CPU]
-    if env.device.startswith("cuda"):
-        activities.append(ProfilerActivity.CUDA)
-    for _ in range(3):
-        env.step(actions)
-    _sync(env.device)
-    with profile(activities=activities) as prof:
-        for _ in range(steps):
-            env.step(actions)
-        _sync(env.device)
-    sort = "self_cuda_time_total" if env.device.startswith("cuda") else "self_cpu_time_total"
-    return prof.key_averages().table(sort_by=sort, row_limit=row_limit)
-
-
-HOST_READS = ("aten::_local_scalar_dense", "cudaStreamSynchronize", "cudaDeviceSynchronize", "cudaEventSynchronize")
-"""Profiler events of a wait for the device: a tensor read as a Python number, and CUDA's synchronisations."""
-
-
-def profile_iteration(env: Any, cfg: dict[str, Any], device: str, row_limit: int = 25) -> dict[str, Any]:
-    """torch.profiler tables of one training iteration (rollout, returns, update and the logger writing to a
-    scratch folder, as in ``train.py``) after a warm-up iteration: where an iteration's time goes beyond the env
-    step. ``host_reads`` counts the iteration's waits for the device by event (:data:`HOST_READS`): each one
-    stops the host from queueing work ahead, and a CUDA graph capture refuses them."""
-    import contextlib
-    import io
-    import tempfile
-
-    from torch.profiler import ProfilerActivity, profile
-
-    cuda = device.startswith("cuda")
-    activities = [ProfilerActivity.CPU, *([ProfilerActivity.CUDA] if cuda else [])]
-    with tempfile.TemporaryDirectory(prefix="bench_profile_") as log_dir, contextlib.redirect_stdout(io.StringIO()):
-        runner = FirlRunner(env, cfg, log_dir=log_dir, device=device)  # rsl-rl prints each iteration's summary
-        runner.learn(1)
-        _sync(device)
-        with profile(activities=activities) as prof:
-            runner.learn(1)
-            _sync(device)
-        runner.close_writer()
-    events = prof.key_averages()
-    counts = {e.key: e.count for e in events if e.key in HOST_READS}
-    return {
-        "host_reads": {key: counts.get(key, 0) for key in HOST_READS},
-        "by_self_cpu_time": events.table(sort_by="self_cpu_time_total", row_limit=row_limit),
-        "by_device_time": events.table(sort_by="self_cuda_time_total", row_limit=row_limit) if cuda else None,
-    }
-
-
 def _fresh_data(model):
     import mujoco
 
@@ -251,10 +190,10 @@ def _time_updates(runner: FirlRunner, device: str) -> list[float]:
     update = runner.alg.update
 
     def timed(*args: Any, **kwargs: Any) -> Any:
-        _sync(device)
+        sync(device)
         start = time.perf_counter()
         out = update(*args, **kwargs)
-        _sync(device)
+        sync(device)
         times.append(time.perf_counter() - start)
         return out
 
@@ -267,10 +206,10 @@ def _train(env: Any, cfg: dict[str, Any], iterations: int, device: str) -> tuple
     runner = FirlRunner(env, cfg, log_dir=None, device=device)
     runner.learn(1)  # warm-up: allocations, first backward
     update_times = _time_updates(runner, device)
-    _sync(device)
+    sync(device)
     t0 = time.perf_counter()
     runner.learn(iterations)
-    _sync(device)
+    sync(device)
     return time.perf_counter() - t0, update_times
 
 
@@ -418,6 +357,8 @@ def table(report: dict[str, Any]) -> str:
         if r.get("profile_iteration"):
             reads = ", ".join(f"{k} {v}" for k, v in r["profile_iteration"]["host_reads"].items())
             lines.append(f"one training iteration, {r['num_envs']} worlds: waits for the device: {reads}")
+            for site, count in (r["profile_iteration"]["sync_sites"] or {}).items():
+                lines.append(f"  {count:6d} synchronising calls at {site}")
             lines.append(r["profile_iteration"]["by_self_cpu_time"])
     for r in report["results"]:
         if r.get("collision_sets"):

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 
-from legged_firl.benchmark import HOST_READS, profile_iteration
+from legged_firl.bench_profile import HOST_READS, profile_iteration
 from legged_firl.rl.presets import make_train_cfg
 
 
@@ -31,7 +31,7 @@ def test_the_iteration_profile_counts_the_reads_an_env_step_makes() -> None:
     plain = profile_iteration(PointGoalEnv(num_envs=16, max_episode_length=6), _cfg(), "cpu")
     reads = plain["host_reads"]
     assert set(reads) == set(HOST_READS) and all(isinstance(v, int) for v in reads.values())
-    assert "aten::" in plain["by_self_cpu_time"] and plain["by_device_time"] is None
+    assert "aten::" in plain["by_self_cpu_time"] and plain["by_device_time"] is None and plain["sync_sites"] is None
     ReadingEnv.reads = 0
     reading = profile_iteration(ReadingEnv(num_envs=16, max_episode_length=6), _cfg(), "cpu")
     assert ReadingEnv.reads == 16  # two iterations of 8 steps, the second one profiled
