@@ -3,6 +3,10 @@ iteration waits for the device."""
 
 from __future__ import annotations
 
+import contextlib
+import io
+import tempfile
+from collections.abc import Iterator
 from typing import Any
 
 import torch
@@ -16,6 +20,19 @@ def sync(device: str) -> None:
     if device.startswith("cuda"):
         torch.cuda.synchronize(device)
     wp.synchronize()
+
+
+@contextlib.contextmanager
+def scratch_runner(env: Any, cfg: dict[str, Any], device: str) -> Iterator[FirlRunner]:
+    """A runner that logs as ``train.py``'s does, into a scratch folder removed afterwards, with rsl-rl's
+    summaries kept off stdout and no checkpoints written (what the benchmark times is training)."""
+    with tempfile.TemporaryDirectory(prefix="bench_") as log_dir, contextlib.redirect_stdout(io.StringIO()):
+        runner = FirlRunner(env, cfg, log_dir=log_dir, device=device)
+        runner.save = lambda *args, **kwargs: None  # type: ignore[method-assign]
+        try:
+            yield runner
+        finally:
+            runner.close_writer()
 
 
 def profile_env_step(env, actions: torch.Tensor, steps: int, row_limit: int = 30) -> str:
@@ -50,23 +67,17 @@ def profile_iteration(env: Any, cfg: dict[str, Any], device: str, row_limit: int
     step. ``host_reads`` counts the iteration's waits for the device by event (:data:`HOST_READS`): each one
     stops the host from queueing work ahead, and a CUDA graph capture refuses them; on CUDA ``sync_sites`` says
     where they are made (:func:`_sync_sites`, one more iteration)."""
-    import contextlib
-    import io
-    import tempfile
-
     from torch.profiler import ProfilerActivity, profile
 
     cuda = device.startswith("cuda")
     activities = [ProfilerActivity.CPU, *([ProfilerActivity.CUDA] if cuda else [])]
-    with tempfile.TemporaryDirectory(prefix="bench_profile_") as log_dir, contextlib.redirect_stdout(io.StringIO()):
-        runner = FirlRunner(env, cfg, log_dir=log_dir, device=device)  # rsl-rl prints each iteration's summary
+    with scratch_runner(env, cfg, device) as runner:
         runner.learn(1)
         sync(device)
         with profile(activities=activities) as prof:
             runner.learn(1)
             sync(device)
         sync_sites = _sync_sites(runner) if cuda else None
-        runner.close_writer()
     events = prof.key_averages()
     counts = {e.key: e.count for e in events if e.key in HOST_READS}
     return {

@@ -5,7 +5,8 @@
 - ``env_physics_steps_per_s``: the captured decimation graph that ``env.step`` replays, timed
   alone on the env's own worlds (physics steps = worlds × decimation per replay).
 - ``env_steps_per_s``: whole ``env.step`` calls (physics + observations, cost, reward, resets).
-- ``train_steps_per_s``: rsl-rl iterations (collection + update) of the chosen algorithm;
+- ``train_steps_per_s``: rsl-rl iterations (collection + update + the logger, as ``train.py`` runs them, checkpoints
+  aside) of the chosen algorithm;
   ``update_s`` is the part of an iteration spent in the algorithm's update (timed around ``alg.update``,
   synchronised), the rest is collection.
 - ``profile_iteration`` (``--profile-iteration``): torch.profiler tables of one training iteration in the last
@@ -32,7 +33,7 @@ import mujoco_warp as mjw
 import torch
 import warp as wp
 
-from legged_firl.bench_profile import profile_env_step, profile_iteration, sync
+from legged_firl.bench_profile import profile_env_step, profile_iteration, scratch_runner, sync
 from legged_firl.envs.locomotion_env import LocomotionEnv
 from legged_firl.envs.planar_task import PlanarTaskConfig
 from legged_firl.envs.task import load_task, split_overrides
@@ -202,15 +203,26 @@ def _time_updates(runner: FirlRunner, device: str) -> list[float]:
 
 
 def _train(env: Any, cfg: dict[str, Any], iterations: int, device: str) -> tuple[float, list[float]]:
-    """Seconds for ``iterations`` rsl-rl iterations after one warm-up iteration, and each update's seconds."""
-    runner = FirlRunner(env, cfg, log_dir=None, device=device)
-    runner.learn(1)  # warm-up: allocations, first backward
-    update_times = _time_updates(runner, device)
-    sync(device)
-    t0 = time.perf_counter()
-    runner.learn(iterations)
-    sync(device)
-    return time.perf_counter() - t0, update_times
+    """Seconds for ``iterations`` rsl-rl iterations as ``train.py`` trains them (the logger summing each step and
+    writing its event file, to a scratch folder; no checkpoints), and each of those iterations' update seconds.
+
+    Timed from the end of the first to the end of the last of ``iterations + 1`` iterations, after a warm-up one
+    (allocations, the first backward, a graph's capture), so the writer's start is not in the time.
+    """
+    stamps: list[float] = []
+    with scratch_runner(env, cfg, device) as runner:
+        runner.learn(1)
+        update_times = _time_updates(runner, device)
+        logged = runner.logger.on_iteration_logged
+
+        def stamp(it: int) -> None:
+            logged(it)
+            sync(device)
+            stamps.append(time.perf_counter())
+
+        runner.logger.on_iteration_logged = stamp
+        runner.learn(iterations + 1)
+    return stamps[-1] - stamps[0], update_times[1:]
 
 
 def _bench_train_cfg(algo: str, settings: dict[str, Any]) -> dict[str, Any]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pytest
 import torch
 from rl_fake_env import PointGoalEnv, single_torch_thread  # noqa: F401 (autouse fixture)
 
@@ -37,3 +38,25 @@ def test_the_iteration_profile_counts_the_reads_an_env_step_makes() -> None:
     assert ReadingEnv.reads == 16  # two iterations of 8 steps, the second one profiled
     extra = reading["host_reads"]["aten::_local_scalar_dense"] - reads["aten::_local_scalar_dense"]
     assert extra == 8, (reads, reading["host_reads"])
+
+
+def test_training_is_timed_as_train_py_trains_with_the_logger_writing(monkeypatch, capsys) -> None:
+    """benchmark.py's training figure includes the logger's per-step sums (a writer is open on every step), prints
+    none of rsl-rl's summaries, writes no checkpoint and times the asked iterations' updates only."""
+    from legged_firl.benchmark import _train
+    from legged_firl.rl.logger import FirlLogger
+    from legged_firl.rl.runner import FirlRunner
+
+    with_writer = []
+    original = FirlLogger.process_env_step
+
+    def spy(self, *args, **kwargs):
+        with_writer.append(self.writer is not None)
+        return original(self, *args, **kwargs)
+
+    monkeypatch.setattr(FirlLogger, "process_env_step", spy)
+    monkeypatch.setattr(FirlRunner, "save", lambda *a, **k: pytest.fail("a checkpoint was written"))
+    seconds, update_times = _train(PointGoalEnv(num_envs=16, max_episode_length=6), _cfg(), 2, "cpu")
+    assert seconds > 0 and len(update_times) == 2 and all(t > 0 for t in update_times)
+    assert len(with_writer) == 8 * (1 + 3) and all(with_writer)  # warm-up + iterations + 1, 8 steps each
+    assert "Mean reward" not in capsys.readouterr().out
