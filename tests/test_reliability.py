@@ -399,6 +399,10 @@ BAD_INPUTS = [
     ("task_path_escapes", "train.py", ["--task", "../../x"], ["'../../x'", "known tasks"]),
     ("task_absolute_path", "train.py", ["--task", "/etc/passwd"], ["'/etc/passwd'", "known tasks"]),
     ("run_dir_holds_a_run", "train.py", ["--run-dir", "{good_dir}"], ["already holds a run", "--resume"]),
+    ("curves_not_a_run", "curves.py", ["/nonexistent_run"], ["'/nonexistent_run'", "not a train.py run directory"]),
+    ("curves_unknown_tag", "curves.py", ["{good_dir}", "--tags", "No/such_tag"], ["'No/such_tag'", "in no run's"]),
+    ("curves_label_count", "curves.py", ["{good_dir}", "--labels", "a,b"], ["--labels has 2", "one per run"]),
+    ("curves_out_not_png", "curves.py", ["{good_dir}", "--out", "curves.jpg"], ["--out 'curves.jpg'", ".png"]),
 ]
 
 DEFAULT_RUN_DIR = {"task_file_name_escapes", "task_path_escapes", "unknown_task"}
@@ -409,7 +413,7 @@ _DRIVER = textwrap.dedent(
     import contextlib, importlib.util, io, json, sys
     rows = json.load(open(sys.argv[1]))
     mains = {}
-    for script in ("train.py", "play.py", "benchmark.py", "sweep.py"):
+    for script in ("train.py", "play.py", "benchmark.py", "sweep.py", "curves.py"):
         spec = importlib.util.spec_from_file_location(script[:-3] + "_cli", sys.argv[2] + "/" + script)
         module = importlib.util.module_from_spec(spec)
         spec.loader.exec_module(module)
@@ -452,6 +456,8 @@ def bad_input_results(files: dict[str, Path], task_site: Path, tmp_path_factory)
                 if "--episodes" not in argv
                 else ["--out", str(work / "out" / row_id)]
             )
+        elif script == "curves.py":
+            argv += [] if "--out" in argv else ["--out", str(work / "out" / row_id / "curves.png")]
         else:
             argv += ["--out", str(work / "out" / row_id)]
         rows.append({"id": row_id, "script": script, "argv": argv})

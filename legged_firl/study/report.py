@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from legged_firl.atomic import atomic_path, write_text_atomic
+from legged_firl.atomic import write_text_atomic
 from legged_firl.eval.compare import (
     ITERATION,
     Comparison,
@@ -42,6 +42,7 @@ from legged_firl.eval.compare import (
     to_markdown,
     write_comparison,
 )
+from legged_firl.eval.curves import overlay_png, panels_with_data
 from legged_firl.study.layout import (
     CHECKPOINT_CONDITION,
     CHECKPOINTS_DIR,
@@ -114,39 +115,9 @@ def _curves_by_method(runs: Sequence[Path]) -> dict[str, list[tuple[np.ndarray, 
     return by_method
 
 
-def _curve_panels(by_method: dict[str, list[tuple[np.ndarray, dict[str, np.ndarray]]]]) -> list[tuple[str, str]]:
-    return [(tag, title) for tag, title in CURVE_PANELS if any(tag in c for rs in by_method.values() for _, c in rs)]
-
-
 def curves_png(path: Path, runs: Sequence[Path]) -> bool:
     """Training curves of ``runs`` (one task), grouped by method; False (nothing written) without data."""
-    from matplotlib.figure import Figure
-
-    from legged_firl.eval.plots import DPI
-
-    by_method = _curves_by_method(runs)
-    panels = _curve_panels(by_method)
-    if not panels:
-        return False
-    fig = Figure(figsize=(5.0 * len(panels), 3.6), layout="constrained")
-    for index, (tag, title) in enumerate(panels):
-        ax = fig.add_subplot(1, len(panels), index + 1)
-        for method, curves in sorted(by_method.items()):
-            with_tag = [(steps, curve[tag]) for steps, curve in curves if tag in curve]
-            if not with_tag:
-                continue
-            length = min(len(steps) for steps, _ in with_tag)
-            x = with_tag[0][0][:length] / 1e6
-            y = np.stack([values[:length] for _, values in with_tag])  # [seeds, T]
-            (line,) = ax.plot(x, np.nanmean(y, axis=0), label=f"{method} (n={len(with_tag)})")
-            ax.fill_between(x, np.nanmin(y, axis=0), np.nanmax(y, axis=0), alpha=0.2, color=line.get_color())
-        ax.set_title(title, fontsize=9)
-        ax.set_xlabel("env steps (M)")
-        ax.legend(fontsize=7)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=DPI)
-    return True
+    return overlay_png(path, _curves_by_method(runs), CURVE_PANELS)
 
 
 def write_tables(out_dir: Path, comparison: Comparison, figures: bool = True) -> str:
@@ -202,7 +173,7 @@ def write_report(
         if differing:
             lines += ["", f"**{task}: the runs' task settings differ** (not one env for every method):", ""]
             lines += [f"- `{key}`: {values}" for key, values in differing.items()]
-        if _curve_panels(_curves_by_method(task_runs)):
+        if panels_with_data(_curves_by_method(task_runs), CURVE_PANELS):
             if figures:
                 curves_png(out / task / "curves.png", task_runs)
             lines += ["", f"Training curves: [{task}/curves.png]({task}/curves.png)"]
