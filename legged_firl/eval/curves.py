@@ -29,7 +29,7 @@ Curve = tuple[np.ndarray, dict[str, np.ndarray]]
 
 def read_run(run_dir: Path, tags: Sequence[str]) -> Curve:
     """The run's ``tags`` against env steps; InputError where ``run_dir`` is not a train.py run with events."""
-    from legged_firl.study.layout import curve_csv
+    from legged_firl.study.layout import read_scalars
 
     config_path = run_dir / "config.json"
     if not config_path.is_file():
@@ -41,12 +41,10 @@ def read_run(run_dir: Path, tags: Sequence[str]) -> Curve:
         raise InputError(f"{str(config_path)!r} is not train.py's config.json ({err})") from err
     if not any(run_dir.glob("events.out.tfevents.*")):
         raise InputError(f"{str(run_dir)!r} has no tensorboard event file (events.out.tfevents.*)")
-    rows = list(csv.DictReader(io.StringIO(curve_csv(run_dir, tags))))
-    columns = {
-        tag: np.array([float(r[tag]) if r[tag] else np.nan for r in rows]) for tag in tags if rows and tag in rows[0]
-    }
-    steps = np.array([(int(r["iteration"]) + 1) * per_iteration for r in rows], dtype=np.float64)
-    return steps, columns
+    series = read_scalars(run_dir, tags)
+    iterations = sorted({it for values in series.values() for it in values})
+    columns = {tag: np.array([values.get(it, np.nan) for it in iterations]) for tag, values in series.items()}
+    return np.array([(it + 1) * per_iteration for it in iterations], dtype=np.float64), columns
 
 
 def read_runs(run_dirs: Sequence[Path], labels: Sequence[str] | None, tags: Sequence[str]) -> dict[str, list[Curve]]:

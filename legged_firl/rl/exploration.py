@@ -41,13 +41,9 @@ class StdBoundsMixin:
     def __init__(
         self, *args: object, max_std: float | None = None, min_std: float | None = None, **kwargs: object
     ) -> None:
-        """Build the algorithm, then check the bounds and that its actor has a std parameter to project."""
+        """Build the algorithm, then check that its actor has a std parameter to project (the bounds' values are
+        checked with the other settings, :meth:`legged_firl.rl.presets.PPOSettings.validate`)."""
         super().__init__(*args, **kwargs)  # type: ignore[call-arg]
-        for name, value in (("max_std", max_std), ("min_std", min_std)):
-            if value is not None and not (isinstance(value, (int, float)) and value > 0):
-                raise ConfigError(f"algo.{name}={value!r} is not allowed; must be > 0 or None")
-        if max_std is not None and min_std is not None and min_std > max_std:
-            raise ConfigError(f"algo.min_std={min_std!r} is not allowed; must be at most algo.max_std={max_std!r}")
         self.max_std = None if max_std is None else float(max_std)
         self.min_std = None if min_std is None else float(min_std)
         for name in ("max_std", "min_std"):

@@ -85,9 +85,9 @@ def _cell(value: float | None) -> str:
     return "" if value is None else f"{value:.{SCALAR_DIGITS}g}"
 
 
-def curve_csv(run_dir: Path, tags: Sequence[str] = CURVE_TAGS) -> str:
-    """``iteration,<tag>...`` rows of the run's tensorboard scalars, :data:`SCALAR_DIGITS` significant
-    digits (empty cells where a tag is missing)."""
+def read_scalars(run_dir: Path, tags: Sequence[str]) -> dict[str, dict[int, float]]:
+    """``{tag: {iteration: value}}`` of the run's tensorboard event files, for the ``tags`` it logged (a later
+    file's value for an iteration wins, as after a resume)."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     series: dict[str, dict[int, float]] = {}
@@ -97,6 +97,13 @@ def curve_csv(run_dir: Path, tags: Sequence[str] = CURVE_TAGS) -> str:
         for tag in tags:
             if tag in events.Tags()["scalars"]:
                 series.setdefault(tag, {}).update({e.step: e.value for e in events.Scalars(tag)})
+    return series
+
+
+def curve_csv(run_dir: Path, tags: Sequence[str] = CURVE_TAGS) -> str:
+    """``iteration,<tag>...`` rows of the run's tensorboard scalars, :data:`SCALAR_DIGITS` significant
+    digits (empty cells where a tag is missing)."""
+    series = read_scalars(run_dir, tags)
     kept = [tag for tag in tags if tag in series]
     steps = sorted({step for tag in kept for step in series[tag]})
     buffer = io.StringIO()

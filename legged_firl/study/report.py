@@ -115,11 +115,6 @@ def _curves_by_method(runs: Sequence[Path]) -> dict[str, list[tuple[np.ndarray, 
     return by_method
 
 
-def curves_png(path: Path, runs: Sequence[Path]) -> bool:
-    """Training curves of ``runs`` (one task), grouped by method; False (nothing written) without data."""
-    return overlay_png(path, _curves_by_method(runs), CURVE_PANELS)
-
-
 def write_tables(out_dir: Path, comparison: Comparison, figures: bool = True) -> str:
     """compare.py's files for ``comparison`` under ``out_dir``: with ``figures``, its PNGs too; the Markdown."""
     if figures:
@@ -173,9 +168,10 @@ def write_report(
         if differing:
             lines += ["", f"**{task}: the runs' task settings differ** (not one env for every method):", ""]
             lines += [f"- `{key}`: {values}" for key, values in differing.items()]
-        if panels_with_data(_curves_by_method(task_runs), CURVE_PANELS):
+        by_method = _curves_by_method(task_runs)  # the training curves of the task's runs, read once
+        if panels_with_data(by_method, CURVE_PANELS):
             if figures:
-                curves_png(out / task / "curves.png", task_runs)
+                overlay_png(out / task / "curves.png", by_method, CURVE_PANELS)
             lines += ["", f"Training curves: [{task}/curves.png]({task}/curves.png)"]
         lines += _checkpoint_curves(task, task_runs, out, figures)
         lines += _per_run_table(task, task_runs, out)
