@@ -68,6 +68,8 @@ class BenchRequest:
     """Also time bare physics with some robot geoms' terrain collision off (quadruped tasks)."""
     update_graph: bool = False
     """Also train with ``algo.update_graph`` (after the step graph's training where ``step_graph``)."""
+    rollout_graph: bool = False
+    """Also train with each rollout step as one CUDA graph (with the update graph where ``update_graph``; CUDA)."""
     profile_iteration: bool = False
     """Also profile one training iteration in the last setting trained (key ``profile_iteration``)."""
 
@@ -202,15 +204,20 @@ def _time_updates(runner: FirlRunner, device: str) -> list[float]:
     return times
 
 
-def _train(env: Any, cfg: dict[str, Any], iterations: int, device: str) -> tuple[float, list[float]]:
+def _train(
+    env: Any, cfg: dict[str, Any], iterations: int, device: str, rollout_graph: bool = False
+) -> tuple[float, list[float]]:
     """Seconds for ``iterations`` rsl-rl iterations as ``train.py`` trains them (the logger summing each step and
     writing its event file, to a scratch folder; no checkpoints), and each of those iterations' update seconds.
 
     Timed from the end of the first to the end of the last of ``iterations + 1`` iterations, after a warm-up one
-    (allocations, the first backward, a graph's capture), so the writer's start is not in the time.
+    (allocations, the first backward, a graph's capture), so the writer's start is not in the time; with
+    ``rollout_graph`` the rollouts' graphs are captured in the first timed iteration's, which is not timed either.
     """
     stamps: list[float] = []
     with scratch_runner(env, cfg, device) as runner:
+        if rollout_graph:
+            runner.enable_rollout_graph()
         runner.learn(1)
         update_times = _time_updates(runner, device)
         logged = runner.logger.on_iteration_logged
@@ -281,6 +288,10 @@ def measure(req: BenchRequest) -> dict[str, Any]:
             cfg = _bench_train_cfg(req.algo, {**task.algo, "update_graph": True})
             seconds, times = _train(env, cfg, req.train_iterations, device)
             updates_graphed = (steps_per_iter * req.train_iterations / seconds, sum(times) / max(len(times), 1))
+        rollout_graphed = None  # training env steps/s with each rollout step as one graph
+        if req.rollout_graph:
+            seconds, _ = _train(env, cfg, req.train_iterations, device, rollout_graph=True)
+            rollout_graphed = steps_per_iter * req.train_iterations / seconds
         iteration_profile = profile_iteration(env, cfg, device) if req.profile_iteration else None
 
         env_sps = num_envs * req.steps / env_s
@@ -306,6 +317,7 @@ def measure(req: BenchRequest) -> dict[str, Any]:
                 "train_steps_per_s_step_graph": graph_train_sps,
                 "train_steps_per_s_update_graph": None if updates_graphed is None else updates_graphed[0],
                 "update_s_update_graph": None if updates_graphed is None else updates_graphed[1],
+                "train_steps_per_s_rollout_graph": rollout_graphed,
                 "profile": profile_table,
                 "profile_iteration": iteration_profile,
                 "collision_sets": sets,
@@ -342,6 +354,7 @@ def table(report: dict[str, Any]) -> str:
         "update s",
         "updgr train/s",
         "updgr upd s",
+        "rollgr train/s",
     ]
     lines = [
         f"{report['task']} / {report['algo']} on {report['device']} ({report['device_name']})",
@@ -363,6 +376,7 @@ def table(report: dict[str, Any]) -> str:
             f"{r['update_s']:.3f}",
             "-" if r.get("train_steps_per_s_update_graph") is None else f"{r['train_steps_per_s_update_graph']:.0f}",
             "-" if r.get("update_s_update_graph") is None else f"{r['update_s_update_graph']:.3f}",
+            "-" if r.get("train_steps_per_s_rollout_graph") is None else f"{r['train_steps_per_s_rollout_graph']:.0f}",
         ]
         lines.append("  ".join(f"{v:>13}" for v in vals))
     for r in report["results"]:

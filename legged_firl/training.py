@@ -69,6 +69,8 @@ class TrainRequest:
     """Also print rsl-rl's per-iteration summary (some 40 lines an iteration)."""
     step_graph: bool = False
     """Replay each env step as one CUDA graph (CUDA only; the physics alone is one graph either way)."""
+    rollout_graph: bool = False
+    """Replay each rollout step (action, env step, bookkeeping) as one CUDA graph (CUDA only)."""
 
 
 @dataclass
@@ -90,6 +92,7 @@ class TrainPlan:
     progress_every: int = 1
     full_summary: bool = False
     step_graph: bool = False
+    rollout_graph: bool = False
     changed_on_resume: dict[str, tuple[Any, Any]] = field(default_factory=dict)
     """``key: (old, new)`` for every setting this resumed run changes (see :func:`resume_notice`)."""
 
@@ -221,6 +224,8 @@ def plan_training(req: TrainRequest) -> TrainPlan:
     on_cpu = device == "cpu"
     if req.step_graph and on_cpu:
         raise InputError("--step-graph needs a CUDA device (--device cuda); on cpu the physics is already one graph")
+    if req.rollout_graph and on_cpu:
+        raise InputError("--rollout-graph needs a CUDA device (--device cuda); on cpu there are no graphs to replay")
     num_envs = req.num_envs if req.num_envs is not None else (DEFAULT_CPU_NUM_ENVS if on_cpu else task.num_envs)
     max_iterations = (
         req.max_iterations if req.max_iterations is not None else (DEFAULT_CPU_ITERATIONS if on_cpu else 1500)
@@ -263,6 +268,7 @@ def plan_training(req: TrainRequest) -> TrainPlan:
         progress_every=req.progress_every or max(1, round(max_iterations / PROGRESS_LINES)),
         full_summary=req.full_summary,
         step_graph=req.step_graph,
+        rollout_graph=req.rollout_graph,
         changed_on_resume=changed,
     )
 
@@ -322,6 +328,8 @@ def train(plan: TrainPlan) -> Path:
     write = plan.rank == 0
     runner = FirlRunner(env, plan.train_cfg, log_dir=str(plan.run_dir) if write else None, device=plan.device)
     runner.run_info = run_info(plan, env)
+    if plan.rollout_graph:
+        runner.enable_rollout_graph(emulate=not str(plan.device).startswith("cuda"))
     runner.time_limit_s = plan.time_limit_s
     runner.logger.progress_every = plan.progress_every
     runner.logger.full_summary = plan.full_summary

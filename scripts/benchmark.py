@@ -44,6 +44,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="also train with algo.update_graph=true (the PPO update on the device; one graph per step on cuda)",
     )
     parser.add_argument(
+        "--rollout-graph",
+        action="store_true",
+        help="also train with each rollout step (action, env step, storage writes) as one CUDA graph (cuda only; "
+        "with --update-graph the update's graph too)",
+    )
+    parser.add_argument(
         "--profile-iteration",
         action="store_true",
         help="also profile one training iteration in the last setting trained (tables and host reads in the JSON)",
@@ -59,6 +65,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ranges.check_int("--profile-steps", args.profile_steps, 0, ranges.MAX_STEPS)
     if args.step_graph and args.device == "cpu":
         parser.error("--step-graph needs --device cuda (on cpu the physics is already one graph)")
+    if args.rollout_graph and args.device == "cpu":
+        parser.error("--rollout-graph needs --device cuda (on cpu there are no graphs to replay)")
     from legged_firl.benchmark import BenchRequest, measure, table
 
     report = measure(
@@ -75,6 +83,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             profile_steps=args.profile_steps,
             collision_sets=args.collision_sets,
             update_graph=args.update_graph,
+            rollout_graph=args.rollout_graph,
             profile_iteration=args.profile_iteration,
         )
     )

@@ -69,6 +69,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="replay each env step (physics, observations, reward, resets) as one CUDA graph (cuda only)",
     )
     parser.add_argument(
+        "--rollout-graph",
+        action="store_true",
+        help="replay each rollout step (the policy's action, the env step, the storage writes) as one CUDA graph "
+        "per step index (cuda only)",
+    )
+    parser.add_argument(
         "--distributed", action="store_true", help="multi-GPU through torchrun (one cuda:LOCAL_RANK per rank)"
     )
     parser.add_argument("--list-tasks", action="store_true", help="print the known tasks and exit")
@@ -98,6 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             progress_every=args.progress_every,
             full_summary=args.full_summary,
             step_graph=args.step_graph,
+            rollout_graph=args.rollout_graph,
         )
     )
     notice = resume_notice(plan)

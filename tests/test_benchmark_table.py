@@ -21,6 +21,6 @@ def test_the_update_graph_columns_show_their_figures_or_a_dash() -> None:
     graphed = table(
         {**report, "results": [_row(train_steps_per_s_update_graph=4.1e5, update_s_update_graph=0.051)]}
     ).splitlines()
-    assert plain[1].split()[-4:] == ["train/s", "updgr", "upd", "s"]
-    assert plain[2].split()[-2:] == ["-", "-"]
-    assert graphed[2].split()[-2:] == ["410000", "0.051"]
+    assert plain[1].split()[-6:] == ["train/s", "updgr", "upd", "s", "rollgr", "train/s"]
+    assert plain[2].split()[-3:] == ["-", "-", "-"]
+    assert graphed[2].split()[-3:] == ["410000", "0.051", "-"]

@@ -164,13 +164,46 @@ def test_the_graphed_update_agrees_with_the_eager_update_on_cuda(algo: str, epoc
     assert runs[True].alg.learning_rate == pytest.approx(runs[False].alg.learning_rate, rel=1e-4)
 
 
-def test_train_with_the_graphed_update_on_cuda(tmp_path: Path):
+@pytest.mark.parametrize("graph_flag", ["--step-graph", "--rollout-graph"])
+def test_train_with_the_graphed_update_on_cuda(graph_flag: str, tmp_path: Path):
+    """Four iterations: the rollout graph's first rollout is eager, its second captures, its third replays."""
     proc = run_script(
-        "train.py", "--task", "ramp_climb", "--device", "cuda", "--num-envs", str(NUM_ENVS), "--max-iterations", "3",
-        "--step-graph", "--set", "algo.update_graph=true", "--run-dir", str(tmp_path / "graphs"),
+        "train.py", "--task", "ramp_climb", "--device", "cuda", "--num-envs", str(NUM_ENVS), "--max-iterations", "4",
+        graph_flag, "--set", "algo.update_graph=true", "--run-dir", str(tmp_path / "graphs"),
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr[-3000:]
-    assert (tmp_path / "graphs" / "model_2.pt").is_file()
+    assert (tmp_path / "graphs" / "model_3.pt").is_file()
+
+
+@pytest.mark.parametrize(("algo", "update_graph"), [("ppo", False), ("ppo", True), ("firl", True)])
+def test_the_rollout_graph_agrees_with_the_eager_rollout_on_cuda(algo: str, update_graph: bool):
+    """Three iterations with each rollout step as one graph (the first rollout eager, the second captured, the
+    third all replays) give the eager loop's parameters within float32 tolerance: the replays draw the random
+    numbers the eager steps draw, write the storage at the captured indices and keep the normaliser current."""
+    import contextlib
+    import io
+
+    from rl_fake_env import PointGoalEnv
+
+    from legged_firl.rl.presets import make_train_cfg
+    from legged_firl.rl.runner import FirlRunner
+
+    runs = {}
+    for graphed in (False, True):
+        torch.manual_seed(0)
+        env = PointGoalEnv(num_envs=64, max_episode_length=6, seed=0, device="cuda")
+        cfg = make_train_cfg(algo, {"hidden_dims": [32, 32], "update_graph": update_graph}, num_steps_per_env=8)
+        with contextlib.redirect_stdout(io.StringIO()):
+            runner = FirlRunner(env, cfg, log_dir=None, device="cuda")
+            if graphed:
+                runner.enable_rollout_graph()
+            runner.learn(3)
+        runs[graphed] = runner
+    graph = runs[True].rollout_graph
+    assert graph is not None and graph.rollouts == 3 and graph.replays == 16
+    for name in ("actor", "critic"):
+        for a, b in zip(getattr(runs[False].alg, name).parameters(), getattr(runs[True].alg, name).parameters()):
+            assert torch.allclose(a, b, rtol=1e-3, atol=1e-4), name
 
 
 def test_play_with_the_step_graph_on_cuda(tmp_path: Path):

@@ -149,6 +149,7 @@ BAD_INPUTS = [
     ("seed_negative", "train.py", ["--seed", "-1"], ["--seed -1", "[0, 4294967295]"]),
     ("seed_oversized", "train.py", ["--seed", "4294967296"], ["--seed 4294967296", "[0, 4294967295]"]),
     ("num_envs_not_int", "train.py", ["--num-envs", "many"], ["--num-envs", "'many'", "int"]),
+    ("rollout_graph_cpu", "train.py", ["--rollout-graph"], ["--rollout-graph", "CUDA", "cpu"]),
     ("max_iterations_negative", "train.py", ["--max-iterations", "-1"], ["--max-iterations -1", "[0, 1000000000]"]),
     ("max_iterations_oversized", "train.py", ["--max-iterations", "10000000000"], ["10000000000", "[0, 1000000000]"]),
     ("save_interval_zero", "train.py", ["--save-interval", "0"], ["--save-interval 0", "[1, 1000000000]"]),

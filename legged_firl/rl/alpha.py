@@ -166,6 +166,13 @@ class RiskAlphaMixin:
         (:class:`~legged_firl.rl.soft_risk.SoftRiskMixin`, earlier in the bases) moves it from 1."""
         return target
 
+    def rollout_key(self) -> tuple:
+        """The Python values a rollout step reads that move between rollouts (a rollout graph captures anew when
+        they change): the ends of the range α is drawn from, as the soft risk schedule has moved them."""
+        base = getattr(super(), "rollout_key", None)
+        own = () if self.alpha_range is None else tuple(self.scheduled_alpha(end) for end in self.alpha_range)
+        return (*(base() if base is not None else ()), *own)
+
     def _draw_alpha(self, num_envs: int) -> torch.Tensor:
         """Fresh levels ``U[lo', hi']``, shape ``[num_envs, 1]``: the range's ends moved by :meth:`scheduled_alpha`."""
         lo, hi = (self.scheduled_alpha(end) for end in self.alpha_range)  # type: ignore[union-attr]

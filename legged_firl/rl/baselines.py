@@ -98,6 +98,12 @@ class CVaRPPO(SoftRiskMixin, EpisodeCostTailsMixin, StdBoundsMixin, StepwiseUpda
         self._ended_return = torch.zeros(num_steps, num_envs, device=self.device)  # [T, N] G_T where an episode ended
         self._ended = torch.zeros(num_steps, num_envs, dtype=torch.bool, device=self.device)  # [T, N]
 
+    def rollout_key(self) -> tuple:
+        """What a rollout step reads as a Python value (a rollout graph captures anew when it changes): whether
+        the cap applies (α < 1)."""
+        base = getattr(super(), "rollout_key", None)
+        return (*(base() if base is not None else ()), self.current_alpha < 1.0)
+
     def process_env_step(
         self, obs: TensorDict, rewards: torch.Tensor, dones: torch.Tensor, extras: dict[str, torch.Tensor]
     ) -> None:

@@ -96,10 +96,22 @@ class FirlLogger(Logger):
         if intrinsic_rewards is not None:  # RND bookkeeping: leave it to rsl-rl
             super().process_env_step(rewards, dones, extras, intrinsic_rewards)
             return
+        self.record_extras(extras)
+        self.add_step(rewards, dones)
+
+    def record_extras(self, extras: dict) -> None:
+        """Keep the env's episode log of this step (``extras["episode"]``, else ``extras["log"]``) for the next log."""
+        if self.writer is None:
+            return
         if "episode" in extras:
             self.ep_extras.append(extras["episode"])
         elif "log" in extras:
             self.ep_extras.append(extras["log"])
+
+    def add_step(self, rewards: torch.Tensor, dones: torch.Tensor) -> None:
+        """Add one step's rewards to the running episode sums, and the episodes it ended to the totals (in place)."""
+        if self.writer is None:
+            return
         self.cur_reward_sum += rewards
         self.cur_episode_length += 1
         done = (dones > 0).float()  # [N]

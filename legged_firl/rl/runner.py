@@ -29,6 +29,7 @@ from rsl_rl.runners import OnPolicyRunner
 from legged_firl.atomic import atomic_torch_save
 from legged_firl.errors import InputError
 from legged_firl.rl.logger import FirlLogger
+from legged_firl.rl.rollout_graph import RolloutGraph
 
 CHECKPOINT_FORMAT = "legged_firl/1"
 
@@ -88,6 +89,8 @@ class FirlRunner(OnPolicyRunner):
         self._learn_started = self.clock()
         self.last_finished_iteration: int | None = None
         """Index of the last iteration whose update and logging finished in this process."""
+        self.rollout_graph: RolloutGraph | None = None
+        """Set by :meth:`enable_rollout_graph`: the rollouts are collected through it."""
         self.resume_notes: list[str] = []
         """What :meth:`load` could not continue exactly (empty: the run continues bit for bit)."""
         # rsl-rl builds its own Logger in OnPolicyRunner.__init__ (no factory to pass); ours takes its place
@@ -119,9 +122,64 @@ class FirlRunner(OnPolicyRunner):
         self._learn_started = self.clock()
         self.logger.start_progress()
         try:
-            super().learn(num_learning_iterations, init_at_random_ep_len)
+            if self.rollout_graph is None:
+                super().learn(num_learning_iterations, init_at_random_ep_len)
+            else:
+                self._learn_with_rollout_graph(num_learning_iterations, init_at_random_ep_len)
         finally:
             self.close_writer()
+
+    def enable_rollout_graph(self, emulate: bool = False) -> None:
+        """Collect every rollout through a :class:`~legged_firl.rl.rollout_graph.RolloutGraph` (CUDA; ``emulate``:
+        eagerly under its rules, on any device)."""
+        self.rollout_graph = RolloutGraph(
+            self.env, self.alg, self.logger, self.cfg["num_steps_per_env"], emulate=emulate
+        )
+
+    def _learn_with_rollout_graph(self, num_learning_iterations: int, init_at_random_ep_len: bool) -> None:
+        """rsl-rl 5.5.1's ``OnPolicyRunner.learn``, statement for statement, with the rollout loop collected by
+        :attr:`rollout_graph` (no per-step NaN check: the env resets and counts non-finite worlds)."""
+        assert self.rollout_graph is not None
+        if init_at_random_ep_len:
+            self.env.episode_length_buf = torch.randint_like(
+                self.env.episode_length_buf, high=int(self.env.max_episode_length)
+            )
+        obs = self.env.get_observations().to(self.device)
+        self.alg.train_mode()
+        if self.is_distributed:
+            print(f"Synchronizing parameters for rank {self.gpu_global_rank}...")
+            self.alg.broadcast_parameters()
+        self.logger.init_logging_writer()
+        start_it = self.current_learning_iteration
+        total_it = start_it + num_learning_iterations
+        for it in range(start_it, total_it):
+            start = time.time()
+            obs = self.rollout_graph.collect(obs)
+            stop = time.time()
+            collect_time = stop - start
+            start = stop
+            with torch.inference_mode():
+                self.alg.compute_returns(obs)
+            loss_dict = self.alg.update()
+            stop = time.time()
+            learn_time = stop - start
+            self.current_learning_iteration = it
+            self.logger.log(
+                it=it,
+                start_it=start_it,
+                total_it=total_it,
+                collect_time=collect_time,
+                learn_time=learn_time,
+                loss_dict=loss_dict,
+                learning_rate=self.alg.learning_rate,
+                action_std=self.alg.get_policy().output_std,
+                rnd_weight=None,
+            )
+            if self.logger.writer is not None and it % self.cfg["save_interval"] == 0:
+                self.save(os.path.join(self.logger.log_dir, f"model_{it}.pt"))  # type: ignore[arg-type]
+        if self.logger.writer is not None:
+            self.save(os.path.join(self.logger.log_dir, f"model_{self.current_learning_iteration}.pt"))  # type: ignore[arg-type]
+            self.logger.stop_logging_writer()
 
     def iteration_logged(self, it: int) -> None:
         """Called by the logger once iteration ``it`` is logged (before rsl-rl's periodic save): record it

@@ -167,6 +167,12 @@ class _Reconciler:
         return old
 
 
+def reconcile(before: _Node, env: Any) -> None:
+    """Put the state ``env``'s step left into the tensors ``before`` (its :func:`snapshot`) recorded (in a capture:
+    the copies are part of the graph); :class:`GraphUnsafe` names what a replay could not repeat."""
+    _Reconciler(before).node(before, env, "env")
+
+
 def tensor_paths(node: _Node, path: tuple = ()) -> list[tuple[tuple, torch.Tensor]]:
     """(path, tensor) for every tensor leaf under ``node`` (paths of attribute names and keys)."""
     if isinstance(node.value, torch.Tensor):
@@ -231,7 +237,7 @@ class StepGraph:
             if self.emulate:
                 before = snapshot(self.env)
                 outputs = self._step(actions)
-                _Reconciler(before).node(before, self.env, "env")
+                reconcile(before, self.env)
                 self._paths = tensor_paths(before)
                 return outputs
             if self._graph is None:
@@ -257,7 +263,7 @@ class StepGraph:
         try:
             with torch.cuda.graph(graph):
                 outputs = self._step(self._actions)
-                _Reconciler(before).node(before, env, "env")
+                reconcile(before, env)
         except GraphUnsafe as err:  # the step's Python ran on tensors a capture never filled
             raise GraphUnsafe(
                 f"{err}; this env's state is now undefined: build it anew, or step it without a graph"
@@ -268,20 +274,26 @@ class StepGraph:
 
     def _put_back_rebound(self) -> None:
         """Copy into the graph's tensors any state tensor rebound since the last replay (eagerly)."""
-        for path, tensor in self._paths:
-            owner = self.env
-            for key in path[:-1]:
-                owner = _get(owner, key)
-            now = _get(owner, path[-1])
-            if now is tensor:
-                continue
-            restored = _put_back(tensor, now, "env." + ".".join(map(str, path)))
-            if isinstance(owner, (dict, list)):
-                owner[path[-1]] = restored
-            elif isinstance(owner, TensorDict):
-                owner.set(path[-1], restored)
-            else:
-                object.__setattr__(owner, path[-1], restored)
+        put_back_rebound(self.env, self._paths)
+
+
+def put_back_rebound(env: Any, paths: list[tuple[tuple, torch.Tensor]]) -> None:
+    """Copy into each tensor of ``paths`` (those a capture of ``env``'s step recorded, :func:`tensor_paths`) the
+    value its place under ``env`` now holds, where something outside the step rebound it, and put it back there."""
+    for path, tensor in paths:
+        owner = env
+        for key in path[:-1]:
+            owner = _get(owner, key)
+        now = _get(owner, path[-1])
+        if now is tensor:
+            continue
+        restored = _put_back(tensor, now, "env." + ".".join(map(str, path)))
+        if isinstance(owner, (dict, list)):
+            owner[path[-1]] = restored
+        elif isinstance(owner, TensorDict):
+            owner.set(path[-1], restored)
+        else:
+            object.__setattr__(owner, path[-1], restored)
 
 
 def physics_in_torch_capture(device: Any, substeps: Callable[[], None]) -> None:
