@@ -167,3 +167,27 @@ def test_recurrent_models_are_refused():
 
     with pytest.raises(ConfigError, match="not allowed with recurrent models"):
         runner.enable_rollout_graph(emulate=True)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "firl", "cvar_ppo", "qr_ac", "ppo_finsler", "riemannian_ppo", "anf", "qrl"])
+def test_the_rollout_bookkeeping_reads_nothing_back(algo: str, tmp_path: Path):
+    """A capture on a card fails at the first ``.item()``, ``bool(t)``, boolean-mask index or host-made tensor:
+    around the env step (tested on its own in tests/test_step_graph.py), the act, the storage writes, the
+    algorithm's extras and the logger's sums do none of them, with the logger writing."""
+    from host_traffic import HostTraffic
+
+    torch.manual_seed(0)
+    env = PointGoalEnv(num_envs=16, max_episode_length=6, seed=0)
+    cfg = make_train_cfg(algo, {"hidden_dims": [16, 16]}, num_steps_per_env=8)
+    with contextlib.redirect_stdout(io.StringIO()):
+        runner = FirlRunner(env, cfg, log_dir=str(tmp_path))
+    runner.enable_rollout_graph(emulate=True)
+    _learn(runner, 1)  # the eager first rollout (lazy allocations) and an update
+    graph = runner.rollout_graph
+    assert graph is not None and runner.logger.writer is not None
+    traffic = HostTraffic()
+    with traffic:
+        graph.collect(runner.env.get_observations())
+    ours = {key: n for key, n in traffic.hits.items() if "self._env_step(" not in key[1]}
+    assert not ours, ours
+    assert graph.rollouts == 2
