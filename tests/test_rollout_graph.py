@@ -31,10 +31,13 @@ def _scalars(run_dir: Path) -> dict[str, list[tuple[int, float]]]:
     }
 
 
-@pytest.mark.parametrize("algo", ["ppo", "firl"])
-def test_an_emulated_rollout_graph_trains_as_rsl_rls_loop_bit_for_bit(algo: str, tmp_path: Path, monkeypatch):
+@pytest.mark.parametrize(("algo", "update_graph"), [("ppo", False), ("firl", False), ("ppo", True), ("firl", True)])
+def test_an_emulated_rollout_graph_trains_as_rsl_rls_loop_bit_for_bit(
+    algo: str, update_graph: bool, tmp_path: Path, monkeypatch
+):
     """``flat``, 8 worlds, 3 iterations through ``training.train``: with the rollout graph emulated (the loop this
-    module runs, each step checked as a capture checks it) the checkpoint and every logged scalar are rsl-rl's."""
+    module runs, each step checked as a capture checks it) the checkpoint and every logged scalar are rsl-rl's;
+    also with ``algo.update_graph`` (the device-side update on the CPU), as on a card the two run together."""
     from legged_firl.training import TrainRequest, plan_training, train
 
     monkeypatch.setattr(FirlRunner, "export_policy_to_jit", lambda *a, **k: None)
@@ -42,7 +45,10 @@ def test_an_emulated_rollout_graph_trains_as_rsl_rls_loop_bit_for_bit(algo: str,
     checkpoints, scalars = {}, {}
     for graphed in (False, True):
         run_dir = tmp_path / ("graph" if graphed else "eager")
-        request = TrainRequest(task="flat", algo=algo, num_envs=8, seed=3, max_iterations=3, run_dir=str(run_dir))
+        overrides = ["algo.update_graph=true"] if update_graph else []
+        request = TrainRequest(
+            task="flat", algo=algo, num_envs=8, seed=3, max_iterations=3, run_dir=str(run_dir), overrides=overrides
+        )
         plan = plan_training(request)
         with contextlib.redirect_stdout(io.StringIO()):
             train(dataclasses.replace(plan, rollout_graph=graphed))  # on the CPU: emulated

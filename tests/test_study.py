@@ -961,3 +961,14 @@ def test_run_json_records_the_plan_the_run_was_trained_under(tmp_path: Path):
         "--dry-run",
     )
     assert done.returncode == 2 and "--plan" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+
+
+def test_a_report_links_a_figure_only_where_git_keeps_it(tmp_path: Path):
+    """Outside git, or where .gitignore lets the figure through, a link; where git ignores it, its name."""
+    from legged_firl.study.report import figure_ref
+
+    assert figure_ref(tmp_path, "ramp_climb/curves.png") == "[ramp_climb/curves.png](ramp_climb/curves.png)"
+    subprocess.run(["git", "init", "-q", str(tmp_path)], check=True)
+    (tmp_path / ".gitignore").write_text("*.png\n!/kept/curves.png\n")
+    assert figure_ref(tmp_path, "ramp_climb/curves.png").startswith("`ramp_climb/curves.png` (drawn by")
+    assert figure_ref(tmp_path, "kept/curves.png") == "[kept/curves.png](kept/curves.png)"

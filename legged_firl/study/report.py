@@ -24,6 +24,7 @@ import csv
 import io
 import json
 import os
+import subprocess
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -172,7 +173,7 @@ def write_report(
         if panels_with_data(by_method, CURVE_PANELS):
             if figures:
                 overlay_png(out / task / "curves.png", by_method, CURVE_PANELS)
-            lines += ["", f"Training curves: [{task}/curves.png]({task}/curves.png)"]
+            lines += ["", f"Training curves: {figure_ref(out, f'{task}/curves.png')}"]
         lines += _checkpoint_curves(task, task_runs, out, figures)
         lines += _per_run_table(task, task_runs, out)
         for condition in CONDITIONS:
@@ -196,9 +197,7 @@ def write_report(
                 normalised = compare_runs(dirs, metrics=metrics, baseline="ppo")
                 write_tables(out / task / condition / "vs_ppo", normalised, figures)
                 lines += [to_markdown(normalised).rstrip(), ""]
-                lines.append(
-                    f"Pareto plot: [{task}/{condition}/vs_ppo/pareto.png]({task}/{condition}/vs_ppo/pareto.png)"
-                )
+                lines.append(f"Pareto plot: {figure_ref(out, f'{task}/{condition}/vs_ppo/pareto.png')}")
             route_metrics = [key for key in ROUTE_METRICS if key in available]
             if route_metrics:
                 route = compare_runs(dirs, metrics=route_metrics)
@@ -207,6 +206,21 @@ def write_report(
     text = "\n".join(lines) + "\n"
     write_text_atomic(out / "README.md", text)
     return text
+
+
+def figure_ref(out: Path, rel: str) -> str:
+    """A report README's reference to its figure ``out/rel``: a link where git keeps the figure (or ``out`` is in
+    no git work tree), else its path in code and where it comes from, so that no link in a clean checkout is dead
+    (the figures the docs do not cite stay out of git: .gitignore)."""
+    try:
+        ignored = subprocess.run(
+            ["git", "-C", str(out), "check-ignore", "-q", rel], capture_output=True, check=False
+        ).returncode
+    except (FileNotFoundError, NotADirectoryError):  # no git, or no folder yet: nothing can ignore it
+        ignored = 1
+    if ignored == 0:
+        return f"`{rel}` (drawn by `python scripts/study.py report`, not kept in git)"
+    return f"[{rel}]({rel})"
 
 
 def _checkpoint_curves(task: str, runs: Sequence[Path], out: Path, figures: bool) -> list[str]:
@@ -229,7 +243,7 @@ def _checkpoint_curves(task: str, runs: Sequence[Path], out: Path, figures: bool
         "",
         to_markdown(comparison).rstrip(),
         "",
-        f"Figures: [{figure}]({figure}) and the other `sweep_<metric>.png` beside it.",
+        f"Figures: {figure_ref(out, figure)} and the other `sweep_<metric>.png` beside it.",
     ]
 
 
