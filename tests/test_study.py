@@ -972,3 +972,4 @@ def test_a_report_links_a_figure_only_where_git_keeps_it(tmp_path: Path):
     (tmp_path / ".gitignore").write_text("*.png\n!/kept/curves.png\n")
     assert figure_ref(tmp_path, "ramp_climb/curves.png").startswith("`ramp_climb/curves.png` (drawn by")
     assert figure_ref(tmp_path, "kept/curves.png") == "[kept/curves.png](kept/curves.png)"
+    assert figure_ref(tmp_path / "not" / "made", "yet/curves.png").startswith("`yet/curves.png`")  # asked higher up

@@ -77,7 +77,8 @@ def regenerate(root: Path, out: Path, figures: bool = True) -> dict[str, str]:
     """Write every table of the spec under ``out`` from the summaries under ``root``; the generated blocks."""
     spec = load_spec(root / SPEC_FILE)
     for entry in spec.get("report", []):
-        write_report([root / path for path in entry["results"]], out / entry["out"], figures)
+        out_dir, home = out / entry["out"], root / OUT_DIR / entry["out"]
+        write_report([root / path for path in entry["results"]], out_dir, figures, published_as=home)
     for entry in spec.get("compare", []):
         _compare(root, out / entry["out"], entry, figures)
     results = apply_families([evaluate_claim(root, claim) for claim in spec.get("claim", [])])
