@@ -12,7 +12,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 README_LIMIT = 10_000
-"""Characters: the README stays short; detail lives in docs/."""
+"""The README stays short (counted in UTF-8 bytes, the stricter count: ₀, –, × take 2-3 each); detail lives in docs/."""
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 
 
@@ -38,7 +38,8 @@ def _installed(steps: list[list[str]]) -> list[list[str]]:
 
 def test_the_readme_is_short_and_its_two_set_up_commands_are_what_ci_runs():
     readme = (ROOT / "README.md").read_text(encoding="utf-8")
-    assert len(readme) <= README_LIMIT, f"README.md has {len(readme)} characters, more than {README_LIMIT}"
+    size = len(readme.encode("utf-8"))
+    assert size <= README_LIMIT, f"README.md has {size} bytes, more than {README_LIMIT}"
     install_and_train, install_and_test = _setup_commands(readme)  # exactly two
     assert install_and_train.endswith("scripts/train.py")  # the main job: training on the CPU default
     ci = (ROOT / ".ci" / "run").read_text(encoding="utf-8")
