@@ -197,3 +197,28 @@ def test_the_rollout_bookkeeping_reads_nothing_back(algo: str, tmp_path: Path):
     ours = {key: n for key, n in traffic.hits.items() if "self._env_step(" not in key[1]}
     assert not ours, ours
     assert graph.rollouts == 2
+
+
+def test_the_policy_sample_reads_nothing_back_and_draws_torchs_numbers():
+    """``Normal.sample`` calls ``torch.normal(loc, scale)``, which reads ``scale.min() >= 0`` back first (a CUDA
+    capture on an H100 failed there); within ``sampling_without_host_read`` the same generator gives the same
+    actions bit for bit, nothing is read back, and ``Normal.sample`` is torch's again afterwards."""
+    from host_traffic import HostTraffic
+
+    from legged_firl.rl.rollout_graph import sampling_without_host_read
+
+    original = torch.distributions.Normal.sample
+    loc = torch.randn(37, 12)
+    for scale in (torch.rand(12).add(0.1).expand(37, 12), torch.rand(37, 12).add(0.1)):
+        normal = torch.distributions.Normal(loc, scale)
+        torch.manual_seed(5)
+        expected = normal.sample()
+        with HostTraffic() as torch_traffic:
+            normal.sample()
+        torch.manual_seed(5)
+        with sampling_without_host_read(), HostTraffic() as traffic:
+            drawn = normal.sample()
+        assert torch.equal(drawn, expected)
+        assert not drawn.requires_grad
+        assert torch_traffic.hits and not traffic.hits  # the detector sees torch's read, and none of ours
+    assert torch.distributions.Normal.sample is original

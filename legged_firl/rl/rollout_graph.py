@@ -21,6 +21,9 @@ What a replay cannot repeat is checked at each capture (a :class:`GraphUnsafe` n
 - the actor's and critic's buffers the update rebinds (rsl-rl's normaliser) are copied back into the tensors
   the graphs read before every rollout.
 The logger's record of the env's episode log is kept outside the graphs, from a copy of each replay's.
+The policy's sample is drawn as ``loc + scale * N(0, 1)`` (:func:`sampling_without_host_read`): torch's
+``Normal.sample`` calls ``torch.normal(loc, scale)``, which checks ``scale >= 0`` on the host first, a read a
+capture refuses (on an H100: ``cudaErrorStreamCaptureUnsupported`` at the first captured step).
 
 On the CPU (``emulate``) every step runs eagerly and is checked against the same rules, so the CPU tests hold
 a rollout under them to rsl-rl's, bit for bit.
@@ -28,7 +31,9 @@ a rollout under them to rsl-rl's, bit for bit.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+from collections.abc import Iterator
 from typing import Any
 
 import torch
@@ -38,6 +43,26 @@ from legged_firl.errors import ConfigError
 from legged_firl.sim.step_graph import COUNTER, GraphUnsafe, put_back_rebound, reconcile, snapshot, tensor_paths
 
 _NUMBER = (int, float, bool)
+
+
+@contextlib.contextmanager
+def sampling_without_host_read() -> Iterator[None]:
+    """Within: ``torch.distributions.Normal.sample`` draws ``loc + scale * eps`` with ``eps = N(0, 1)`` (its
+    ``rsample``, without gradient) instead of ``torch.normal(loc, scale)``, whose kernel first reads
+    ``scale.min() >= 0`` back to the host. Both draw the same standard normals from the same generator offset and
+    scale them with the same two float operations, so the actions are the same bit for bit."""
+    normal = torch.distributions.Normal
+    original = normal.sample
+
+    def sample(self: torch.distributions.Normal, sample_shape: torch.Size = torch.Size()) -> torch.Tensor:  # noqa: B008
+        with torch.no_grad():
+            return self.rsample(sample_shape)
+
+    normal.sample = sample  # type: ignore[method-assign]
+    try:
+        yield
+    finally:
+        normal.sample = original  # type: ignore[method-assign]
 
 
 def _numbers(obj: Any) -> dict[str, Any]:
@@ -111,7 +136,7 @@ class RolloutGraph:
 
     def collect(self, obs: TensorDict) -> TensorDict:
         """One rollout of ``num_steps`` steps from ``obs``; returns the last observations (for the returns)."""
-        with torch.inference_mode():
+        with torch.inference_mode(), sampling_without_host_read():
             if self._obs is None:
                 self._obs = obs.clone()
             elif obs is not self._obs:
