@@ -18,15 +18,21 @@
   the figure is speed only.
 Ratios: ``physics_ratio = env_physics / bare`` (the env's overhead on the physics itself) and
 ``env_over_bare_env_bound = env_steps·decimation / bare`` (the whole step against the physics bound).
+
+A setting asked for beside the plain figures (the eager step, the step, update and rollout graphs, the profiles,
+the collision sets) that fails at run time (a CUDA error, a capture's ``GraphUnsafe``, out of memory: a
+``RuntimeError``) leaves its figure empty and its error's first line in the row's ``errors``; the other settings
+are still measured, and ``on_row`` receives each world count's row as soon as it is done.
 """
 
 from __future__ import annotations
 
 import platform
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
-from typing import Any
+from typing import Any, TypeVar
 
 import mujoco
 import mujoco_warp as mjw
@@ -232,6 +238,20 @@ def _train(
     return stamps[-1] - stamps[0], update_times[1:]
 
 
+_T = TypeVar("_T")
+
+
+def _optional(errors: dict[str, str], setting: str, run: Callable[[], _T]) -> _T | None:
+    """``run()``, or None with the error's first line in ``errors[setting]`` where it raises a ``RuntimeError``
+    (torch's CUDA errors and ``GraphUnsafe`` are ones): one setting's failure is a result, not the run's end."""
+    try:
+        return run()
+    except RuntimeError as err:
+        lines = str(err).strip().splitlines()
+        errors[setting] = f"{type(err).__name__}: {lines[0] if lines else ''}"
+        return None
+
+
 def _bench_train_cfg(algo: str, settings: dict[str, Any]) -> dict[str, Any]:
     """The train config of ``algo`` with ``settings``, without rsl-rl's per-iteration NaN check (a host sync)."""
     cfg = presets.make_train_cfg(algo, dict(settings))
@@ -239,91 +259,17 @@ def _bench_train_cfg(algo: str, settings: dict[str, Any]) -> dict[str, Any]:
     return cfg
 
 
-def measure(req: BenchRequest) -> dict[str, Any]:
-    """Run every measurement for each world count; returns the JSON-ready report."""
+def measure(req: BenchRequest, on_row: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run every measurement for each world count; returns the JSON-ready report (``on_row`` gets each row)."""
     device = resolve_device(req.device)
     task = load_task(req.task, split_overrides(req.overrides))
     if req.collision_sets and isinstance(task, PlanarTaskConfig):
         raise InputError(f"--collision-sets needs a quadruped task; {req.task!r} is a planar model")
     rows = []
     for num_envs in req.num_envs:
-        start = time.perf_counter()
-        env = build_env(task, req.algo, num_envs, device, seed=0)
-        build_s = time.perf_counter() - start
-        gen = torch.Generator(device=device).manual_seed(0)
-        actions = 0.3 * torch.randn(num_envs, env.num_actions, device=device, generator=gen)
-
-        for _ in range(5):
-            env.step(actions)
-        env_s = _timed(partial(env.step, actions), req.steps, device)
-        physics_s = _timed(env.sim.step, req.steps, device)
-        bare = bare_physics(env, req.steps)
-        bare_env_state = bare_physics(env, req.steps, from_env_state=True)
-
-        profile_table = profile_env_step(env, actions, req.profile_steps) if req.profile_steps > 0 else None
-
-        eager_sps = None
-        if req.eager:
-            eager_env = LocomotionEnv(task, num_envs=num_envs, device=device, seed=0, capture=False)
-            eager_steps = max(req.steps // 5, 5)
-            eager_sps = num_envs * eager_steps / _timed(partial(eager_env.step, actions), eager_steps, device)
-            del eager_env
-
-        cfg = _bench_train_cfg(req.algo, task.algo)
-        steps_per_iter = cfg["num_steps_per_env"] * num_envs
-        train_s, update_times = _train(env, cfg, req.train_iterations, device)
-
-        sets = collision_set_physics(env, req.steps) if req.collision_sets else None
-
-        graph_sps = graph_train_sps = None
-        if req.step_graph:
-            env.enable_step_graph()
-            for _ in range(5):  # two eager warm-up steps, the capture, two replays
-                env.step(actions)
-            graph_sps = num_envs * req.steps / _timed(partial(env.step, actions), req.steps, device)
-            graph_train_sps = steps_per_iter * req.train_iterations / _train(env, cfg, req.train_iterations, device)[0]
-
-        updates_graphed = None  # (training env steps/s, update s) with algo.update_graph
-        if req.update_graph:
-            cfg = _bench_train_cfg(req.algo, {**task.algo, "update_graph": True})
-            seconds, times = _train(env, cfg, req.train_iterations, device)
-            updates_graphed = (steps_per_iter * req.train_iterations / seconds, sum(times) / max(len(times), 1))
-        rollout_graphed = None  # training env steps/s with each rollout step as one graph
-        if req.rollout_graph:
-            seconds, _ = _train(env, cfg, req.train_iterations, device, rollout_graph=True)
-            rollout_graphed = steps_per_iter * req.train_iterations / seconds
-        iteration_profile = profile_iteration(env, cfg, device) if req.profile_iteration else None
-
-        env_sps = num_envs * req.steps / env_s
-        env_physics = num_envs * env.sim.decimation * req.steps / physics_s
-        rows.append(
-            {
-                "num_envs": num_envs,
-                "env_build_s": build_s,
-                "first_step_compile_s": env.sim.compile_report.first_step_s,
-                "bare_physics_steps_per_s": bare,
-                "env_physics_steps_per_s": env_physics,
-                "env_steps_per_s": env_sps,
-                "train_steps_per_s": steps_per_iter * req.train_iterations / train_s,
-                "train_iteration_s": train_s / req.train_iterations,
-                "update_s": sum(update_times) / max(len(update_times), 1),
-                "bare_physics_from_env_state_steps_per_s": bare_env_state,
-                "physics_ratio": env_physics / bare,
-                "physics_ratio_same_state": env_physics / bare_env_state,
-                "env_over_bare_env_bound": env_sps * env.sim.decimation / bare,
-                "decimation": env.sim.decimation,
-                "env_steps_per_s_eager": eager_sps,
-                "env_steps_per_s_step_graph": graph_sps,
-                "train_steps_per_s_step_graph": graph_train_sps,
-                "train_steps_per_s_update_graph": None if updates_graphed is None else updates_graphed[0],
-                "update_s_update_graph": None if updates_graphed is None else updates_graphed[1],
-                "train_steps_per_s_rollout_graph": rollout_graphed,
-                "profile": profile_table,
-                "profile_iteration": iteration_profile,
-                "collision_sets": sets,
-            }
-        )
-        del env
+        rows.append(_measure_row(req, task, device, num_envs))
+        if on_row is not None:
+            on_row(rows[-1])
     return {
         "task": req.task,
         "algo": req.algo,
@@ -335,6 +281,114 @@ def measure(req: BenchRequest) -> dict[str, Any]:
         "versions": package_versions(),
         "results": rows,
     }
+
+
+def _measure_row(req: BenchRequest, task: Any, device: str, num_envs: int) -> dict[str, Any]:
+    """Every measurement at ``num_envs`` worlds: one row of the report."""
+    start = time.perf_counter()
+    env = build_env(task, req.algo, num_envs, device, seed=0)
+    build_s = time.perf_counter() - start
+    gen = torch.Generator(device=device).manual_seed(0)
+    actions = 0.3 * torch.randn(num_envs, env.num_actions, device=device, generator=gen)
+    errors: dict[str, str] = {}
+
+    for _ in range(5):
+        env.step(actions)
+    env_s = _timed(partial(env.step, actions), req.steps, device)
+    physics_s = _timed(env.sim.step, req.steps, device)
+    bare = bare_physics(env, req.steps)
+    bare_env_state = bare_physics(env, req.steps, from_env_state=True)
+
+    profile_table = None
+    if req.profile_steps > 0:
+        profile_table = _optional(errors, "profile", lambda: profile_env_step(env, actions, req.profile_steps))
+
+    eager_sps = None
+    if req.eager:
+
+        def eager() -> float:
+            eager_env = LocomotionEnv(task, num_envs=num_envs, device=device, seed=0, capture=False)
+            eager_steps = max(req.steps // 5, 5)
+            return num_envs * eager_steps / _timed(partial(eager_env.step, actions), eager_steps, device)
+
+        eager_sps = _optional(errors, "eager", eager)
+
+    cfg = _bench_train_cfg(req.algo, task.algo)
+    steps_per_iter = cfg["num_steps_per_env"] * num_envs
+    train_s, update_times = _train(env, cfg, req.train_iterations, device)
+
+    sets = None
+    if req.collision_sets:
+        sets = _optional(errors, "collision_sets", lambda: collision_set_physics(env, req.steps))
+
+    graph_sps = graph_train_sps = None
+    if req.step_graph:
+
+        def step_graph() -> tuple[float, float]:
+            env.enable_step_graph()
+            for _ in range(5):  # two eager warm-up steps, the capture, two replays
+                env.step(actions)
+            sps = num_envs * req.steps / _timed(partial(env.step, actions), req.steps, device)
+            return sps, steps_per_iter * req.train_iterations / _train(env, cfg, req.train_iterations, device)[0]
+
+        graph_sps, graph_train_sps = _optional(errors, "step_graph", step_graph) or (None, None)
+
+    updates_graphed = None  # (training env steps/s, update s) with algo.update_graph
+    if req.update_graph:
+        cfg = _bench_train_cfg(req.algo, {**task.algo, "update_graph": True})
+
+        def update_graph() -> tuple[float, float]:
+            seconds, times = _train(env, cfg, req.train_iterations, device)
+            return steps_per_iter * req.train_iterations / seconds, sum(times) / max(len(times), 1)
+
+        updates_graphed = _optional(errors, "update_graph", update_graph)
+    rollout_graphed = None  # training env steps/s with each rollout step as one graph
+    if req.rollout_graph:
+
+        def rollout_graph() -> float:
+            seconds, _ = _train(env, cfg, req.train_iterations, device, rollout_graph=True)
+            return steps_per_iter * req.train_iterations / seconds
+
+        rollout_graphed = _optional(errors, "rollout_graph", rollout_graph)
+    iteration_profile = None
+    if req.profile_iteration:
+        iteration_profile = _optional(errors, "profile_iteration", lambda: profile_iteration(env, cfg, device))
+
+    env_sps = num_envs * req.steps / env_s
+    env_physics = num_envs * env.sim.decimation * req.steps / physics_s
+    return {
+        "num_envs": num_envs,
+        "env_build_s": build_s,
+        "first_step_compile_s": env.sim.compile_report.first_step_s,
+        "bare_physics_steps_per_s": bare,
+        "env_physics_steps_per_s": env_physics,
+        "env_steps_per_s": env_sps,
+        "train_steps_per_s": steps_per_iter * req.train_iterations / train_s,
+        "train_iteration_s": train_s / req.train_iterations,
+        "update_s": sum(update_times) / max(len(update_times), 1),
+        "bare_physics_from_env_state_steps_per_s": bare_env_state,
+        "physics_ratio": env_physics / bare,
+        "physics_ratio_same_state": env_physics / bare_env_state,
+        "env_over_bare_env_bound": env_sps * env.sim.decimation / bare,
+        "decimation": env.sim.decimation,
+        "env_steps_per_s_eager": eager_sps,
+        "env_steps_per_s_step_graph": graph_sps,
+        "train_steps_per_s_step_graph": graph_train_sps,
+        "train_steps_per_s_update_graph": None if updates_graphed is None else updates_graphed[0],
+        "update_s_update_graph": None if updates_graphed is None else updates_graphed[1],
+        "train_steps_per_s_rollout_graph": rollout_graphed,
+        "profile": profile_table,
+        "profile_iteration": iteration_profile,
+        "collision_sets": sets,
+        "errors": errors,
+    }
+
+
+def _optional_figure(row: dict[str, Any], key: str, fmt: str, setting: str) -> str:
+    """``row[key]`` formatted; else "failed" where ``setting`` failed (``row["errors"]``), "-" where not asked for."""
+    if row.get(key) is not None:
+        return format(row[key], fmt)
+    return "failed" if setting in (row.get("errors") or {}) else "-"
 
 
 def table(report: dict[str, Any]) -> str:
@@ -361,6 +415,7 @@ def table(report: dict[str, Any]) -> str:
         "  ".join(f"{h:>13}" for h in head),
     ]
     for r in report["results"]:
+        figure = partial(_optional_figure, r)
         vals = [
             r["num_envs"],
             f"{r['bare_physics_steps_per_s']:.0f}",
@@ -369,16 +424,19 @@ def table(report: dict[str, Any]) -> str:
             f"{r['physics_ratio']:.2f}",
             f"{r['physics_ratio_same_state']:.2f}",
             f"{r['env_steps_per_s']:.0f}",
-            "-" if r["env_steps_per_s_step_graph"] is None else f"{r['env_steps_per_s_step_graph']:.0f}",
+            figure("env_steps_per_s_step_graph", ".0f", "step_graph"),
             f"{r['train_steps_per_s']:.0f}",
-            "-" if r["train_steps_per_s_step_graph"] is None else f"{r['train_steps_per_s_step_graph']:.0f}",
+            figure("train_steps_per_s_step_graph", ".0f", "step_graph"),
             f"{r['train_iteration_s']:.3f}",
             f"{r['update_s']:.3f}",
-            "-" if r.get("train_steps_per_s_update_graph") is None else f"{r['train_steps_per_s_update_graph']:.0f}",
-            "-" if r.get("update_s_update_graph") is None else f"{r['update_s_update_graph']:.3f}",
-            "-" if r.get("train_steps_per_s_rollout_graph") is None else f"{r['train_steps_per_s_rollout_graph']:.0f}",
+            figure("train_steps_per_s_update_graph", ".0f", "update_graph"),
+            figure("update_s_update_graph", ".3f", "update_graph"),
+            figure("train_steps_per_s_rollout_graph", ".0f", "rollout_graph"),
         ]
         lines.append("  ".join(f"{v:>13}" for v in vals))
+    for r in report["results"]:
+        for setting, error in (r.get("errors") or {}).items():
+            lines.append(f"{r['num_envs']} worlds, {setting} failed: {error}")
     for r in report["results"]:
         if r.get("profile_iteration"):
             reads = ", ".join(f"{k} {v}" for k, v in r["profile_iteration"]["host_reads"].items())

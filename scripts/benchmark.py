@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from pathlib import Path
 
 from legged_firl.eval.cli import OneLineArgumentParser, run_cli
 
@@ -67,7 +66,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error("--step-graph needs --device cuda (on cpu the physics is already one graph)")
     if args.rollout_graph and args.device == "cpu":
         parser.error("--rollout-graph needs --device cuda (on cpu there are no graphs to replay)")
+    from legged_firl.atomic import atomic_path
     from legged_firl.benchmark import BenchRequest, measure, table
+
+    done: list[dict] = []
+
+    def write(report: dict) -> None:
+        with atomic_path(args.out) as tmp:
+            tmp.write_text(json.dumps(report, indent=2))
+
+    def on_row(row: dict) -> None:  # a world count's figures reach --out as soon as they are measured
+        done.append(row)
+        if args.out:
+            write({"task": args.task, "algo": args.algo, "device": args.device, "partial": True, "results": done})
 
     report = measure(
         BenchRequest(
@@ -85,12 +96,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             update_graph=args.update_graph,
             rollout_graph=args.rollout_graph,
             profile_iteration=args.profile_iteration,
-        )
+        ),
+        on_row=on_row,
     )
     print(table(report))
     if args.out:
-        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps(report, indent=2))
+        write(report)
     return 0
 
 

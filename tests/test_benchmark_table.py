@@ -24,3 +24,46 @@ def test_the_update_graph_columns_show_their_figures_or_a_dash() -> None:
     assert plain[1].split()[-6:] == ["train/s", "updgr", "upd", "s", "rollgr", "train/s"]
     assert plain[2].split()[-3:] == ["-", "-", "-"]
     assert graphed[2].split()[-3:] == ["410000", "0.051", "-"]
+
+
+def test_a_failed_setting_prints_failed_and_its_error() -> None:
+    report = {"task": "ramp_climb", "algo": "ppo", "device": "cuda", "device_name": "H100"}
+    row = _row(
+        train_steps_per_s_update_graph=4.1e5,
+        update_s_update_graph=0.051,
+        errors={"rollout_graph": "AcceleratorError: CUDA error: operation not permitted when stream is capturing"},
+    )
+    lines = table({**report, "results": [row]}).splitlines()
+    assert lines[2].split()[-3:] == ["410000", "0.051", "failed"]
+    assert lines[3] == (
+        "8192 worlds, rollout_graph failed: AcceleratorError: CUDA error: operation not permitted when stream is capturing"
+    )
+
+
+def test_a_failing_setting_leaves_the_other_figures_measured(monkeypatch) -> None:
+    """The real ``flat`` env on the CPU, two world counts: the update graph's training raises (as a CUDA capture
+    did on a card), and still every other figure is measured, the error is in the row, and each row reaches
+    ``on_row`` as soon as it is done."""
+    import legged_firl.benchmark as bench
+
+    train = bench._train
+
+    def failing(env, cfg, *args, **kwargs):
+        if cfg["algorithm"].get("update_graph"):
+            raise RuntimeError("CUDA error: operation not permitted when stream is capturing\nmore detail")
+        return train(env, cfg, *args, **kwargs)
+
+    monkeypatch.setattr(bench, "_train", failing)
+    seen: list[int] = []
+    report = bench.measure(
+        bench.BenchRequest(task="flat", num_envs=[4, 6], steps=2, train_iterations=1, overrides=[], update_graph=True),
+        on_row=lambda row: seen.append(row["num_envs"]),
+    )
+    assert seen == [4, 6]
+    for row in report["results"]:
+        assert row["errors"] == {
+            "update_graph": "RuntimeError: CUDA error: operation not permitted when stream is capturing"
+        }
+        assert row["train_steps_per_s_update_graph"] is None and row["update_s_update_graph"] is None
+        assert row["env_steps_per_s"] > 0 and row["train_steps_per_s"] > 0 and row["bare_physics_steps_per_s"] > 0
+    assert "failed" in table(report).splitlines()[2]
