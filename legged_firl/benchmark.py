@@ -22,7 +22,8 @@ Ratios: ``physics_ratio = env_physics / bare`` (the env's overhead on the physic
 A setting asked for beside the plain figures (the eager step, the step, update and rollout graphs, the profiles,
 the collision sets) that fails at run time (a CUDA error, a capture's ``GraphUnsafe``, out of memory: a
 ``RuntimeError``) leaves its figure empty and its error's first line in the row's ``errors``; the other settings
-are still measured, and ``on_row`` receives each world count's row as soon as it is done.
+are still measured (after a failed graph capture only those before it), and ``on_row`` receives each world
+count's row as soon as it is done.
 """
 
 from __future__ import annotations
@@ -241,9 +242,19 @@ def _train(
 _T = TypeVar("_T")
 
 
+GRAPH_SETTINGS = ("step_graph", "update_graph", "rollout_graph")
+"""Settings that capture CUDA graphs: a failed capture can leave the env's state and torch's CUDA generator
+unusable (a capture that raised left the generator in its capture state on an H100), so none runs after one."""
+
+
 def _optional(errors: dict[str, str], setting: str, run: Callable[[], _T]) -> _T | None:
     """``run()``, or None with the error's first line in ``errors[setting]`` where it raises a ``RuntimeError``
-    (torch's CUDA errors and ``GraphUnsafe`` are ones): one setting's failure is a result, not the run's end."""
+    (torch's CUDA errors and ``GraphUnsafe`` are ones): one setting's failure is a result, not the run's end.
+    After a failed capture (:data:`GRAPH_SETTINGS`) the later settings are not run, and say so."""
+    failed_capture = next((name for name in errors if name in GRAPH_SETTINGS), None)
+    if failed_capture is not None:
+        errors[setting] = f"not run: {failed_capture} failed before it"
+        return None
     try:
         return run()
     except RuntimeError as err:

@@ -56,14 +56,24 @@ def test_a_failing_setting_leaves_the_other_figures_measured(monkeypatch) -> Non
     monkeypatch.setattr(bench, "_train", failing)
     seen: list[int] = []
     report = bench.measure(
-        bench.BenchRequest(task="flat", num_envs=[4, 6], steps=2, train_iterations=1, overrides=[], update_graph=True),
+        bench.BenchRequest(
+            task="flat",
+            num_envs=[4, 6],
+            steps=2,
+            train_iterations=1,
+            overrides=[],
+            update_graph=True,
+            profile_iteration=True,
+        ),  # fmt: skip
         on_row=lambda row: seen.append(row["num_envs"]),
     )
     assert seen == [4, 6]
     for row in report["results"]:
         assert row["errors"] == {
-            "update_graph": "RuntimeError: CUDA error: operation not permitted when stream is capturing"
+            "update_graph": "RuntimeError: CUDA error: operation not permitted when stream is capturing",
+            "profile_iteration": "not run: update_graph failed before it",  # a failed capture can break what follows
         }
+        assert row["profile_iteration"] is None
         assert row["train_steps_per_s_update_graph"] is None and row["update_s_update_graph"] is None
         assert row["env_steps_per_s"] > 0 and row["train_steps_per_s"] > 0 and row["bare_physics_steps_per_s"] > 0
     assert "failed" in table(report).splitlines()[2]
