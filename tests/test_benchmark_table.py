@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import pytest
+
 from legged_firl.benchmark import table
 
 
@@ -77,3 +79,25 @@ def test_a_failing_setting_leaves_the_other_figures_measured(monkeypatch) -> Non
         assert row["train_steps_per_s_update_graph"] is None and row["update_s_update_graph"] is None
         assert row["env_steps_per_s"] > 0 and row["train_steps_per_s"] > 0 and row["bare_physics_steps_per_s"] > 0
     assert "failed" in table(report).splitlines()[2]
+
+
+def test_benchmark_py_writes_each_world_count_to_out_as_it_is_measured(tmp_path, monkeypatch) -> None:
+    """A run cut off after its first world count (here: the second raises what nothing catches) still leaves
+    that row in ``--out``, marked partial; ``--out`` is written whole, never half."""
+    import json
+
+    from conftest import run_main
+
+    import legged_firl.benchmark as bench
+
+    def measure(req, on_row=None):
+        on_row(_row(num_envs=req.num_envs[0], errors={}))
+        raise KeyboardInterrupt  # the machine taken back mid-run
+
+    monkeypatch.setattr(bench, "measure", measure)
+    out = tmp_path / "bench" / "b.json"
+    with pytest.raises(KeyboardInterrupt):
+        run_main("benchmark.py", "--num-envs", "64", "128", "--out", str(out))
+    report = json.loads(out.read_text())
+    assert report["partial"] is True and [r["num_envs"] for r in report["results"]] == [64]
+    assert sorted(p.name for p in out.parent.iterdir()) == ["b.json"]  # no temporary file left
