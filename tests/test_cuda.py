@@ -281,3 +281,26 @@ def test_train_resume_play_export_on_cuda(tmp_path: Path):
         metrics = json.loads((out / "metrics.json").read_text())
         assert metrics["episodes"] == 4
         assert metrics["success_rate"] + metrics["fall_rate"] + metrics["timeout_rate"] == pytest.approx(1.0)
+
+
+def test_the_rollout_graphs_policy_sample_is_captured_and_replays_torchs_draws_on_cuda():
+    """torch's own ``Normal.sample`` cannot be captured (``torch.normal(loc, scale)`` reads ``scale >= 0`` back
+    first: the rollout graph's first capture failed there on an H100); within ``sampling_without_host_read`` the
+    sample captures, and each replay draws what torch's eager samples draw from the same seed, bit for bit."""
+    from legged_firl.rl.rollout_graph import sampling_without_host_read
+
+    loc = torch.randn(64, 12, device="cuda")  # [num_envs, num_actions]
+    scale = torch.rand(12, device="cuda").add(0.1).expand(64, 12)  # rsl-rl's std, expanded over the worlds
+    normal = torch.distributions.Normal(loc, scale)
+    torch.cuda.manual_seed(3)
+    expected = [normal.sample(), normal.sample()]
+    torch.cuda.synchronize()
+    graph = torch.cuda.CUDAGraph()
+    torch.cuda.manual_seed(3)
+    with sampling_without_host_read(), torch.cuda.graph(graph):
+        drawn = normal.sample()
+    replays = []
+    for _ in expected:
+        graph.replay()
+        replays.append(drawn.clone())
+    assert all(torch.equal(a, b) for a, b in zip(replays, expected, strict=True))
