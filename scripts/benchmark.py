@@ -67,7 +67,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.rollout_graph and args.device == "cpu":
         parser.error("--rollout-graph needs --device cuda (on cpu there are no graphs to replay)")
     from legged_firl.atomic import atomic_path
-    from legged_firl.benchmark import BenchRequest, measure, table
+    from legged_firl.bench_table import table
+    from legged_firl.benchmark import BenchRequest, measure
 
     done: list[dict] = []
 

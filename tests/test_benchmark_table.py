@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from legged_firl.benchmark import table
+from legged_firl.bench_table import table
 
 
 def _row(**extra: object) -> dict:
