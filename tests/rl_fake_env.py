@@ -34,6 +34,8 @@ class PointGoalEnv(VecEnv):
         self.vel = torch.zeros(num_envs, 2, device=device)  # [N, 2]
         self.goal = torch.zeros(num_envs, 2, device=device)  # [N, 2]
         self.slip_prob = torch.zeros(num_envs, 1, device=device)  # [N, 1]
+        # Made once: a tensor built from a Python list is a host-to-device copy, which a CUDA graph cannot capture.
+        self.goal_base = torch.tensor([1.0, 0.5], device=device)
         self._reset(torch.ones(num_envs, dtype=torch.bool, device=device))
 
     def _rand(self, *shape: int) -> torch.Tensor:
@@ -44,7 +46,7 @@ class PointGoalEnv(VecEnv):
         # outside it, and in-place writes to an inference tensor outside that mode would fail.
         n, rows = self.num_envs, mask[:, None]
         self.pos = torch.where(rows, (self._rand(n, 2) - 0.5) * 0.2, self.pos)
-        goal = torch.tensor([1.0, 0.5], device=self.device) + 0.1 * self._rand(n, 2)
+        goal = self.goal_base + 0.1 * self._rand(n, 2)
         self.goal = torch.where(rows, goal, self.goal)
         self.vel = torch.where(rows, torch.zeros_like(self.vel), self.vel)
         self.slip_prob = torch.where(rows, 0.3 * self._rand(n, 1), self.slip_prob)
