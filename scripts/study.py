@@ -99,6 +99,11 @@ def build_parser() -> OneLineArgumentParser:
     run.add_argument(
         "--step-graph", action="store_true", help="train and evaluate with --step-graph (cuda: one graph per env step)"
     )
+    run.add_argument(
+        "--rollout-graph",
+        action="store_true",
+        help="train with --rollout-graph (cuda: each rollout step, policy and env, as one graph); evaluation is eager",
+    )
     run.add_argument("--dry-run", action="store_true", help="print the train.py command lines and exit")
     pack = sub.add_parser("pack", help="trained runs' work folders in one small tarball, for --stage eval elsewhere")
     pack.add_argument("--work", default="runs/study", help="the work folder trained into (default runs/study/)")
@@ -203,6 +208,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         checkpoints=checkpoints,
         conditions=_split(args.conditions) or tuple(layout.CONDITIONS),
         step_graph=args.step_graph,
+        rollout_graph=args.rollout_graph,
     )
     if args.dry_run:
         for run in runs:

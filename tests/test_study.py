@@ -105,6 +105,10 @@ def test_harder_condition_is_one_row_up_and_stays_on_the_terrain(tmp_path: Path)
     graphed = _plan(tmp_path, device="cuda", step_graph=True)[0]
     assert "--step-graph" in plan.play_argv(graphed, Path("m.pt"), "eval", "eval.row=3", SCRIPTS)
     assert "--step-graph" in plan.train_argv(graphed, SCRIPTS)
+    assert "--rollout-graph" not in plan.train_argv(graphed, SCRIPTS)
+    rolled = _plan(tmp_path, device="cuda", step_graph=True, rollout_graph=True)[0]
+    assert "--rollout-graph" in plan.train_argv(rolled, SCRIPTS)
+    assert "--rollout-graph" not in plan.play_argv(rolled, Path("m.pt"), "eval", "eval.row=3", SCRIPTS)
 
 
 def test_harder_planar_slope_is_three_degrees_steeper_and_play_builds_it(tmp_path: Path):
@@ -302,6 +306,8 @@ def test_cli_dry_run_and_bad_method_exit_2(tmp_path: Path):
     assert graphed.returncode == 0 and "--device cuda" in graphed.stdout and "--step-graph" in graphed.stdout
     on_cpu = run_main("study.py", *common, "--methods", "ppo", "--device", "cpu", "--step-graph")
     assert on_cpu.returncode == 2 and "--step-graph with --device 'cpu' is not allowed" in on_cpu.stderr
+    rolled_cpu = run_main("study.py", *common, "--methods", "ppo", "--device", "cpu", "--rollout-graph")
+    assert rolled_cpu.returncode == 2 and "--rollout-graph with --device 'cpu' is not allowed" in rolled_cpu.stderr
     bad = run_main("study.py", *common, "--methods", "sac")
     assert bad.returncode == 2
     assert len(bad.stderr.strip().splitlines()) == 1 and "'sac' is not an algorithm" in bad.stderr

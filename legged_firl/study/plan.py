@@ -67,6 +67,8 @@ class StudyRun:
     some is done with those, and a later call with the others adds them (``run.json`` lists what is there)."""
     step_graph: bool = False
     """Train and evaluate with ``--step-graph`` (CUDA: the whole env step replayed as one graph)."""
+    rollout_graph: bool = False
+    """Train with ``--rollout-graph`` (CUDA: each rollout step, policy and env, replayed as one graph)."""
 
     @property
     def env_steps(self) -> int:
@@ -113,6 +115,7 @@ def plan_study(
     checkpoints: Sequence[int] = (),
     conditions: Sequence[str] = tuple(CONDITIONS),
     step_graph: bool = False,
+    rollout_graph: bool = False,
 ) -> list[StudyRun]:
     """Every (task, method, seed), task-major then seed then method (so a cut-short study has whole seeds).
 
@@ -141,6 +144,8 @@ def plan_study(
         raise InputError(f"--conditions needs at least one of: {', '.join(CONDITIONS)}")
     if step_graph and not device.startswith("cuda"):
         raise InputError(f"--step-graph with --device {device!r} is not allowed; it needs cuda or cuda:I")
+    if rollout_graph and not device.startswith("cuda"):
+        raise InputError(f"--rollout-graph with --device {device!r} is not allowed; it needs cuda or cuda:I")
     iterations = iterations_for(env_steps, num_envs)
     ranges.check_int("--env-steps / (--num-envs · 24)", iterations, 1, ranges.MAX_ITERATIONS)
     for checkpoint in checkpoints:
@@ -165,6 +170,7 @@ def plan_study(
             checkpoints=tuple(sorted(set(checkpoints))),
             conditions=tuple(c for c in CONDITIONS if c in conditions),
             step_graph=step_graph,
+            rollout_graph=rollout_graph,
         )
         for task in tasks
         for seed in seeds
@@ -191,6 +197,8 @@ def train_argv(
         argv += ["--resume", str(resume)]
     if run.step_graph:
         argv.append("--step-graph")
+    if run.rollout_graph:
+        argv.append("--rollout-graph")
     for spec in run.extra_sets:
         argv += ["--set", spec]
     return argv
