@@ -125,10 +125,12 @@ def bare_world(env, from_env_state: bool = False, model=None):
     return m, d
 
 
-def bare_physics(env, steps: int, from_env_state: bool = False, model=None) -> float:
+def bare_physics(env, steps: int, from_env_state: bool = False, model=None, overflows: list | None = None) -> float:
     """Physics steps/s of plain captured ``mjw.step`` on the worlds of :func:`bare_world` (same arguments).
 
-    The gap between the keyframe's figure and the env's states' is the contact load.
+    The gap between the keyframe's figure and the env's states' is the contact load. ``overflows`` gets the
+    worlds whose last timed step asked for more constraint rows than ``njmax`` (mujoco-warp drops the rest
+    and only prints a warning, so such a figure times less physics than the env's).
     """
     sim = env.sim
     m, d = bare_world(env, from_env_state, model)
@@ -142,6 +144,8 @@ def bare_physics(env, steps: int, from_env_state: bool = False, model=None) -> f
         for _ in range(3):
             one()
         seconds = _timed(one, steps * sim.decimation, env.device)
+    if overflows is not None:
+        overflows.append(int((wp.to_torch(d.nefc) > sim.njmax).sum()))
     return sim.num_worlds * steps * sim.decimation / seconds
 
 
@@ -307,8 +311,9 @@ def _measure_row(req: BenchRequest, task: Any, device: str, num_envs: int) -> di
         env.step(actions)
     env_s = _timed(partial(env.step, actions), req.steps, device)
     physics_s = _timed(env.sim.step, req.steps, device)
-    bare = bare_physics(env, req.steps)
-    bare_env_state = bare_physics(env, req.steps, from_env_state=True)
+    bare_overflows: list[int] = []  # worlds over njmax at the end: keyframe start, the env's states
+    bare = bare_physics(env, req.steps, overflows=bare_overflows)
+    bare_env_state = bare_physics(env, req.steps, from_env_state=True, overflows=bare_overflows)
 
     profile_table = None
     if req.profile_steps > 0:
@@ -378,6 +383,8 @@ def _measure_row(req: BenchRequest, task: Any, device: str, num_envs: int) -> di
         "train_iteration_s": train_s / req.train_iterations,
         "update_s": sum(update_times) / max(len(update_times), 1),
         "bare_physics_from_env_state_steps_per_s": bare_env_state,
+        "bare_overflow_worlds": bare_overflows,
+        "env_constraint_overflows": int(env.sim.constraint_overflows),
         "physics_ratio": env_physics / bare,
         "physics_ratio_same_state": env_physics / bare_env_state,
         "env_over_bare_env_bound": env_sps * env.sim.decimation / bare,

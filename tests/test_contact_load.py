@@ -73,3 +73,18 @@ def test_a_collision_set_is_the_model_its_physics_steps(fresh_flat_env):
         counts[label] = int(wp.to_torch(d.nacon)[0])
     assert counts == {"none": 4 * env.num_envs, "every": 0}
     assert (env.sim.mj_model.geom_contype == before).all()
+
+
+def test_bare_physics_counts_the_worlds_it_cut_short_of_constraint_rows(fresh_flat_env, monkeypatch):
+    """Bare physics with the env's limits leaves standing robots whole; with room for fewer rows than four
+    foot contacts need (16) every world overflows, and the count says so rather than a faster figure alone."""
+    from legged_firl.benchmark import bare_physics
+
+    env = fresh_flat_env
+    for _ in range(30):  # the robots settle on their feet
+        env.step(torch.zeros(env.num_envs, env.num_actions))
+    counts: list[int] = []
+    assert bare_physics(env, steps=2, from_env_state=True, overflows=counts) > 0
+    monkeypatch.setattr(env.sim, "njmax", 8)
+    assert bare_physics(env, steps=2, from_env_state=True, overflows=counts) > 0
+    assert counts == [0, env.num_envs]
