@@ -57,6 +57,13 @@ def table(report: dict[str, Any]) -> str:
         ]
         lines.append("  ".join(f"{v:>13}" for v in vals))
     for r in report["results"]:
+        bare_over = r.get("bare_overflow_worlds") or []
+        if any(bare_over) or r.get("env_constraint_overflows"):
+            lines.append(
+                f"{r['num_envs']} worlds, over njmax (rows dropped): bare physics {' / '.join(map(str, bare_over))}"
+                f" worlds (keyframe / env states), env {r.get('env_constraint_overflows', 0)} world-steps"
+            )
+    for r in report["results"]:
         for setting, error in (r.get("errors") or {}).items():
             lines.append(f"{r['num_envs']} worlds, {setting} failed: {error}")
     for r in report["results"]:

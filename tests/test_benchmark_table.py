@@ -28,6 +28,16 @@ def test_the_update_graph_columns_show_their_figures_or_a_dash() -> None:
     assert graphed[2].split()[-3:] == ["410000", "0.051", "-"]
 
 
+def test_overflows_get_a_line_only_where_there_were_some() -> None:
+    report = {"task": "ramp_climb", "algo": "ppo", "device": "cuda", "device_name": "H200"}
+    clean = table({**report, "results": [_row(bare_overflow_worlds=[0, 0], env_constraint_overflows=0)]})
+    assert "njmax" not in clean and len(clean.splitlines()) == 3
+    over = table({**report, "results": [_row(bare_overflow_worlds=[0, 37], env_constraint_overflows=0)]})
+    assert over.splitlines()[3] == (
+        "8192 worlds, over njmax (rows dropped): bare physics 0 / 37 worlds (keyframe / env states), env 0 world-steps"
+    )
+
+
 def test_a_failed_setting_prints_failed_and_its_error() -> None:
     report = {"task": "ramp_climb", "algo": "ppo", "device": "cuda", "device_name": "H100"}
     row = _row(
