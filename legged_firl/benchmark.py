@@ -116,7 +116,8 @@ def bare_world(env, from_env_state: bool = False, model=None):
             njmax=sim.njmax,
         )
         ctrl = wp.to_torch(d.ctrl)
-        ctrl.copy_(env.default_joint_pos.expand_as(ctrl) + 0.1 * torch.randn_like(ctrl))
+        rest = getattr(env, "default_joint_pos", None)  # the quadruped's position targets; planar models take torques
+        ctrl.copy_((0.0 if rest is None else rest.expand_as(ctrl)) + 0.1 * torch.randn_like(ctrl))
         if from_env_state:
             ctrl.copy_(sim.ctrl)
             wp.to_torch(d.qpos).copy_(sim.qpos)

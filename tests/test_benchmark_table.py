@@ -111,3 +111,16 @@ def test_benchmark_py_writes_each_world_count_to_out_as_it_is_measured(tmp_path,
     report = json.loads(out.read_text())
     assert report["partial"] is True and [r["num_envs"] for r in report["results"]] == [64]
     assert sorted(p.name for p in out.parent.iterdir()) == ["b.json"]  # no temporary file left
+
+
+def test_a_planar_model_is_benchmarked_too() -> None:
+    """The planar models take torques, not the quadruped's position targets: their bare physics starts from
+    zero torque (it used to read the quadruped's rest pose and stop with an AttributeError)."""
+    import legged_firl.benchmark as bench
+
+    report = bench.measure(
+        bench.BenchRequest(task="sloped_hopper_12", num_envs=[4], steps=2, train_iterations=1, overrides=[])
+    )
+    (row,) = report["results"]
+    assert row["bare_physics_steps_per_s"] > 0 and row["env_steps_per_s"] > 0 and row["train_steps_per_s"] > 0
+    assert row["bare_overflow_worlds"] == [0, 0] and row["errors"] == {}
