@@ -41,7 +41,6 @@ import torch
 import warp as wp
 
 from legged_firl.bench_profile import profile_env_step, profile_iteration, scratch_runner, sync
-from legged_firl.envs.locomotion_env import LocomotionEnv
 from legged_firl.envs.planar_task import PlanarTaskConfig
 from legged_firl.envs.task import load_task, split_overrides
 from legged_firl.errors import InputError
@@ -324,7 +323,7 @@ def _measure_row(req: BenchRequest, task: Any, device: str, num_envs: int) -> di
     if req.eager:
 
         def eager() -> float:
-            eager_env = LocomotionEnv(task, num_envs=num_envs, device=device, seed=0, capture=False)
+            eager_env = type(env)(task, num_envs=num_envs, device=device, seed=0, capture=False)  # the same kind
             eager_steps = max(req.steps // 5, 5)
             return num_envs * eager_steps / _timed(partial(eager_env.step, actions), eager_steps, device)
 

@@ -68,6 +68,11 @@ def calibrate(
     if steps < 1 or num_envs < 1:
         raise InputError(f"--steps {steps} / --num-envs {num_envs} are not allowed; both must be >= 1")
     task: TaskConfig = load_task(task_name, overrides)
+    if not hasattr(task.reward, "cost_share"):
+        raise InputError(
+            f"--task {task_name!r} is not allowed: its reward declares no cost_share to calibrate to (the planar"
+            " models' cost_weight is set in their task file); allowed: the quadruped tasks"
+        )
     previous = task.reward.cost_weight
     # Measure with w = 1 so the cost term is exactly −c·dt.
     measured = dataclasses.replace(task, reward=dataclasses.replace(task.reward, cost_weight=1.0))

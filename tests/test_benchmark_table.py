@@ -115,12 +115,14 @@ def test_benchmark_py_writes_each_world_count_to_out_as_it_is_measured(tmp_path,
 
 def test_a_planar_model_is_benchmarked_too() -> None:
     """The planar models take torques, not the quadruped's position targets: their bare physics starts from
-    zero torque (it used to read the quadruped's rest pose and stop with an AttributeError)."""
+    zero torque (it used to read the quadruped's rest pose and stop with an AttributeError), and the eager
+    figure builds a planar env too (it used to build the quadruped's)."""
     import legged_firl.benchmark as bench
 
     report = bench.measure(
-        bench.BenchRequest(task="sloped_hopper_12", num_envs=[4], steps=2, train_iterations=1, overrides=[])
+        bench.BenchRequest(task="sloped_hopper_12", num_envs=[4], steps=5, train_iterations=1, overrides=[], eager=True)
     )
     (row,) = report["results"]
     assert row["bare_physics_steps_per_s"] > 0 and row["env_steps_per_s"] > 0 and row["train_steps_per_s"] > 0
     assert row["bare_overflow_worlds"] == [0, 0] and row["errors"] == {}
+    assert row["env_steps_per_s_eager"] > 0

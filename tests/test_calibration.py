@@ -41,3 +41,6 @@ def test_cli_rejects_bad_input_in_one_line() -> None:
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [result.stderr.strip()]
     assert "unknown task 'nope'" in result.stderr
+    planar = run_main("calibrate.py", "--task", "sloped_hopper_12")
+    assert planar.returncode == 2 and len(planar.stderr.strip().splitlines()) == 1
+    assert "'sloped_hopper_12' is not allowed" in planar.stderr and "quadruped" in planar.stderr
