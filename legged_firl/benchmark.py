@@ -323,7 +323,8 @@ def _measure_row(req: BenchRequest, task: Any, device: str, num_envs: int) -> di
     if req.eager:
 
         def eager() -> float:
-            eager_env = type(env)(task, num_envs=num_envs, device=device, seed=0, capture=False)  # the same kind
+            env_kind: Any = type(env)  # the task's own kind: locomotion or planar
+            eager_env = env_kind(task, num_envs=num_envs, device=device, seed=0, capture=False)
             eager_steps = max(req.steps // 5, 5)
             return num_envs * eager_steps / _timed(partial(eager_env.step, actions), eager_steps, device)
 
