@@ -125,12 +125,12 @@ def bare_world(env, from_env_state: bool = False, model=None):
     return m, d
 
 
-def bare_physics(env, steps: int, from_env_state: bool = False, model=None, overflows: list | None = None) -> float:
-    """Physics steps/s of plain captured ``mjw.step`` on the worlds of :func:`bare_world` (same arguments).
+def bare_physics(env, steps: int, from_env_state: bool = False, model=None) -> tuple[float, int]:
+    """Physics steps/s of plain captured ``mjw.step`` on the worlds of :func:`bare_world` (same arguments), and
+    the worlds whose last timed step asked for more constraint rows than ``njmax`` (mujoco-warp drops the rest
+    and only prints a warning, so a figure with such worlds timed less physics than the env's).
 
-    The gap between the keyframe's figure and the env's states' is the contact load. ``overflows`` gets the
-    worlds whose last timed step asked for more constraint rows than ``njmax`` (mujoco-warp drops the rest
-    and only prints a warning, so such a figure times less physics than the env's).
+    The gap between the keyframe's figure and the env's states' is the contact load.
     """
     sim = env.sim
     m, d = bare_world(env, from_env_state, model)
@@ -144,9 +144,8 @@ def bare_physics(env, steps: int, from_env_state: bool = False, model=None, over
         for _ in range(3):
             one()
         seconds = _timed(one, steps * sim.decimation, env.device)
-    if overflows is not None:
-        overflows.append(int((wp.to_torch(d.nefc) > sim.njmax).sum()))
-    return sim.num_worlds * steps * sim.decimation / seconds
+    over_njmax = int((wp.to_torch(d.nefc) > sim.njmax).sum())
+    return sim.num_worlds * steps * sim.decimation / seconds, over_njmax
 
 
 def _geom_kind(env, name: str) -> str | None:
@@ -169,7 +168,7 @@ def collision_set_physics(env, steps: int) -> dict[str, float]:
     model carries the env's per-world randomised fields).
     """
     return {
-        label: bare_physics(env, steps, from_env_state=True, model=collision_set_model(env, dropped))
+        label: bare_physics(env, steps, from_env_state=True, model=collision_set_model(env, dropped))[0]
         for label, dropped in COLLISION_SETS.items()
     }
 
@@ -311,9 +310,8 @@ def _measure_row(req: BenchRequest, task: Any, device: str, num_envs: int) -> di
         env.step(actions)
     env_s = _timed(partial(env.step, actions), req.steps, device)
     physics_s = _timed(env.sim.step, req.steps, device)
-    bare_overflows: list[int] = []  # worlds over njmax at the end: keyframe start, the env's states
-    bare = bare_physics(env, req.steps, overflows=bare_overflows)
-    bare_env_state = bare_physics(env, req.steps, from_env_state=True, overflows=bare_overflows)
+    bare, bare_over = bare_physics(env, req.steps)
+    bare_env_state, bare_env_state_over = bare_physics(env, req.steps, from_env_state=True)
 
     profile_table = None
     if req.profile_steps > 0:
@@ -323,8 +321,7 @@ def _measure_row(req: BenchRequest, task: Any, device: str, num_envs: int) -> di
     if req.eager:
 
         def eager() -> float:
-            env_kind: Any = type(env)  # the task's own kind: locomotion or planar
-            eager_env = env_kind(task, num_envs=num_envs, device=device, seed=0, capture=False)
+            eager_env = build_env(task, req.algo, num_envs, device, seed=0, capture=False)
             eager_steps = max(req.steps // 5, 5)
             return num_envs * eager_steps / _timed(partial(eager_env.step, actions), eager_steps, device)
 
@@ -384,7 +381,7 @@ def _measure_row(req: BenchRequest, task: Any, device: str, num_envs: int) -> di
         "train_iteration_s": train_s / req.train_iterations,
         "update_s": sum(update_times) / max(len(update_times), 1),
         "bare_physics_from_env_state_steps_per_s": bare_env_state,
-        "bare_overflow_worlds": bare_overflows,
+        "bare_overflow_worlds": [bare_over, bare_env_state_over],  # keyframe start, the env's states
         "env_constraint_overflows": int(env.sim.constraint_overflows),
         "physics_ratio": env_physics / bare,
         "physics_ratio_same_state": env_physics / bare_env_state,

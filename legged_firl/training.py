@@ -290,9 +290,14 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def build_env(task: TaskConfig | PlanarTaskConfig, algo: str, num_envs: int, device: str, seed: int) -> EvalEnv:
-    """The env for ``task`` with the reward cost ``algo`` asks for, its yardstick the task file's cost."""
-    env = make_env(task, num_envs=num_envs, device=device, seed=seed, cost_kind=presets.cost_kind(algo))
+def build_env(
+    task: TaskConfig | PlanarTaskConfig, algo: str, num_envs: int, device: str, seed: int, capture: bool = True
+) -> EvalEnv:
+    """The env for ``task`` with the reward cost ``algo`` asks for, its yardstick the task file's cost;
+    ``capture=False`` steps its physics eagerly (the benchmark's uncaptured figure)."""
+    env = make_env(
+        task, num_envs=num_envs, device=device, seed=seed, cost_kind=presets.cost_kind(algo), capture=capture
+    )
     env.set_yardstick_cost(yardstick_cost(task)[0])
     return env
 

@@ -83,8 +83,8 @@ def test_bare_physics_counts_the_worlds_it_cut_short_of_constraint_rows(fresh_fl
     env = fresh_flat_env
     for _ in range(30):  # the robots settle on their feet
         env.step(torch.zeros(env.num_envs, env.num_actions))
-    counts: list[int] = []
-    assert bare_physics(env, steps=2, from_env_state=True, overflows=counts) > 0
+    rate, over_njmax = bare_physics(env, steps=2, from_env_state=True)
+    assert rate > 0 and over_njmax == 0
     monkeypatch.setattr(env.sim, "njmax", 8)
-    assert bare_physics(env, steps=2, from_env_state=True, overflows=counts) > 0
-    assert counts == [0, env.num_envs]
+    rate, over_njmax = bare_physics(env, steps=2, from_env_state=True)
+    assert rate > 0 and over_njmax == env.num_envs

@@ -35,7 +35,7 @@ def config_class(kind: str) -> type:
     return _resolve(ENV_KINDS[check_kind(kind)][0])
 
 
-def make_env(task: Any, num_envs: int, device: str, seed: int, cost_kind: str):
-    """Build the VecEnv for ``task`` (its ``env`` field picks the class)."""
+def make_env(task: Any, num_envs: int, device: str, seed: int, cost_kind: str, capture: bool = True):
+    """Build the VecEnv for ``task`` (its ``env`` field picks the class); ``capture=False``: eager physics."""
     env_class = _resolve(ENV_KINDS[check_kind(getattr(task, "env", "locomotion"))][1])
-    return env_class(task, num_envs=num_envs, device=device, seed=seed, cost_kind=cost_kind)
+    return env_class(task, num_envs=num_envs, device=device, seed=seed, cost_kind=cost_kind, capture=capture)
