@@ -135,3 +135,22 @@ def test_env_actor_sees_the_scan_and_the_estimator_fits_it():
     assert torch.allclose(obs["actor"][:, -187:], expected, atol=1e-5)
     # on the run-up (flat) the scan plane is level
     assert (angular_error_deg(env.estimator.normal, torch.tensor([[0.0, 0.0, 1.0]] * 2)) < 1.0).all()
+
+
+def test_the_scan_tells_the_beams_rows_apart_by_about_one_point_per_10_cm():
+    """``legged_firl.eval.scan_width`` on the finer rows: a 50-cm beam reads more scan points on its top than a
+    40-cm one at every lateral offset, while 45 and 40 cm read alike at about half of them (the 0.1-m scan's grain)."""
+    from legged_firl.envs.task import load_task
+    from legged_firl.eval.scan_width import OFFSETS_M, beam_counts, main
+
+    rows = [1.0, 0.85, 0.7, 0.6, 0.5, 0.45, 0.4, 0.35, 0.3]
+    task = load_task("platform_beam", [("terrain.num_cols", 1), ("terrain.params.difficulty.rows", rows)])
+    by_width = {round(r.width_m, 2): r.counts for r in beam_counts(task)}
+    assert sorted(by_width) == sorted(rows)
+    assert all(len(c) == len(OFFSETS_M) for c in by_width.values())
+    assert all(a > b for a, b in zip(by_width[0.5], by_width[0.4], strict=True))
+    same = sum(a == b for a, b in zip(by_width[0.45], by_width[0.4], strict=True))
+    assert len(OFFSETS_M) // 3 <= same <= 2 * len(OFFSETS_M) // 3  # 10 of the 21 offsets
+    medians = [float(np.median(by_width[w])) for w in sorted(by_width)]
+    assert medians == sorted(medians)  # wider beams never read fewer points
+    assert main(["--task", "ramp_climb"]) == 2
