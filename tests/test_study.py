@@ -857,6 +857,36 @@ def test_a_family_of_tests_is_holm_adjusted_and_the_verdicts_follow(tmp_path: Pa
     assert pair[0].checks[0].ours.endswith("Holm p = 0.100 (2 tests)")
 
 
+def test_an_untestable_member_of_a_family_still_counts_in_holms_correction(tmp_path: Path):
+    """A plan fixes three hypotheses; where one cannot be tested (too few runs satisfy its ``given``), Holm
+    still corrects over three (the untestable one as p = 1), not over the two that could be tested."""
+    from legged_firl.errors import InputError
+    from legged_firl.study.claims import apply_families, evaluate_claim
+
+    root = _claim_results(tmp_path)  # ppo cvar 6, 7, 8 > firl 3.0–3.2: each testable member p = 0.05
+
+    def member(claim_id: str, **test: object) -> dict:
+        claim = _test_claim(claim_id, "primary")
+        claim["check"][0]["test"].update(alpha=0.12, **test)
+        return claim
+
+    short = member("energy", given="eval.cvar_cost<7.5", min_kept=3)  # keeps ppo 2 of 3 (6, 7), firl 3
+    results = apply_families([evaluate_claim(root, c) for c in (member("a"), member("b"), short)])
+    assert "kept 2 vs 3 (fewer than 3): not testable" in results[2].checks[0].ours
+    assert results[2].verdict == "inconclusive"
+    # 0.05 · 3 = 0.15 ≥ 0.12: over the two testable ones alone it would be 0.05 · 2 = 0.10 < 0.12 and hold
+    assert [r.verdict for r in results[:2]] == ["inconclusive", "inconclusive"]
+    assert all("Holm p = 0.150 (3 tests)" in r.checks[0].ours for r in results[:2])
+    pair = apply_families([evaluate_claim(root, c) for c in (member("a"), member("b"))])
+    assert [r.verdict for r in pair] == ["holds", "holds"]
+    # without min_kept the same condition is testable on 2 vs 3 runs (p = 1 / C(5, 2) = 0.1)
+    loose = evaluate_claim(root, member("energy", given="eval.cvar_cost<7.5"))
+    assert loose.checks[0].p_value == pytest.approx(0.1)
+    for bad in (0, "3", True):
+        with pytest.raises(InputError, match="min_kept"):
+            evaluate_claim(root, member("bad", min_kept=bad))
+
+
 def test_a_test_for_less_reads_as_less_and_gives_the_same_p(tmp_path: Path):
     from legged_firl.study.claims import evaluate_claim
 

@@ -13,10 +13,13 @@ and, optionally, **gates**. Each check compares one number per run, ``CONDITION.
   where all of it is worse than the paper's number, *for* where none of it is;
 - a test fixed before its runs (``test = {...}``, :func:`legged_firl.study.stats.group_test`): *for*
   where its primary p is below ``alpha``, unclear otherwise (a test that does not confirm refutes nothing).
+  ``min_kept = K`` makes it *not testable* (unclear) where either group has fewer than K runs satisfying its
+  ``given`` (e.g. energy per metre among the runs that cross: K = 3).
 
 A test may name a ``family``: the raw p-values of every test in one family (across claims) are Holm-
 adjusted (:func:`legged_firl.eval.stats.holm`) before they are compared with ``alpha``, so several primary
-hypotheses share one family-wise error rate. A claim may name the ``plan`` it was fixed in (a file in the
+hypotheses share one family-wise error rate; a member that is not testable counts as p = 1, so the
+correction is over every hypothesis the plan fixed. A claim may name the ``plan`` it was fixed in (a file in the
 repository, e.g. ``docs/study-plan.md``): every run it rests on must record that file's sha256 in its
 ``run.json`` (``study.py run --plan``), else the verdict is **inconclusive** — a run made under another plan,
 or none, cannot confirm what the plan fixed — and git must show the plan committed before every one of those
@@ -214,16 +217,30 @@ def _run_test(root: Path, claim: Mapping[str, Any], check: Mapping[str, Any]) ->
         spec.get("alternative", "greater"),
     )
     alpha = float(spec.get("alpha", 0.05))
+    min_kept = spec.get("min_kept", 1)
+    if not isinstance(min_kept, int) or isinstance(min_kept, bool) or min_kept < 1:
+        raise InputError(f"claim {claim['id']!r}: test min_kept {min_kept!r} is not allowed; must be an integer >= 1")
     kept_a = sum(r.given for r in result.group_a)
     kept_b = sum(r.given for r in result.group_b)
     given = f" given `{result.given}`" if result.given else ""
     sign = {"greater": ">", "less": "<"}.get(spec.get("alternative", "greater"), "≠")
     text = f"fixed-before test: `{result.metric}`{given}, {' + '.join(spec['a'])} {sign} {' + '.join(spec['b'])}"
-    if result.primary is None:
-        return CheckResult(text, f"kept {kept_a} vs {kept_b}: not testable", "–", "unclear")
+    family = str(spec.get("family", ""))
+    if result.primary is None or min(kept_a, kept_b) < min_kept:
+        # A hypothesis fixed in a family stays one of its members when it cannot be tested: it counts as p = 1,
+        # so Holm still corrects over every hypothesis the plan named (not over the testable ones alone).
+        short = f" (fewer than {min_kept})" if min_kept > 1 else ""
+        return CheckResult(
+            text,
+            f"kept {kept_a} vs {kept_b}{short}: not testable",
+            "–",
+            "unclear",
+            1.0 if family else None,
+            alpha,
+            family,
+        )
     p = result.primary.p_value
     ours = f"kept {kept_a}/{len(result.group_a)} vs {kept_b}/{len(result.group_b)}, p = {p:.3f}"
-    family = str(spec.get("family", ""))
     ci = f"one-sided exact, α = {alpha:g}" + (f", Holm over family {family!r}" if family else "")
     return CheckResult(text, ours, ci, "for" if p < alpha else "unclear", p, alpha, family)
 
