@@ -104,6 +104,12 @@ def build_parser() -> OneLineArgumentParser:
         action="store_true",
         help="train with --rollout-graph (cuda: each rollout step, policy and env, as one graph); evaluation is eager",
     )
+    run.add_argument(
+        "--update-graph",
+        action="store_true",
+        help="train with --set algo.update_graph=true (the PPO update as one graph); a speed option, not a --set"
+        " variant: the runs stay the defaults' in compare and claims, and run.json lists the graphs trained with",
+    )
     run.add_argument("--dry-run", action="store_true", help="print the train.py command lines and exit")
     pack = sub.add_parser("pack", help="trained runs' work folders in one small tarball, for --stage eval elsewhere")
     pack.add_argument("--work", default="runs/study", help="the work folder trained into (default runs/study/)")
@@ -209,6 +215,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         conditions=_split(args.conditions) or tuple(layout.CONDITIONS),
         step_graph=args.step_graph,
         rollout_graph=args.rollout_graph,
+        update_graph=args.update_graph,
     )
     if args.dry_run:
         for run in runs:

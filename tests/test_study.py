@@ -108,6 +108,10 @@ def test_harder_condition_is_one_row_up_and_stays_on_the_terrain(tmp_path: Path)
     assert "--rollout-graph" not in plan.train_argv(graphed, SCRIPTS)
     rolled = _plan(tmp_path, device="cuda", step_graph=True, rollout_graph=True)[0]
     assert "--rollout-graph" in plan.train_argv(rolled, SCRIPTS)
+    assert "algo.update_graph=true" not in plan.train_argv(rolled, SCRIPTS) and rolled.train_graphs == [
+        "step",
+        "rollout",
+    ]
     assert "--rollout-graph" not in plan.play_argv(rolled, Path("m.pt"), "eval", "eval.row=3", SCRIPTS)
 
 
@@ -304,6 +308,8 @@ def test_cli_dry_run_and_bad_method_exit_2(tmp_path: Path):
     assert "--step-graph" not in dry.stdout
     graphed = run_main("study.py", *common, "--methods", "ppo", "--device", "cuda", "--step-graph", "--dry-run")
     assert graphed.returncode == 0 and "--device cuda" in graphed.stdout and "--step-graph" in graphed.stdout
+    updated = run_main("study.py", *common, "--methods", "ppo", "--update-graph", "--dry-run")
+    assert updated.returncode == 0 and "--set algo.update_graph=true" in updated.stdout
     on_cpu = run_main("study.py", *common, "--methods", "ppo", "--device", "cpu", "--step-graph")
     assert on_cpu.returncode == 2 and "--step-graph with --device 'cpu' is not allowed" in on_cpu.stderr
     rolled_cpu = run_main("study.py", *common, "--methods", "ppo", "--device", "cpu", "--rollout-graph")
@@ -981,6 +987,16 @@ def test_run_json_records_the_plan_the_run_was_trained_under(tmp_path: Path):
     (other,) = _plan(tmp_path / "no_plan", **budget, conditions=["eval"])
     assert runner.execute_run(other, scripts, {"card": "cpu", "commit": "x"}).status == "ok"
     assert "plan_sha256" not in json.loads((other.result_dir / layout.DONE_FILE).read_text())
+    assert "train_graphs" not in json.loads((other.result_dir / layout.DONE_FILE).read_text())
+    # the update graph is a speed option: recorded as trained, and no --set variant of the defaults
+    (fast,) = _plan(tmp_path / "update_graph", **budget, conditions=["eval"], update_graph=True)
+    argv = plan.train_argv(fast, scripts)
+    assert argv[argv.index("--set") + 1] == "algo.update_graph=true" and fast.extra_sets == ()
+    assert runner.execute_run(fast, scripts, {"card": "cpu", "commit": "x"}).status == "ok"
+    info = json.loads((fast.result_dir / layout.DONE_FILE).read_text())
+    assert info["train_graphs"] == ["update"] and info["extra_sets"] == []
+    assert (fast.result_dir / "eval" / "metrics.json").is_file()
+    assert not (fast.result_dir / "eval" / SWEEP_POINT_FILE).exists()
     done = run_main(
         "study.py",
         "run",

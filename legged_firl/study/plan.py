@@ -69,6 +69,18 @@ class StudyRun:
     """Train and evaluate with ``--step-graph`` (CUDA: the whole env step replayed as one graph)."""
     rollout_graph: bool = False
     """Train with ``--rollout-graph`` (CUDA: each rollout step, policy and env, replayed as one graph)."""
+    update_graph: bool = False
+    """Train with ``--set algo.update_graph=true`` (the PPO update as one graph). A speed option like the two
+    above, so not in ``extra_sets``: a run trained with it is no ``--set`` variant of the defaults."""
+
+    @property
+    def train_graphs(self) -> list[str]:
+        """The graphs training uses (``step``, ``rollout``, ``update``), for the run's ``run.json``."""
+        return [
+            name
+            for name, on in (("step", self.step_graph), ("rollout", self.rollout_graph), ("update", self.update_graph))
+            if on
+        ]
 
     @property
     def env_steps(self) -> int:
@@ -116,6 +128,7 @@ def plan_study(
     conditions: Sequence[str] = tuple(CONDITIONS),
     step_graph: bool = False,
     rollout_graph: bool = False,
+    update_graph: bool = False,
 ) -> list[StudyRun]:
     """Every (task, method, seed), task-major then seed then method (so a cut-short study has whole seeds).
 
@@ -171,6 +184,7 @@ def plan_study(
             conditions=tuple(c for c in CONDITIONS if c in conditions),
             step_graph=step_graph,
             rollout_graph=rollout_graph,
+            update_graph=update_graph,
         )
         for task in tasks
         for seed in seeds
@@ -199,6 +213,8 @@ def train_argv(
         argv.append("--step-graph")
     if run.rollout_graph:
         argv.append("--rollout-graph")
+    if run.update_graph:
+        argv += ["--set", "algo.update_graph=true"]
     for spec in run.extra_sets:
         argv += ["--set", spec]
     return argv

@@ -116,6 +116,8 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
         }
         if "plan_sha256" in environment:
             trained_on["plan_sha256"] = environment["plan_sha256"]
+        if run.train_graphs:
+            trained_on["graphs"] = run.train_graphs
         write_text_atomic(trained_file, json.dumps(trained_on) + "\n")
         if code != 0:
             return StudyOutcome(run, "failed", f"train.py exited with {code}; see {log}")
@@ -163,6 +165,8 @@ def execute_run(run: StudyRun, scripts_dir: Path, environment: dict[str, str], s
     plan_sha256 = trained.get("plan_sha256") if trained else environment.get("plan_sha256")
     if plan_sha256:
         done["plan_sha256"] = plan_sha256
+    if trained.get("graphs"):  # as trained (an evaluation elsewhere may run eagerly)
+        done["train_graphs"] = trained["graphs"]
     write_text_atomic(run.result_dir / DONE_FILE, json.dumps(done, indent=2) + "\n")
     return _add_checkpoint_evals(run, scripts_dir, environment) or StudyOutcome(run, "ok", str(run.result_dir))
 
