@@ -59,14 +59,12 @@ def beam_counts(task: TaskConfig) -> list[BeamRow]:
         sx, sy, _, yaw = (float(v) for v in grid.starts[r, 0])
         ahead = np.array([math.cos(yaw), math.sin(yaw)])
         left = np.array([-math.sin(yaw), math.cos(yaw)])
-        centre = torch.tensor(np.array([sx, sy]) + ALONG_M * ahead, dtype=torch.float32)[None]  # [1, 2]
-        top = ground.height(centre)[0]  # the beam's top on its centre line
-        counts = []
-        for c in OFFSETS_M:
-            base = torch.tensor(np.array([sx, sy]) + ALONG_M * ahead + c * left, dtype=torch.float32)[None]  # [1, 2]
-            xy = scan_world_xy(points, base, torch.tensor([yaw]))  # [1, S, 2]
-            heights = ground.height(xy.reshape(-1, 2))  # [S]
-            counts.append(int((heights[under] > top - TOP_TOL_M).sum()))
+        centre = np.array([sx, sy]) + ALONG_M * ahead
+        top = ground.height(torch.tensor(centre, dtype=torch.float32)[None])[0]  # the beam's top on its centre line
+        bases = torch.tensor(centre + np.outer(OFFSETS_M, left), dtype=torch.float32)  # [O, 2]
+        xy = scan_world_xy(points, bases, torch.full((len(OFFSETS_M),), yaw))  # [O, S, 2]
+        heights = ground.height(xy.reshape(-1, 2)).reshape(len(OFFSETS_M), -1)  # [O, S]
+        counts = (heights[:, under] > top - TOP_TOL_M).sum(dim=1).tolist()
         rows.append(BeamRow(r, float(grid.difficulty[r]), counts))
     return rows
 

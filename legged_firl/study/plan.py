@@ -155,10 +155,9 @@ def plan_study(
             raise InputError(f"--conditions: {condition!r} is not a condition; allowed: {', '.join(CONDITIONS)}")
     if not conditions:
         raise InputError(f"--conditions needs at least one of: {', '.join(CONDITIONS)}")
-    if step_graph and not device.startswith("cuda"):
-        raise InputError(f"--step-graph with --device {device!r} is not allowed; it needs cuda or cuda:I")
-    if rollout_graph and not device.startswith("cuda"):
-        raise InputError(f"--rollout-graph with --device {device!r} is not allowed; it needs cuda or cuda:I")
+    for flag, on in (("--step-graph", step_graph), ("--rollout-graph", rollout_graph)):
+        if on and not device.startswith("cuda"):
+            raise InputError(f"{flag} with --device {device!r} is not allowed; it needs cuda or cuda:I")
     iterations = iterations_for(env_steps, num_envs)
     ranges.check_int("--env-steps / (--num-envs · 24)", iterations, 1, ranges.MAX_ITERATIONS)
     for checkpoint in checkpoints:
