@@ -1,6 +1,7 @@
 """Compare evaluated runs over seeds: Markdown and CSV tables with 95% CIs, and a Pareto plot.
 
     python scripts/compare.py RUN_DIR... [--baseline ppo] [--out DIR] [--metrics k1,k2] [--sweep algo.alpha]
+        [--per-seed k1,k2]
 
 Each RUN_DIR holds play.py's metrics.json (or eval/metrics.json) with a "run" field
 {"task", "algo", "seed"}; see legged_firl.eval.compare for the format and the statistics. With
@@ -32,6 +33,9 @@ def build_parser() -> OneLineArgumentParser:
         metavar="KEY",
         help="a --set key (algo.alpha, cost.eta) to plot each metric against, or 'iteration' (the checkpoints)",
     )
+    parser.add_argument(
+        "--per-seed", default="", metavar="K1,K2", help="metrics also listed seed by seed, lowest and highest"
+    )
     return parser
 
 
@@ -39,7 +43,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Write and print the comparison; returns the exit status."""
     args = build_parser().parse_args(argv)
     metrics = [key for key in args.metrics.split(",") if key] if args.metrics is not None else None
-    comparison = compare_runs(args.run_dirs, metrics=metrics, baseline=args.baseline, sweep=args.sweep)
+    per_seed = [key for key in args.per_seed.split(",") if key]
+    comparison = compare_runs(
+        args.run_dirs, metrics=metrics, baseline=args.baseline, sweep=args.sweep, per_seed=per_seed
+    )
     print(write_comparison(args.out, comparison), end="")
     return 0
 

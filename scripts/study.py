@@ -6,6 +6,8 @@
         [--num-envs 4096] [--device cuda] [--parallel 6] [--episodes 200]
         [--results results] [--work runs/study] [--set k=v ...] [--stage all|train|eval]
         [--checkpoints 250,300,...] [--conditions eval,perturbed,...] [--dry-run]
+    python scripts/study.py adopt --eval eval=DIR [--eval harder=DIR ...] --results R
+        [--checkpoint CK] [--set k=v ...] [--num-envs N] --card CARD --commit SHA
     python scripts/study.py pack --work runs/study --out trained.tar.gz [--checkpoints 50,100]
     python scripts/study.py report [--no-figures]
     python scripts/study.py report --results R [more ...] --out DIR [--no-figures]
@@ -21,6 +23,8 @@ checkpoints (on ``--device``) without training;
 ``--checkpoints`` evaluates the checkpoints of those iterations too (the eval condition; done runs
 get the ones they lack), for evaluated learning curves; ``--conditions`` evaluates only those
 conditions now (when CPU time is short), and a later call without it adds the rest to the done runs.
+``adopt`` turns a run trained with train.py and evaluated with play.py into the same summary
+(legged_firl.study.adopt), e.g. a run under a wall-time budget.
 ``pack`` writes every trained run of a work folder into one tarball without the env state its
 checkpoints carry for an exact resume (legged_firl.study.pack): train on a GPU, pack, evaluate on a CPU.
 ``report`` regenerates every published table of docs/results/study.toml from the committed
@@ -117,6 +121,22 @@ def build_parser() -> OneLineArgumentParser:
     pack.add_argument(
         "--checkpoints", default="", metavar="N,...", help="iterations packed besides each run's final checkpoint"
     )
+    adopt = sub.add_parser("adopt", help="a run trained with train.py and evaluated with play.py, as a study summary")
+    adopt.add_argument(
+        "--eval",
+        action="append",
+        required=True,
+        metavar="CONDITION=DIR",
+        help=f"play.py's output (metrics.json) of one condition ({', '.join(CONDITIONS)}); eval is required; repeat",
+    )
+    adopt.add_argument("--results", required=True, help="the results folder the run's summary goes into")
+    adopt.add_argument("--checkpoint", default="", help="the run's final checkpoint (its settings are checked)")
+    adopt.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a --set it trained with")
+    adopt.add_argument("--num-envs", type=int, default=None, help="worlds it trained (only without --checkpoint)")
+    adopt.add_argument("--card", required=True, help="the card it trained on, e.g. 'NVIDIA H200'")
+    adopt.add_argument("--commit", required=True, help="the commit of the tree it trained on")
+    adopt.add_argument("--train-wall-s", type=float, default=None, help="its training wall time")
+    adopt.add_argument("--eval-card", default="", help="where it was evaluated, e.g. 'AMD EPYC, 2 cores'")
     report = sub.add_parser("report", help="tables, figures and verdicts of the finished runs")
     report.add_argument(
         "--results", nargs="+", default=[], help="results folder(s), reported as one into --out (default: the spec's)"
@@ -164,6 +184,28 @@ def main(argv: Sequence[str] | None = None) -> int:
         from legged_firl.study.report import write_report
 
         print(write_report(args.results, args.out, figures=not args.no_figures), end="")
+        return 0
+    if args.command == "adopt":
+        from legged_firl.study.adopt import adopt_run
+
+        evaluations: dict[str, Path] = {}
+        for spec in args.eval:
+            condition, sep, folder = spec.partition("=")
+            if not sep or not folder or condition in evaluations:
+                parser.error(f"--eval {spec!r} is not allowed; allowed: CONDITION=DIR, each condition once")
+            evaluations[condition] = Path(folder)
+        target = adopt_run(
+            evaluations,
+            Path(args.results),
+            checkpoint=Path(args.checkpoint) if args.checkpoint else None,
+            sets=args.set,
+            card=args.card,
+            commit=args.commit,
+            num_envs=args.num_envs,
+            train_wall_s=args.train_wall_s,
+            eval_card=args.eval_card,
+        )
+        print(f"study: adopted {target} ({', '.join(evaluations)})")
         return 0
     if args.command == "pack":
         from legged_firl.study.pack import pack_runs

@@ -424,6 +424,20 @@ def test_compare_groups_variants_apart(tmp_path: Path) -> None:
     assert compare.compare_runs(dirs, baseline="firl [alpha=0.5]").groups[0].normalised["energy_per_m"].mean == 0.3
 
 
+def test_compare_lists_the_per_seed_columns_with_their_lowest_and_highest_seed(run_dirs: list[Path]) -> None:
+    result = compare.compare_runs(run_dirs, metrics=["energy_per_m", "fall_rate"], per_seed=["energy_per_m"])
+    lines = compare.to_markdown(result).splitlines()
+    for algo, table in METHODS.items():
+        values = table["energy_per_m"]
+        listed = ", ".join(f"{seed}: {value:.4g}" for seed, value in enumerate(values))
+        row = f"| ramp_climb | {algo} | energy_per_m | {listed} | {min(values):.4g} | {max(values):.4g} |"
+        assert row in lines, lines
+    assert not any("| ppo | fall_rate |" in line for line in lines)  # only the columns named
+    assert "Seed by seed" not in compare.to_markdown(compare.compare_runs(run_dirs))
+    with pytest.raises(InputError, match="per_seed torque_p95"):
+        compare.compare_runs(run_dirs, metrics=["energy_per_m"], per_seed=["torque_p95"])
+
+
 def test_compare_refuses_runs_of_one_task_scored_with_different_rulers(tmp_path: Path) -> None:
     def scored(root: str, algo: str, eta: float | None) -> Path:
         run_dir = write_run(tmp_path / root, algo, 0, {"cvar_cost": 2.0})

@@ -235,3 +235,70 @@ def test_play_rows_writes_a_row_table_and_refuses_a_missing_row_before_writing(t
     proc = run_main("play.py", "--checkpoint", ckpt, "--episodes", "2", "--rows", "0", "3", "--out", str(bad))
     assert proc.returncode == 2 and "eval.row" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
     assert not bad.exists()
+
+
+def test_adopt_files_a_train_py_run_as_a_study_summary_and_refuses_what_does_not_match(
+    trained_run: Path, tmp_path: Path
+):
+    """study.py adopt: the real run and play.py's real reports become a study result folder that
+    compare.py reads; a wrong --set, a report of another condition or run, and an unnamed setting
+    are refused with one line and nothing written."""
+    from legged_firl.eval.runs import load_run
+    from legged_firl.study.adopt import _checked_sets
+
+    ckpt = trained_run / "model_1.pt"
+    reports = {}
+    for condition, extra in (("eval", []), ("stochastic", ["--set", "eval.stochastic=true"])):
+        out = tmp_path / condition
+        proc = run_main(
+            "play.py", "--checkpoint", str(ckpt), "--episodes", "2", "--num-envs", "2", "--out", str(out), *extra
+        )
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        reports[condition] = out
+    results = tmp_path / "results"
+    common = ["--results", str(results), "--card", "NVIDIA H200", "--commit", "abc1234"]
+    bad = [
+        (
+            ["--eval", f"eval={reports['eval']}", "--checkpoint", str(ckpt), "--set", "reward.progress=99"],
+            "reward.progress",
+        ),
+        (["--eval", f"eval={reports['stochastic']}", "--checkpoint", str(ckpt)], "policy 'stochastic'"),
+        (["--eval", f"stochastic={reports['stochastic']}", "--checkpoint", str(ckpt)], "no eval=DIR"),
+        (["--eval", f"eval={reports['eval']}", "--eval", f"wobbly={reports['eval']}"], "wobbly"),
+        (["--eval", f"eval={reports['eval']}"], "--num-envs"),
+        (["--eval", f"eval={reports['eval']}", "--checkpoint", str(trained_run / "model_0.pt")], "model_1.pt"),
+    ]
+    for args, named in bad:
+        proc = run_main("study.py", "adopt", *args, *common)
+        assert proc.returncode == 2 and named in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, (
+            args,
+            proc.stderr,
+        )
+        assert not results.exists()
+    args = ["--eval", f"eval={reports['eval']}", "--eval", f"stochastic={reports['stochastic']}"]
+    proc = run_main("study.py", "adopt", *args, "--checkpoint", str(ckpt), *common, "--train-wall-s", "12.5")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    result = results / "flat" / "ppo" / "seed0"
+    done = json.loads((result / "run.json").read_text())
+    assert (done["iterations"], done["num_envs"], done["env_steps"]) == (2, 16, 2 * 24 * 16)
+    assert (done["card"], done["commit"], done["train_wall_s"], done["sets_checked"]) == (
+        "NVIDIA H200",
+        "abc1234",
+        12.5,
+        True,
+    )
+    assert sorted(done["conditions"]) == ["eval", "stochastic"] and done["extra_sets"] == []
+    for condition, folder in reports.items():
+        assert json.loads((result / condition / "metrics.json").read_text()) == json.loads(
+            (folder / "metrics.json").read_text()
+        )
+    assert (result / "config.json").is_file() and (result / "scalars.csv").read_text().startswith("iteration,")
+    loaded = load_run(result)
+    assert (loaded.task, loaded.algo, loaded.seed, loaded.variant) == ("flat", "ppo", 0, "")
+    again = run_main("study.py", "adopt", *args, "--checkpoint", str(ckpt), *common)
+    assert again.returncode == 2 and "already there" in again.stderr
+    # A run that changed a setting no --set names is not filed as the defaults' run.
+    task_config = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]["task_config"]
+    task_config["reward"]["progress"] = task_config["reward"]["progress"] + 1.0
+    with pytest.raises(Exception, match="reward.progress"):
+        _checked_sets([], task_config, "ppo", ckpt)

@@ -133,6 +133,8 @@ class Comparison:
     """Sorted by task, then label (a sweep's: by task, algo, then value)."""
     sweep: str | None = None
     """The swept ``--set`` key; None for a plain comparison."""
+    per_seed: tuple[str, ...] = ()
+    """Metrics (among ``metrics``) also tabulated seed by seed, with their lowest and highest seed."""
 
 
 def mean_ci95(values: Sequence[float]) -> MetricStat:
@@ -231,10 +233,12 @@ def compare_runs(
     metrics: Sequence[str] | None = None,
     baseline: str | None = None,
     sweep: str | None = None,
+    per_seed: Sequence[str] = (),
 ) -> Comparison:
     """Load ``run_dirs``, group them by (task, algo, variant) and summarise every metric over seeds.
 
-    With ``sweep``, each group also gets its value of that ``--set`` key (module docstring).
+    With ``sweep``, each group also gets its value of that ``--set`` key (module docstring); ``per_seed``
+    names columns the Markdown also lists seed by seed, lowest and highest (a rule that reads a worst seed).
     Raises :class:`~legged_firl.errors.InputError` for a directory without a report, a report
     without a valid ``"run"`` field, the same (task, algo, variant, seed) twice, a metric in no
     report, a baseline that is not one of the runs' methods, or a swept setting that cannot be read.
@@ -270,6 +274,8 @@ def compare_runs(
         if unknown:
             raise InputError(f"--metrics {','.join(unknown)}: not in the reports; allowed: {', '.join(available)}")
         columns = tuple(metrics)
+    if unlisted := [key for key in per_seed if key not in columns]:
+        raise InputError(f"per_seed {','.join(unlisted)}: not a table column; allowed: {', '.join(columns)}")
     summaries = {key: _summarise(group) for key, group in groups.items()}
     baseline_of_task = _resolve_baseline(baseline, groups) if baseline is not None else {}
     swept = _sweep_values(sweep, groups) if sweep is not None else {}
@@ -294,7 +300,7 @@ def compare_runs(
                 sweep_value=swept.get(key),
             )
         )
-    return Comparison(metrics=columns, baseline=baseline, groups=tuple(result), sweep=sweep)
+    return Comparison(metrics=columns, baseline=baseline, groups=tuple(result), sweep=sweep, per_seed=tuple(per_seed))
 
 
 def _shown(group: GroupSummary) -> dict[str, MetricStat]:
@@ -326,6 +332,16 @@ def to_markdown(comparison: Comparison) -> str:
             stat = shown.get(key, MetricStat(math.nan, math.nan, 0))
             cells.append(f"{_fmt(stat.mean)} ± {_fmt(stat.ci95)}")
         lines.append(f"| {group.task} | {group.label} | {len(group.seeds)} | " + " | ".join(cells) + " |")
+    if comparison.per_seed:
+        lines += ["", "Seed by seed (raw values), with the lowest and highest seed:", ""]
+        lines += ["| task | method | metric | seed: value | lowest | highest |", "|---|---|---|---|---|---|"]
+        for group in comparison.groups:
+            for key in comparison.per_seed:
+                values = group.per_seed[key]
+                listed = ", ".join(f"{seed}: {_fmt(value)}" for seed, value in zip(group.seeds, values, strict=True))
+                finite = [value for value in values if math.isfinite(value)]
+                low, high = (_fmt(min(finite)), _fmt(max(finite))) if finite else ("–", "–")
+                lines.append(f"| {group.task} | {group.label} | {key} | {listed} | {low} | {high} |")
     return "\n".join(lines) + "\n"
 
 

@@ -6,7 +6,8 @@ The spec (``docs/results/study.toml``, :data:`SPEC_FILE`) lists
   pooled, into ``docs/results/<out>/``;
 - ``[[compare]]``: a comparison of run folders named by glob patterns (``{condition}`` stands for each
   condition), e.g. a sweep of one ``--set`` key across several results folders, into
-  ``docs/results/<out>/<condition>/``;
+  ``docs/results/<out>/<condition>/`` (``per_seed = [metric, ...]`` lists those columns seed by seed too,
+  with the lowest and highest seed, for a rule that reads a worst seed);
 - ``[[claim]]``: the paper's claims and the rule each is judged by (:mod:`legged_firl.study.claims`).
 
 Everything is read from the committed run summaries. The Markdown and CSV tables it writes are
@@ -42,7 +43,7 @@ DOCS_WITH_BLOCKS = (RESULTS_DOC, README)
 CLAIMS_FILE = "claims.md"
 """The claim tables' own file under :data:`OUT_DIR`."""
 _BLOCK = re.compile(r"(<!-- generated: ([A-Za-z0-9_.-]+) -->\n)(.*?)(<!-- end generated -->)", re.DOTALL)
-_KEYS = {"report": {"out", "results"}, "compare": {"out", "runs", "metrics", "sweep", "baseline", "extra"}}
+_KEYS = {"report": {"out", "results"}, "compare": {"out", "runs", "metrics", "sweep", "baseline", "extra", "per_seed"}}
 
 
 def load_spec(path: Path) -> dict[str, Any]:
@@ -68,7 +69,11 @@ def _compare(root: Path, out: Path, entry: Mapping[str, Any], figures: bool) -> 
             continue
         metrics = list(entry["metrics"]) + list(entry.get("extra", {}).get(condition, []))
         comparison = compare_runs(
-            dirs, metrics=metrics, baseline=entry.get("baseline") or None, sweep=entry.get("sweep") or None
+            dirs,
+            metrics=metrics,
+            baseline=entry.get("baseline") or None,
+            sweep=entry.get("sweep") or None,
+            per_seed=entry.get("per_seed", ()),
         )
         write_tables(out / condition, comparison, figures)
 
