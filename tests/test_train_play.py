@@ -243,6 +243,7 @@ def test_adopt_files_a_train_py_run_as_a_study_summary_and_refuses_what_does_not
     """study.py adopt: the real run and play.py's real reports become a study result folder that
     compare.py reads; a wrong --set, a report of another condition or run, and an unnamed setting
     are refused with one line and nothing written."""
+    from legged_firl.errors import InputError
     from legged_firl.eval.runs import load_run
     from legged_firl.study.adopt import _checked_sets
 
@@ -300,5 +301,5 @@ def test_adopt_files_a_train_py_run_as_a_study_summary_and_refuses_what_does_not
     # A run that changed a setting no --set names is not filed as the defaults' run.
     task_config = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]["task_config"]
     task_config["reward"]["progress"] = task_config["reward"]["progress"] + 1.0
-    with pytest.raises(Exception, match="reward.progress"):
+    with pytest.raises(InputError, match="reward.progress"):
         _checked_sets([], task_config, "ppo", ckpt)

@@ -57,16 +57,14 @@ def _read_report(folder: Path) -> dict[str, Any]:
     return report
 
 
-def _identity(report: Mapping[str, Any]) -> tuple[str, str, int, str, int]:
+def _identity(report: Mapping[str, Any], where: Path) -> tuple[str, str, int, str, int]:
+    """(task, algorithm, seed, checkpoint file name, iteration) of the run a report is of."""
     run = report["run"]
+    numbers = [run.get("seed", -1), run.get("iteration", -1)]
+    if any(isinstance(value, bool) or not isinstance(value, int) for value in numbers):
+        raise InputError(f"{where}/metrics.json: run seed/iteration {numbers!r}; allowed: integers, as play.py writes")
     checkpoint = Path(str(run.get("checkpoint", ""))).name
-    return (
-        str(run.get("task")),
-        str(run.get("algo")),
-        int(run.get("seed", -1)),
-        checkpoint,
-        int(run.get("iteration", -1)),
-    )
+    return str(run.get("task")), str(run.get("algo")), numbers[0], checkpoint, numbers[1]
 
 
 def _check_condition(condition: str, report: Mapping[str, Any], rows: tuple[int, int], path: Path) -> None:
@@ -154,7 +152,7 @@ def adopt_run(
     if not card or not commit:
         raise InputError("--card and --commit are required: the card and the tree's commit the run trained on")
     reports = {condition: _read_report(Path(folder)) for condition, folder in evaluations.items()}
-    identities = {condition: _identity(report) for condition, report in reports.items()}
+    identities = {condition: _identity(report, Path(evaluations[condition])) for condition, report in reports.items()}
     task, algo, seed, checkpoint_name, iteration = identities["eval"]
     for condition, identity in identities.items():
         if identity != identities["eval"]:
