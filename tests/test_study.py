@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import math
 import os
 import shutil
 import subprocess
@@ -1025,3 +1026,60 @@ def test_a_report_links_a_figure_only_where_git_keeps_it(tmp_path: Path):
     assert figure_ref(tmp_path, "ramp_climb/curves.png").startswith("`ramp_climb/curves.png` (drawn by")
     assert figure_ref(tmp_path, "kept/curves.png") == "[kept/curves.png](kept/curves.png)"
     assert figure_ref(tmp_path / "not" / "made", "yet/curves.png").startswith("`yet/curves.png`")  # asked higher up
+
+
+def _arm_run(root: Path, method: str, seed: int, success: float, sets: list[str]) -> None:
+    run = root / "staircase" / method / f"seed{seed}"
+    (run / "eval").mkdir(parents=True)
+    report = {"run": {"task": "staircase", "algo": method, "seed": seed}, "success_rate": success}
+    (run / "eval" / "metrics.json").write_text(json.dumps(report))
+    info = {"task": "staircase", "method": method, "seed": seed, "num_envs": 8192, "env_steps": 1, "extra_sets": sets}
+    (run / layout.DONE_FILE).write_text(json.dumps(info))
+
+
+def test_an_ablation_rule_chooses_the_highest_worst_seed_only_once_every_arm_is_complete(tmp_path: Path):
+    from legged_firl.study.rules import choice, load_arms, rule_markdown
+
+    for method, seed, success in [("ppo", 0, 1.0), ("ppo", 1, 0.9), ("firl", 0, 0.8), ("firl", 1, 0.95)]:
+        _arm_run(tmp_path / "b", method, seed, success, ["algo.entropy_coef=0.01"])
+    for method, seed, success in [("ppo", 0, 1.0), ("ppo", 1, 0.99)]:
+        _arm_run(tmp_path / "c", method, seed, success, ["algo.min_std=0.25"])
+    rule = {
+        "out": "x",
+        "task": "staircase",
+        "metric": "eval.success_rate",
+        "methods": ["ppo", "firl"],
+        "seeds": [0, 1],
+        "arms": [
+            {"name": "(b)", "variant": "algo.entropy_coef=0.01", "results": ["b"], "not_kept": []},
+            {"name": "(c)", "variant": "algo.min_std=0.25", "results": ["c"]},
+            {"name": "(e)", "variant": "algo.max_std=0.5", "results": ["e"]},  # not run yet
+        ],
+    }
+    arms = load_arms(tmp_path, rule)
+    assert [arm.worst for arm in arms[:2]] == [0.8, 0.99] and math.isnan(arms[2].worst)
+    chosen, open_ = choice(arms)
+    assert chosen is None and open_ == {"(b)": True, "(c)": True, "(e)": True}
+    text = rule_markdown(rule, arms)
+    assert "**Not chosen yet**: (c) lacks firl 0, firl 1; (e) lacks ppo 0, ppo 1, firl 0, firl 1." in text
+    assert "| (c) | `algo.min_std=0.25` | 1 | 0.99 | not run | not run | 0.99 | yes |" in text
+    # (c) complete below (b)? No: (c)'s FiRL seeds land, its worst falls to 0.7 — (b) is chosen, with (e) dropped.
+    for seed, success in [(0, 0.7), (1, 1.0)]:
+        _arm_run(tmp_path / "c", "firl", seed, success, ["algo.min_std=0.25"])
+    rule["arms"] = rule["arms"][:2]
+    chosen, open_ = choice(load_arms(tmp_path, rule))
+    assert chosen is not None and chosen.name == "(b)" and open_ == {"(b)": True, "(c)": False}
+    # A tie goes to the arm listed first; a run named as not kept is left out of the worst seed, and said so.
+    rule["arms"] = [rule["arms"][1], {**rule["arms"][0], "not_kept": ["firl 0"]}]
+    shutil.rmtree(tmp_path / "b" / "staircase" / "firl" / "seed0")
+    for seed, success in [(0, 0.9), (1, 0.9)]:
+        shutil.rmtree(tmp_path / "c" / "staircase" / "firl" / f"seed{seed}")
+        _arm_run(tmp_path / "c", "firl", seed, success, ["algo.min_std=0.25"])
+    text = rule_markdown(rule, load_arms(tmp_path, rule))
+    assert "**Chosen: (c)** (`algo.min_std=0.25`), worst seed 0.9 (over the kept runs; 1 run not kept)." in text
+    assert "| (b) | `algo.entropy_coef=0.01` | 1 | 0.9 | not kept | 0.95 | 0.9 | no |" in text
+    # A run of another variant in an arm's folder is refused.
+    _arm_run(tmp_path / "c", "ppo", 2, 1.0, ["algo.min_std=0.3"])
+    rule["seeds"] = [0, 1, 2]
+    with pytest.raises(InputError, match="variant 'algo.min_std=0.3'"):
+        load_arms(tmp_path, rule)

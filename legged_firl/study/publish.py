@@ -8,6 +8,8 @@ The spec (``docs/results/study.toml``, :data:`SPEC_FILE`) lists
   condition), e.g. a sweep of one ``--set`` key across several results folders, into
   ``docs/results/<out>/<condition>/`` (``per_seed = [metric, ...]`` lists those columns seed by seed too,
   with the lowest and highest seed, for a rule that reads a worst seed);
+- ``[[rule]]``: an ablation's choice fixed before its runs (the arm with the highest worst seed), into
+  ``docs/results/<out>/rule.md`` (:mod:`legged_firl.study.rules`);
 - ``[[claim]]``: the paper's claims and the rule each is judged by (:mod:`legged_firl.study.claims`).
 
 Everything is read from the committed run summaries. The Markdown and CSV tables it writes are
@@ -32,6 +34,7 @@ from legged_firl.eval.compare import compare_runs
 from legged_firl.study.claims import apply_families, checks_table, evaluate_claim, readme_table, verdict_table
 from legged_firl.study.layout import CONDITIONS
 from legged_firl.study.report import write_report, write_tables
+from legged_firl.study.rules import RULE_FILE, RULE_KEYS, load_arms, rule_markdown
 
 SPEC_FILE = Path("docs") / "results" / "study.toml"
 """The spec, relative to the project root."""
@@ -43,7 +46,11 @@ DOCS_WITH_BLOCKS = (RESULTS_DOC, README)
 CLAIMS_FILE = "claims.md"
 """The claim tables' own file under :data:`OUT_DIR`."""
 _BLOCK = re.compile(r"(<!-- generated: ([A-Za-z0-9_.-]+) -->\n)(.*?)(<!-- end generated -->)", re.DOTALL)
-_KEYS = {"report": {"out", "results"}, "compare": {"out", "runs", "metrics", "sweep", "baseline", "extra", "per_seed"}}
+_KEYS = {
+    "report": {"out", "results"},
+    "compare": {"out", "runs", "metrics", "sweep", "baseline", "extra", "per_seed"},
+    "rule": set(RULE_KEYS),
+}
 
 
 def load_spec(path: Path) -> dict[str, Any]:
@@ -86,6 +93,8 @@ def regenerate(root: Path, out: Path, figures: bool = True) -> dict[str, str]:
         write_report([root / path for path in entry["results"]], out_dir, figures, published_as=home)
     for entry in spec.get("compare", []):
         _compare(root, out / entry["out"], entry, figures)
+    for entry in spec.get("rule", []):
+        write_text_atomic(out / entry["out"] / RULE_FILE, rule_markdown(entry, load_arms(root, entry)))
     results = apply_families([evaluate_claim(root, claim) for claim in spec.get("claim", [])])
     blocks = {
         "verdicts": verdict_table(results),

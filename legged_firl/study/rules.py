@@ -1,0 +1,163 @@
+"""An ablation's choice, fixed before its runs, generated from the committed summaries (``[[rule]]``).
+
+The rule it applies is the exploration ablations' (docs/experiments.md): among the arms listed, the one with the
+highest **worst-seed** value of one metric over every listed method and seed; ties go to the arm listed first
+(list them in the tie-break order fixed with the rule). Spec, in docs/results/study.toml::
+
+    [[rule]]
+    out = "stairs_exploration_ablation"          # docs/results/<out>/rule.md
+    task = "staircase"
+    metric = "eval.success_rate"                 # CONDITION.KEY of each run's summary
+    methods = ["ppo", "firl"]
+    seeds = [0, 1, 2]
+    arms = [
+      { name = "(b) entropy bonus 0.01", variant = "algo.entropy_coef=0.01", results = ["results/stairs_explore_b"],
+        not_kept = ["ppo 0"] },
+      ...
+    ]
+
+An arm's runs are its results folders' runs of the task with those methods and seeds; ``variant`` is the arm's
+``--set`` list as the study names it (sorted, comma-separated; "" for the defaults), and a run of another is refused.
+``not_kept`` names runs that were made but whose files were not kept: they are left out of the worst seed and
+said so beside the choice. The choice is made only when every arm has all its runs (kept or named as not kept);
+until then the table says which runs each arm lacks and whether it can still be chosen (a worst seed can only
+fall as seeds are added, so an arm below a complete arm's worst seed cannot).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from legged_firl.errors import InputError
+from legged_firl.eval.compare import read_json
+from legged_firl.study.layout import DONE_FILE, finished_runs, pooled_runs, variant_name
+from legged_firl.study.stats import read_metric
+
+RULE_FILE = "rule.md"
+RULE_KEYS = frozenset({"out", "task", "metric", "methods", "seeds", "arms", "title"})
+ARM_KEYS = frozenset({"name", "variant", "results", "not_kept"})
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One arm's runs under a rule."""
+
+    name: str
+    variant: str
+    values: dict[tuple[str, int], float]
+    """(method, seed) → the metric, for the kept runs."""
+    not_kept: tuple[tuple[str, int], ...]
+    missing: tuple[tuple[str, int], ...]
+    """Runs the rule asks for that are neither kept nor named as not kept."""
+
+    @property
+    def worst(self) -> float:
+        return min(self.values.values()) if self.values else math.nan
+
+
+def _pair(text: str, rule: Mapping[str, Any]) -> tuple[str, int]:
+    method, _, seed = str(text).partition(" ")
+    if method not in rule["methods"] or not seed.isdigit() or int(seed) not in rule["seeds"]:
+        raise InputError(f"[[rule]] {rule['out']!r}: not_kept {text!r}; allowed: 'METHOD SEED' of the rule's")
+    return method, int(seed)
+
+
+def load_arms(root: Path, rule: Mapping[str, Any]) -> list[Arm]:
+    """Every arm of ``rule`` with its runs' metric (see the module docstring)."""
+    if unknown := set(rule) - RULE_KEYS:
+        raise InputError(f"[[rule]] {sorted(unknown)}: allowed: {', '.join(sorted(RULE_KEYS))}")
+    arms = []
+    for spec in rule["arms"]:
+        if unknown := set(spec) - ARM_KEYS:
+            raise InputError(f"[[rule]] {rule['out']!r} arm {sorted(unknown)}: allowed: {', '.join(sorted(ARM_KEYS))}")
+        declared = str(spec.get("variant", ""))
+        roots = [root / path for path in spec["results"] if finished_runs(root / path)]
+        runs = pooled_runs(roots) if roots else {}  # an arm not run yet: every run "not run"
+        values: dict[tuple[str, int], float] = {}
+        for (task, method, seed_name), path in sorted(runs.items()):
+            seed = int(seed_name.removeprefix("seed"))
+            if task != rule["task"] or method not in rule["methods"] or seed not in rule["seeds"]:
+                continue
+            variant = variant_name(read_json(path / DONE_FILE).get("extra_sets") or [])
+            if variant != declared:
+                raise InputError(
+                    f"[[rule]] {rule['out']!r} arm {spec['name']!r}: {path} is of variant {variant!r}, "
+                    f"the arm's is {declared!r}; allowed: runs of the arm's own --set list"
+                )
+            values[(method, seed)] = read_metric(path, rule["metric"])
+        not_kept = tuple(_pair(text, rule) for text in spec.get("not_kept", []))
+        if kept_twice := sorted(set(not_kept) & set(values)):
+            raise InputError(f"[[rule]] {rule['out']!r} arm {spec['name']!r}: {kept_twice} kept and named not kept")
+        wanted = [(method, seed) for method in rule["methods"] for seed in rule["seeds"]]
+        missing = tuple(pair for pair in wanted if pair not in values and pair not in not_kept)
+        arms.append(Arm(spec["name"], declared, values, not_kept, missing))
+    return arms
+
+
+def choice(arms: Sequence[Arm]) -> tuple[Arm | None, dict[str, bool]]:
+    """The arm chosen (None until every arm is complete) and, per arm, whether it can still be chosen."""
+    complete = [arm for arm in arms if not arm.missing and arm.values]
+    open_ = {}
+    for index, arm in enumerate(arms):
+        beaten = any(
+            other.worst > arm.worst or (other.worst == arm.worst and arms.index(other) < index)
+            for other in complete
+            if other is not arm
+        )
+        open_[arm.name] = not beaten
+    if len(complete) < len(arms):
+        return None, open_
+    best = max(arm.worst for arm in arms)
+    return next(arm for arm in arms if arm.worst == best), open_
+
+
+def _pct(value: float) -> str:
+    return "–" if not math.isfinite(value) else f"{value:.4g}"
+
+
+def rule_markdown(rule: Mapping[str, Any], arms: Sequence[Arm]) -> str:
+    """The rule's table and its choice, as Markdown."""
+    chosen, open_ = choice(arms)
+    methods, seeds = rule["methods"], rule["seeds"]
+    lines = [
+        f"# {rule.get('title', rule['out'])}",
+        "",
+        f"`{rule['task']}`, `{rule['metric']}` of each run; the rule: the arm with the highest worst seed over "
+        f"{', '.join(methods)} × seeds {', '.join(map(str, seeds))}, ties to the arm listed first "
+        "(generated by `python scripts/study.py report` from the committed summaries).",
+        "",
+        "| arm | variant | "
+        + " | ".join(f"{m} {s}" for m in methods for s in seeds)
+        + " | worst kept seed | can be chosen |",
+        "|" + "---|" * (4 + len(methods) * len(seeds)),
+    ]
+    for arm in arms:
+        cells = []
+        for pair in [(m, s) for m in methods for s in seeds]:
+            if pair in arm.values:
+                cells.append(_pct(arm.values[pair]))
+            else:
+                cells.append("not kept" if pair in arm.not_kept else "not run")
+        status = "yes" if open_[arm.name] else "no"
+        lines.append(
+            f"| {arm.name} | `{arm.variant or 'defaults'}` | "
+            + " | ".join(cells)
+            + f" | {_pct(arm.worst)} | {status} |"
+        )
+    lines.append("")
+    if chosen is None:
+        lacking = "; ".join(
+            f"{arm.name} lacks {', '.join(f'{m} {s}' for m, s in arm.missing)}" for arm in arms if arm.missing
+        )
+        lines.append(f"**Not chosen yet**: {lacking}.")
+    else:
+        note = sum(len(arm.not_kept) for arm in arms)
+        caveat = f" (over the kept runs; {note} run{'s' if note != 1 else ''} not kept)" if note else ""
+        lines.append(
+            f"**Chosen: {chosen.name}** (`{chosen.variant or 'defaults'}`), worst seed {_pct(chosen.worst)}{caveat}."
+        )
+    return "\n".join(lines) + "\n"
