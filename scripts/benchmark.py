@@ -53,6 +53,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         action="store_true",
         help="also profile one training iteration in the last setting trained (tables and host reads in the JSON)",
     )
+    parser.add_argument(
+        "--policy",
+        default=None,
+        metavar="CHECKPOINT",
+        help="a train.py checkpoint of --task/--algo: its actor walks the worlds before the timings (their physics"
+        " as trained, instead of random targets)",
+    )
     parser.add_argument("--out", default=None, help="JSON file to write (default: print only)")
     args = parser.parse_args(argv)
     from legged_firl import ranges
@@ -97,6 +104,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             update_graph=args.update_graph,
             rollout_graph=args.rollout_graph,
             profile_iteration=args.profile_iteration,
+            policy=args.policy,
         ),
         on_row=on_row,
     )

@@ -154,6 +154,25 @@ def play_rows(req: PlayRequest, rows: list[int]) -> dict[str, Any]:
     return {**table, "lines": lines}
 
 
+def inference_policy(env: EvalEnv, infos: dict[str, Any], ckpt: Path, device: str) -> Any:
+    """The checkpoint's actor on ``env`` (``infos``: the checkpoint's run record); a checkpoint made for other
+    observation sizes than ``env``'s is refused."""
+    train_cfg = dict(infos["train_cfg"])
+    # Older checkpoints name kl_anneal_steps (now kl_anneal_fraction); evaluation
+    # never uses the KL schedule, so the old key is dropped rather than refused.
+    train_cfg["algorithm"] = {k: v for k, v in train_cfg["algorithm"].items() if k != "kl_anneal_steps"}
+    runner = FirlRunner(env, train_cfg, log_dir=None, device=device)
+    # What this env really has, so a checkpoint made for other observation sizes is refused.
+    runner.run_info = {
+        "task": infos["task"],
+        "algo": infos["algo"],
+        "obs_dims": {k: int(v.shape[-1]) for k, v in env.get_observations().items()},
+        "num_actions": int(env.num_actions),
+    }
+    runner.load(str(ckpt), load_cfg={"actor": True, "critic": True})
+    return runner.get_inference_policy(device)
+
+
 def play(req: PlayRequest) -> dict[str, Any]:
     """Run the evaluation; returns the metrics written to ``OUT/metrics.json``."""
     ranges.check_int("--episodes", req.episodes, 1, ranges.MAX_EPISODES)
@@ -183,20 +202,7 @@ def play(req: PlayRequest) -> dict[str, Any]:
     torch.manual_seed(req.seed)
     env = make_env(task, num_envs=num_envs, device=device, seed=req.seed, cost_kind=presets.cost_kind(algo))
     env.set_yardstick_cost(ruler)
-    train_cfg = dict(infos["train_cfg"])
-    # Older checkpoints name kl_anneal_steps (now kl_anneal_fraction); evaluation
-    # never uses the KL schedule, so the old key is dropped rather than refused.
-    train_cfg["algorithm"] = {k: v for k, v in train_cfg["algorithm"].items() if k != "kl_anneal_steps"}
-    runner = FirlRunner(env, train_cfg, log_dir=None, device=device)
-    # What this env really has, so a checkpoint made for other observation sizes is refused.
-    runner.run_info = {
-        "task": task.name,
-        "algo": algo,
-        "obs_dims": {k: int(v.shape[-1]) for k, v in env.get_observations().items()},
-        "num_actions": int(env.num_actions),
-    }
-    runner.load(str(ckpt), load_cfg={"actor": True, "critic": True})
-    policy = runner.get_inference_policy(device)
+    policy = inference_policy(env, infos, ckpt, device)
     if req.alpha is not None:
         set_deploy_alpha(policy, req.alpha)
     if "added_mass_frac" in eval_opts:
