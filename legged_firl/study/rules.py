@@ -100,13 +100,13 @@ def load_arms(root: Path, rule: Mapping[str, Any]) -> list[Arm]:
 
 def choice(arms: Sequence[Arm]) -> tuple[Arm | None, dict[str, bool]]:
     """The arm chosen (None until every arm is complete) and, per arm, whether it can still be chosen."""
-    complete = [arm for arm in arms if not arm.missing and arm.values]
+    complete = [(index, arm) for index, arm in enumerate(arms) if not arm.missing and arm.values]
     open_ = {}
     for index, arm in enumerate(arms):
         beaten = any(
-            other.worst > arm.worst or (other.worst == arm.worst and arms.index(other) < index)
-            for other in complete
-            if other is not arm
+            other.worst > arm.worst or (other.worst == arm.worst and at < index)
+            for at, other in complete
+            if at != index
         )
         open_[arm.name] = not beaten
     if len(complete) < len(arms):
@@ -151,7 +151,11 @@ def rule_markdown(rule: Mapping[str, Any], arms: Sequence[Arm]) -> str:
     lines.append("")
     if chosen is None:
         lacking = "; ".join(
-            f"{arm.name} lacks {', '.join(f'{m} {s}' for m, s in arm.missing)}" for arm in arms if arm.missing
+            f"{arm.name} lacks {', '.join(f'{m} {s}' for m, s in arm.missing)}"
+            if arm.missing
+            else f"{arm.name} has no kept run"
+            for arm in arms
+            if arm.missing or not arm.values
         )
         lines.append(f"**Not chosen yet**: {lacking}.")
     else:
