@@ -40,6 +40,7 @@ import mujoco_warp as mjw
 import torch
 import warp as wp
 
+from legged_firl.bench_policy import checkpoint_policy, policy_run, walk_with_policy
 from legged_firl.bench_profile import profile_env_step, profile_iteration, scratch_runner, sync
 from legged_firl.envs.planar_task import PlanarTaskConfig
 from legged_firl.envs.task import load_task, split_overrides
@@ -79,13 +80,9 @@ class BenchRequest:
     profile_iteration: bool = False
     """Also profile one training iteration in the last setting trained (key ``profile_iteration``)."""
     policy: str | None = None
-    """A train.py checkpoint of ``task`` and ``algo``: its actor drives the worlds for :data:`POLICY_STEPS` env
-    steps before the timings, and its last actions are the timed steps' targets (the physics of robots that walk
-    as trained, instead of random targets' falling robots); the env is the checkpoint's task."""
+    """A train.py checkpoint of ``task`` and ``algo`` whose actor walks the worlds before the timings
+    (:mod:`legged_firl.bench_policy`); the env is the checkpoint's task."""
 
-
-POLICY_STEPS = 100
-"""Env steps a ``--policy`` drives the worlds before the timings (2 s of a 20-ms control step)."""
 
 COLLISION_SETS: dict[str, tuple[str, ...]] = {
     "all": (),
@@ -273,48 +270,6 @@ def _optional(errors: dict[str, str], setting: str, run: Callable[[], _T]) -> _T
         return None
 
 
-def _policy_task(req: BenchRequest) -> Any:
-    """The task a ``--policy`` checkpoint was trained on (its own resolved config), checked against the request."""
-    from legged_firl.envs.task import task_from_data
-    from legged_firl.rl.runner import safe_torch_load
-
-    assert req.policy is not None
-    infos = safe_torch_load(req.policy, map_location="cpu").get("infos") or {}
-    if "task_config" not in infos:
-        raise InputError(f"--policy {req.policy!r}: no run record; allowed: a checkpoint legged_firl's train.py wrote")
-    if (infos.get("task"), infos.get("algo")) != (req.task, req.algo):
-        raise InputError(
-            f"--policy {req.policy!r} is a {infos.get('algo')} policy of {infos.get('task')!r}; "
-            f"allowed: one of --task {req.task} --algo {req.algo}"
-        )
-    if req.overrides:
-        raise InputError("--set with --policy is not allowed: the env is the checkpoint's own task")
-    return task_from_data(infos["task"], infos["task_config"])
-
-
-def _checkpoint_policy(env: Any, checkpoint: str, device: str) -> Callable[[Any], torch.Tensor]:
-    """The checkpoint's mean action on ``env`` (building it resets ``env``'s worlds)."""
-    from pathlib import Path
-
-    from legged_firl.eval.evaluate import inference_policy
-    from legged_firl.rl.runner import safe_torch_load
-
-    infos = safe_torch_load(checkpoint, map_location="cpu")["infos"]
-    return inference_policy(env, infos, Path(checkpoint), device)
-
-
-def _walk_with_policy(env: Any, policy: Callable[[Any], torch.Tensor]) -> torch.Tensor:
-    """Drive ``env`` with ``policy`` for :data:`POLICY_STEPS` steps; its actions at the state reached."""
-    obs = env.get_observations()
-    for _ in range(POLICY_STEPS):
-        with torch.inference_mode():
-            actions = policy(obs)
-        obs, _, _, _ = env.step(actions)
-    with torch.inference_mode():
-        actions = policy(obs)
-    return actions.clone()  # a normal tensor, outside inference mode
-
-
 def _bench_train_cfg(algo: str, settings: dict[str, Any]) -> dict[str, Any]:
     """The train config of ``algo`` with ``settings``, without rsl-rl's per-iteration NaN check (a host sync)."""
     cfg = presets.make_train_cfg(algo, dict(settings))
@@ -325,12 +280,16 @@ def _bench_train_cfg(algo: str, settings: dict[str, Any]) -> dict[str, Any]:
 def measure(req: BenchRequest, on_row: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Run every measurement for each world count; returns the JSON-ready report (``on_row`` gets each row)."""
     device = resolve_device(req.device)
-    task = load_task(req.task, split_overrides(req.overrides)) if req.policy is None else _policy_task(req)
+    policy_infos = None
+    if req.policy is None:
+        task = load_task(req.task, split_overrides(req.overrides))
+    else:
+        task, policy_infos = policy_run(req.policy, req.task, req.algo, req.overrides)
     if req.collision_sets and isinstance(task, PlanarTaskConfig):
         raise InputError(f"--collision-sets needs a quadruped task; {req.task!r} is a planar model")
     rows = []
     for num_envs in req.num_envs:
-        rows.append(_measure_row(req, task, device, num_envs))
+        rows.append(_measure_row(req, task, device, num_envs, policy_infos))
         if on_row is not None:
             on_row(rows[-1])
     return {
@@ -346,8 +305,10 @@ def measure(req: BenchRequest, on_row: Callable[[dict[str, Any]], None] | None =
     }
 
 
-def _measure_row(req: BenchRequest, task: Any, device: str, num_envs: int) -> dict[str, Any]:
-    """Every measurement at ``num_envs`` worlds: one row of the report."""
+def _measure_row(
+    req: BenchRequest, task: Any, device: str, num_envs: int, policy_infos: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """Every measurement at ``num_envs`` worlds: one row of the report (``policy_infos``: a ``--policy``'s run record)."""
     start = time.perf_counter()
     env = build_env(task, req.algo, num_envs, device, seed=0)
     build_s = time.perf_counter() - start
@@ -355,8 +316,8 @@ def _measure_row(req: BenchRequest, task: Any, device: str, num_envs: int) -> di
     actions = 0.3 * torch.randn(num_envs, env.num_actions, device=device, generator=gen)
     errors: dict[str, str] = {}
 
-    if req.policy is not None:
-        actions = _walk_with_policy(env, _checkpoint_policy(env, req.policy, device))
+    if req.policy is not None and policy_infos is not None:
+        actions = walk_with_policy(env, checkpoint_policy(env, policy_infos, req.policy, device))
     for _ in range(5):
         env.step(actions)
     env_s = _timed(partial(env.step, actions), req.steps, device)

@@ -302,22 +302,22 @@ def test_adopt_files_a_train_py_run_as_a_study_summary_and_refuses_what_does_not
     task_config = torch.load(ckpt, map_location="cpu", weights_only=False)["infos"]["task_config"]
     task_config["reward"]["progress"] = task_config["reward"]["progress"] + 1.0
     with pytest.raises(InputError, match="reward.progress"):
-        _checked_sets([], task_config, "ppo", ckpt)
+        _checked_sets([], task_config, ckpt)
 
 
 def test_benchmark_policy_walks_the_worlds_with_the_checkpoint_before_the_timings(trained_run: Path, tmp_path: Path):
     """benchmark.py --policy: the checkpoint's actor drives the env before the timings and its last mean action is
     the timed target; a policy of another task, or --set beside it, is refused with one line."""
-    from legged_firl import benchmark
+    from legged_firl import bench_policy
     from legged_firl.training import build_env
 
     ckpt = trained_run / "model_1.pt"
-    req = benchmark.BenchRequest(task="flat", num_envs=[4], overrides=[], policy=str(ckpt))
-    env = build_env(benchmark._policy_task(req), "ppo", 4, "cpu", seed=0)
-    policy = benchmark._checkpoint_policy(env, str(ckpt), "cpu")
+    task, infos = bench_policy.policy_run(str(ckpt), "flat", "ppo", [])
+    env = build_env(task, "ppo", 4, "cpu", seed=0)
+    policy = bench_policy.checkpoint_policy(env, infos, str(ckpt), "cpu")
     before = int(env.common_step_counter)
-    actions = benchmark._walk_with_policy(env, policy)
-    assert int(env.common_step_counter) - before == benchmark.POLICY_STEPS
+    actions = bench_policy.walk_with_policy(env, policy)
+    assert int(env.common_step_counter) - before == bench_policy.POLICY_STEPS
     with torch.inference_mode():
         expected = policy(env.get_observations())
     assert torch.equal(actions, expected) and not actions.is_inference()

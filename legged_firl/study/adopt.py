@@ -28,11 +28,11 @@ from pathlib import Path
 from typing import Any
 
 from legged_firl.atomic import write_text_atomic
-from legged_firl.config import parse_value, to_dict
+from legged_firl.config import to_dict
 from legged_firl.envs.task import load_task, split_overrides
 from legged_firl.errors import InputError
 from legged_firl.eval.compare import SWEEP_POINT_FILE
-from legged_firl.rl.presets import setting_value
+from legged_firl.rl.runner import safe_torch_load
 from legged_firl.study.layout import CONDITIONS, DONE_FILE, SCALARS_FILE, STEPS_PER_ENV, curve_csv, variant_name
 from legged_firl.study.plan import checkpoint_iteration
 from legged_firl.study.sweep import parse_override
@@ -103,15 +103,12 @@ def _flat(node: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _checked_sets(sets: Sequence[str], task_config: Mapping[str, Any], algo: str, where: Path) -> list[str]:
-    """``sets`` unchanged, once they are exactly how the run differs from its task's defaults: each one's value is
-    the run's (``key=value`` as train.py's --set parses it), and the task file with them applied is the run's task
-    (so a run of another variant cannot be filed among the defaults' runs)."""
+def _checked_sets(sets: Sequence[str], task_config: Mapping[str, Any], where: Path) -> list[str]:
+    """``sets`` unchanged, once they are exactly how the run differs from its task's defaults: the task file with
+    them applied (as train.py's --set applies them) is the run's task, so a run of another variant cannot be
+    filed among the defaults' runs."""
     for spec in sets:
-        key, text = parse_override(spec)
-        had = setting_value(dict(task_config), algo, key)
-        if had != parse_value(text):
-            raise InputError(f"--set {spec}: {where} was trained with {key}={had!r}; allowed: the run's own settings")
+        parse_override(spec)
     expected = _flat(to_dict(load_task(str(task_config.get("name")), split_overrides(list(sets)))))
     actual = _flat(dict(task_config))
     differ = sorted(
@@ -122,8 +119,8 @@ def _checked_sets(sets: Sequence[str], task_config: Mapping[str, Any], algo: str
             f"{key}: run {actual.get(key)!r}, task with the --set {expected.get(key)!r}" for key in differ[:3]
         )
         raise InputError(
-            f"--checkpoint {where}: trained with settings the --set list does not name ({shown}); "
-            "allowed: a --set per setting it changed, against this tree's task file"
+            f"--checkpoint {where}: its settings are not the task file's with this --set list ({shown}); "
+            "allowed: a --set per setting it changed, with the run's value, against this tree's task file"
         )
     return list(sets)
 
@@ -173,7 +170,7 @@ def adopt_run(
         if num_envs is not None and num_envs != config["num_envs"]:
             raise InputError(f"--num-envs {num_envs}: the checkpoint trained {config['num_envs']} worlds")
         num_envs = config["num_envs"]
-        kept_sets = _checked_sets(sets, config["task_config"], algo, checkpoint)
+        kept_sets = _checked_sets(sets, config["task_config"], checkpoint)
         terrain = config["task_config"].get("terrain") or {}
         eval_row = int((config["task_config"].get("curriculum") or {}).get("eval_row", -1))
         num_rows = int(terrain.get("num_rows", 1))
@@ -236,14 +233,8 @@ def adopt_run(
 def _checkpoint_config(checkpoint: Path) -> dict[str, Any]:
     """What a checkpoint says of its run: task, algo, seed, worlds, the task config, and config.json's body
     (the one beside it where kept, else rebuilt from the checkpoint's own record)."""
-    import torch
-
-    try:
-        checkpoint_iteration(checkpoint)
-        saved = torch.load(checkpoint, map_location="cpu", weights_only=False)
-    except (OSError, RuntimeError) as err:
-        raise InputError(f"--checkpoint {checkpoint}: not readable ({err})") from err
-    infos = saved.get("infos") if isinstance(saved, dict) else None
+    checkpoint_iteration(checkpoint)
+    infos = safe_torch_load(checkpoint, map_location="cpu").get("infos")
     if not isinstance(infos, dict) or not isinstance(infos.get("task_config"), dict):
         raise InputError(
             f"--checkpoint {checkpoint}: no run record (infos.task_config); allowed: train.py's checkpoints"

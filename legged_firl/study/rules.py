@@ -68,9 +68,7 @@ def _pair(text: str, rule: Mapping[str, Any]) -> tuple[str, int]:
 
 def load_arms(root: Path, rule: Mapping[str, Any]) -> list[Arm]:
     """Every arm of ``rule`` with its runs' metric (see the module docstring)."""
-    if unknown := set(rule) - RULE_KEYS:
-        raise InputError(f"[[rule]] {sorted(unknown)}: allowed: {', '.join(sorted(RULE_KEYS))}")
-    arms = []
+    arms = []  # the rule's own keys are checked with the spec (publish.load_spec)
     for spec in rule["arms"]:
         if unknown := set(spec) - ARM_KEYS:
             raise InputError(f"[[rule]] {rule['out']!r} arm {sorted(unknown)}: allowed: {', '.join(sorted(ARM_KEYS))}")
