@@ -1037,7 +1037,7 @@ def _arm_run(root: Path, method: str, seed: int, success: float, sets: list[str]
     (run / layout.DONE_FILE).write_text(json.dumps(info))
 
 
-def test_an_ablation_rule_chooses_the_highest_worst_seed_only_once_every_arm_is_complete(tmp_path: Path):
+def test_an_ablation_rule_chooses_the_highest_worst_seed_once_no_arm_that_could_still_win_lacks_runs(tmp_path: Path):
     from legged_firl.study.rules import choice, load_arms, rule_markdown
 
     for method, seed, success in [("ppo", 0, 1.0), ("ppo", 1, 0.9), ("firl", 0, 0.8), ("firl", 1, 0.95)]:
@@ -1063,6 +1063,18 @@ def test_an_ablation_rule_chooses_the_highest_worst_seed_only_once_every_arm_is_
     text = rule_markdown(rule, arms)
     assert "**Not chosen yet**: (c) lacks firl 0, firl 1; (e) lacks ppo 0, ppo 1, firl 0, firl 1." in text
     assert "| (c) | `algo.min_std=0.25` | 1 | 0.99 | not run | not run | 0.99 | yes |" in text
+    # (c)'s first FiRL seed ties (b)'s complete worst: (c), listed after it, can no longer be chosen whatever its
+    # last seed gives, so (b) is chosen before (c) has all its runs — once (e), which could still win, is dropped.
+    _arm_run(tmp_path / "c", "firl", 0, 0.8, ["algo.min_std=0.25"])
+    assert choice(load_arms(tmp_path, rule)) == (None, {"(b)": True, "(c)": False, "(e)": True})
+    early = {**rule, "arms": rule["arms"][:2]}
+    chosen, open_ = choice(load_arms(tmp_path, early))
+    assert chosen is not None and chosen.name == "(b)" and open_ == {"(b)": True, "(c)": False}
+    assert (
+        "**Chosen: (b)** (`algo.entropy_coef=0.01`), worst seed 0.8; decided before (c) had all its runs: a worst "
+        "seed can only fall as seeds are added." in rule_markdown(early, load_arms(tmp_path, early))
+    )
+    shutil.rmtree(tmp_path / "c" / "staircase" / "firl")
     # (c) complete below (b)? No: (c)'s FiRL seeds land, its worst falls to 0.7 — (b) is chosen, with (e) dropped.
     for seed, success in [(0, 0.7), (1, 1.0)]:
         _arm_run(tmp_path / "c", "firl", seed, success, ["algo.min_std=0.25"])

@@ -22,14 +22,15 @@ def test_flat_task_loads_with_overrides():
     assert task.algo == {"entropy_coef": 0.0, "alpha": 0.2}  # the task file's own algo table, plus --set
 
 
-def test_the_quadruped_tasks_share_one_exploration_rule_for_every_algorithm():
-    """No entropy bonus on ramp_climb, staircase and platform_beam (the ablation's rule), whatever the method."""
+def test_each_quadruped_task_has_one_exploration_rule_for_every_algorithm():
+    """Each quadruped task's exploration rule (its ablation's choice) holds for every method: no entropy bonus on
+    ramp_climb and platform_beam, rsl-rl's 0.01 on staircase."""
     from legged_firl.rl.presets import ALGORITHMS, make_train_cfg
 
-    for name in ("ramp_climb", "staircase", "platform_beam"):
+    for name, rule in (("ramp_climb", 0.0), ("staircase", 0.01), ("platform_beam", 0.0)):
         task = load_task(name)
         coefs = {algo: make_train_cfg(algo, dict(task.algo))["algorithm"]["entropy_coef"] for algo in ALGORITHMS}
-        assert set(coefs.values()) == {0.0}, (name, coefs)
+        assert set(coefs.values()) == {rule}, (name, coefs)
     assert make_train_cfg("ppo", dict(load_task("sloped_hopper_12").algo))["algorithm"]["entropy_coef"] == 0.01
 
 

@@ -19,9 +19,10 @@ highest **worst-seed** value of one metric over every listed method and seed; ti
 An arm's runs are its results folders' runs of the task with those methods and seeds; ``variant`` is the arm's
 ``--set`` list as the study names it (sorted, comma-separated; "" for the defaults), and a run of another is refused.
 ``not_kept`` names runs that were made but whose files were not kept: they are left out of the worst seed and
-said so beside the choice. The choice is made only when every arm has all its runs (kept or named as not kept);
-until then the table says which runs each arm lacks and whether it can still be chosen (a worst seed can only
-fall as seeds are added, so an arm below a complete arm's worst seed cannot).
+said so beside the choice. A worst seed can only fall as seeds are added, so an arm below a complete arm's worst
+seed (or level with it and listed after it) can no longer be chosen, whatever its missing runs give; the choice
+is made once every arm that can still be chosen has all its runs (kept or named as not kept), and the table says
+which runs each arm lacks and whether it can still be chosen.
 """
 
 from __future__ import annotations
@@ -97,7 +98,7 @@ def load_arms(root: Path, rule: Mapping[str, Any]) -> list[Arm]:
 
 
 def choice(arms: Sequence[Arm]) -> tuple[Arm | None, dict[str, bool]]:
-    """The arm chosen (None until every arm is complete) and, per arm, whether it can still be chosen."""
+    """The arm chosen (None while an arm that can still be chosen lacks runs) and, per arm, whether it can be."""
     complete = [(index, arm) for index, arm in enumerate(arms) if not arm.missing and arm.values]
     open_ = {}
     for index, arm in enumerate(arms):
@@ -107,10 +108,10 @@ def choice(arms: Sequence[Arm]) -> tuple[Arm | None, dict[str, bool]]:
             if at != index
         )
         open_[arm.name] = not beaten
-    if len(complete) < len(arms):
+    if any(open_[arm.name] and (arm.missing or not arm.values) for arm in arms):
         return None, open_
-    best = max(arm.worst for arm in arms)
-    return next(arm for arm in arms if arm.worst == best), open_
+    # Every arm left is complete, and exactly one of them is beaten by none (a strict order with list-position ties).
+    return next(arm for arm in arms if open_[arm.name]), open_
 
 
 def _pct(value: float) -> str:
@@ -159,6 +160,12 @@ def rule_markdown(rule: Mapping[str, Any], arms: Sequence[Arm]) -> str:
     else:
         note = sum(len(arm.not_kept) for arm in arms)
         caveat = f" (over the kept runs; {note} run{'s' if note != 1 else ''} not kept)" if note else ""
+        early = [arm.name for arm in arms if arm.missing]
+        if early:
+            caveat += (
+                f"; decided before {', '.join(early)} had all {'its' if len(early) == 1 else 'their'} runs: "
+                "a worst seed can only fall as seeds are added"
+            )
         lines.append(
             f"**Chosen: {chosen.name}** (`{chosen.variant or 'defaults'}`), worst seed {_pct(chosen.worst)}{caveat}."
         )
