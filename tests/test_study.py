@@ -1095,3 +1095,39 @@ def test_an_ablation_rule_chooses_the_highest_worst_seed_once_no_arm_that_could_
     rule["seeds"] = [0, 1, 2]
     with pytest.raises(InputError, match="variant 'algo.min_std=0.3'"):
         load_arms(tmp_path, rule)
+
+
+def test_an_ablation_rule_drops_an_arm_whose_screen_run_scores_zero(tmp_path: Path):
+    from legged_firl.study.rules import choice, load_arms, rule_markdown
+
+    _arm_run(tmp_path / "a", "ppo", 0, 0.0, [])
+    _arm_run(tmp_path / "b", "ppo", 0, 0.5, ["algo.entropy_coef=0.01"])
+    rule = {
+        "out": "x",
+        "task": "staircase",
+        "metric": "eval.success_rate",
+        "methods": ["ppo", "firl"],
+        "seeds": [0, 1],
+        "screen": "ppo 0",
+        "arms": [
+            {"name": "(a)", "variant": "", "results": ["a"]},
+            {"name": "(b)", "variant": "algo.entropy_coef=0.01", "results": ["b"]},
+        ],
+    }
+    arms = load_arms(tmp_path, rule)
+    assert [(arm.dropped, arm.missing) for arm in arms] == [(True, ()), (False, (("ppo", 1), ("firl", 0), ("firl", 1)))]
+    assert choice(arms) == (None, {"(a)": False, "(b)": True})
+    text = rule_markdown(rule, arms)
+    assert "| (a) | `defaults` | 0 | not run | not run | not run | 0 | dropped at the screen |" in text
+    assert "**Not chosen yet**: (b) lacks ppo 1, firl 0, firl 1." in text
+    # (b)'s runs land: chosen, though (a) — listed first, the tie-break's favourite — never ran its other seeds.
+    for method, seed in [("ppo", 1), ("firl", 0), ("firl", 1)]:
+        _arm_run(tmp_path / "b", method, seed, 0.9, ["algo.entropy_coef=0.01"])
+    chosen, _ = choice(load_arms(tmp_path, rule))
+    assert chosen is not None and chosen.name == "(b)"
+    # A screen that drops every arm chooses none, and says the task is unsolved at this budget.
+    rule["arms"] = rule["arms"][:1]
+    assert choice(load_arms(tmp_path, rule)) == (None, {"(a)": False})
+    assert "**None chosen**: the screen (ppo 0) dropped every arm" in rule_markdown(rule, load_arms(tmp_path, rule))
+    with pytest.raises(InputError, match="screen 'ppo 7'"):
+        load_arms(tmp_path, {**rule, "screen": "ppo 7"})

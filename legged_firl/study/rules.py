@@ -10,6 +10,7 @@ highest **worst-seed** value of one metric over every listed method and seed; ti
     metric = "eval.success_rate"                 # CONDITION.KEY of each run's summary
     methods = ["ppo", "firl"]
     seeds = [0, 1, 2]
+    screen = "ppo 0"                             # optional: an arm whose screen run scores 0 is dropped
     arms = [
       { name = "(b) entropy bonus 0.01", variant = "algo.entropy_coef=0.01", results = ["results/stairs_explore_b"],
         not_kept = ["ppo 0"] },
@@ -22,7 +23,9 @@ An arm's runs are its results folders' runs of the task with those methods and s
 said so beside the choice. A worst seed can only fall as seeds are added, so an arm below a complete arm's worst
 seed (or level with it and listed after it) can no longer be chosen, whatever its missing runs give; the choice
 is made once every arm that can still be chosen has all its runs (kept or named as not kept), and the table says
-which runs each arm lacks and whether it can still be chosen.
+which runs each arm lacks and whether it can still be chosen. With ``screen`` (one "METHOD SEED" of the rule's),
+an arm whose screen run scores 0 is dropped, as the ablations' screens fix: it cannot be chosen and its other
+runs are not asked for; if the screen drops every arm, none is chosen and the task is unsolved at that budget.
 """
 
 from __future__ import annotations
@@ -39,7 +42,7 @@ from legged_firl.study.layout import DONE_FILE, finished_runs, pooled_runs, vari
 from legged_firl.study.stats import read_metric
 
 RULE_FILE = "rule.md"
-RULE_KEYS = frozenset({"out", "task", "metric", "methods", "seeds", "arms", "title"})
+RULE_KEYS = frozenset({"out", "task", "metric", "methods", "seeds", "arms", "title", "screen"})
 ARM_KEYS = frozenset({"name", "variant", "results", "not_kept"})
 
 
@@ -53,23 +56,26 @@ class Arm:
     """(method, seed) → the metric, for the kept runs."""
     not_kept: tuple[tuple[str, int], ...]
     missing: tuple[tuple[str, int], ...]
-    """Runs the rule asks for that are neither kept nor named as not kept."""
+    """Runs the rule asks for that are neither kept nor named as not kept (none once the arm is dropped)."""
+    dropped: bool = False
+    """Its screen run scored 0."""
 
     @property
     def worst(self) -> float:
         return min(self.values.values()) if self.values else math.nan
 
 
-def _pair(text: str, rule: Mapping[str, Any]) -> tuple[str, int]:
+def _pair(text: str, rule: Mapping[str, Any], key: str) -> tuple[str, int]:
     method, _, seed = str(text).partition(" ")
     if method not in rule["methods"] or not seed.isdigit() or int(seed) not in rule["seeds"]:
-        raise InputError(f"[[rule]] {rule['out']!r}: not_kept {text!r}; allowed: 'METHOD SEED' of the rule's")
+        raise InputError(f"[[rule]] {rule['out']!r}: {key} {text!r}; allowed: 'METHOD SEED' of the rule's")
     return method, int(seed)
 
 
 def load_arms(root: Path, rule: Mapping[str, Any]) -> list[Arm]:
     """Every arm of ``rule`` with its runs' metric (see the module docstring)."""
     arms = []  # the rule's own keys are checked with the spec (publish.load_spec)
+    screen = _pair(rule["screen"], rule, "screen") if "screen" in rule else None
     for spec in rule["arms"]:
         if unknown := set(spec) - ARM_KEYS:
             raise InputError(f"[[rule]] {rule['out']!r} arm {sorted(unknown)}: allowed: {', '.join(sorted(ARM_KEYS))}")
@@ -88,28 +94,29 @@ def load_arms(root: Path, rule: Mapping[str, Any]) -> list[Arm]:
                     f"the arm's is {declared!r}; allowed: runs of the arm's own --set list"
                 )
             values[(method, seed)] = read_metric(path, rule["metric"])
-        not_kept = tuple(_pair(text, rule) for text in spec.get("not_kept", []))
+        not_kept = tuple(_pair(text, rule, "not_kept") for text in spec.get("not_kept", []))
         if kept_twice := sorted(set(not_kept) & set(values)):
             raise InputError(f"[[rule]] {rule['out']!r} arm {spec['name']!r}: {kept_twice} kept and named not kept")
         wanted = [(method, seed) for method in rule["methods"] for seed in rule["seeds"]]
-        missing = tuple(pair for pair in wanted if pair not in values and pair not in not_kept)
-        arms.append(Arm(spec["name"], declared, values, not_kept, missing))
+        dropped = screen is not None and values.get(screen, math.inf) <= 0.0
+        missing = () if dropped else tuple(pair for pair in wanted if pair not in values and pair not in not_kept)
+        arms.append(Arm(spec["name"], declared, values, not_kept, missing, dropped))
     return arms
 
 
 def choice(arms: Sequence[Arm]) -> tuple[Arm | None, dict[str, bool]]:
     """The arm chosen (None while an arm that can still be chosen lacks runs) and, per arm, whether it can be."""
-    complete = [(index, arm) for index, arm in enumerate(arms) if not arm.missing and arm.values]
+    complete = [(index, arm) for index, arm in enumerate(arms) if not arm.missing and arm.values and not arm.dropped]
     open_ = {}
     for index, arm in enumerate(arms):
-        beaten = any(
+        beaten = arm.dropped or any(
             other.worst > arm.worst or (other.worst == arm.worst and at < index)
             for at, other in complete
             if at != index
         )
         open_[arm.name] = not beaten
-    if any(open_[arm.name] and (arm.missing or not arm.values) for arm in arms):
-        return None, open_
+    if not any(open_.values()) or any(open_[arm.name] and (arm.missing or not arm.values) for arm in arms):
+        return None, open_  # an arm that could still win lacks runs, or the screen dropped every arm
     # Every arm left is complete, and exactly one of them is beaten by none (a strict order with list-position ties).
     return next(arm for arm in arms if open_[arm.name]), open_
 
@@ -141,20 +148,22 @@ def rule_markdown(rule: Mapping[str, Any], arms: Sequence[Arm]) -> str:
                 cells.append(_pct(arm.values[pair]))
             else:
                 cells.append("not kept" if pair in arm.not_kept else "not run")
-        status = "yes" if open_[arm.name] else "no"
+        status = "dropped at the screen" if arm.dropped else "yes" if open_[arm.name] else "no"
         lines.append(
             f"| {arm.name} | `{arm.variant or 'defaults'}` | "
             + " | ".join(cells)
             + f" | {_pct(arm.worst)} | {status} |"
         )
     lines.append("")
-    if chosen is None:
+    if chosen is None and all(arm.dropped for arm in arms):
+        lines.append(f"**None chosen**: the screen ({rule['screen']}) dropped every arm; unsolved at this budget.")
+    elif chosen is None:
         lacking = "; ".join(
             f"{arm.name} lacks {', '.join(f'{m} {s}' for m, s in arm.missing)}"
             if arm.missing
             else f"{arm.name} has no kept run"
             for arm in arms
-            if arm.missing or not arm.values
+            if (arm.missing or not arm.values) and not arm.dropped
         )
         lines.append(f"**Not chosen yet**: {lacking}.")
     else:
