@@ -1037,6 +1037,18 @@ def _arm_run(root: Path, method: str, seed: int, success: float, sets: list[str]
     (run / layout.DONE_FILE).write_text(json.dumps(info))
 
 
+def _stairs_rule(*arms: dict, **keys: str) -> dict:
+    return {
+        "out": "x",
+        "task": "staircase",
+        "metric": "eval.success_rate",
+        "methods": ["ppo", "firl"],
+        "seeds": [0, 1],
+        "arms": list(arms),
+        **keys,
+    }
+
+
 def test_an_ablation_rule_chooses_the_highest_worst_seed_once_no_arm_that_could_still_win_lacks_runs(tmp_path: Path):
     from legged_firl.study.rules import choice, load_arms, rule_markdown
 
@@ -1044,18 +1056,11 @@ def test_an_ablation_rule_chooses_the_highest_worst_seed_once_no_arm_that_could_
         _arm_run(tmp_path / "b", method, seed, success, ["algo.entropy_coef=0.01"])
     for method, seed, success in [("ppo", 0, 1.0), ("ppo", 1, 0.99)]:
         _arm_run(tmp_path / "c", method, seed, success, ["algo.min_std=0.25"])
-    rule = {
-        "out": "x",
-        "task": "staircase",
-        "metric": "eval.success_rate",
-        "methods": ["ppo", "firl"],
-        "seeds": [0, 1],
-        "arms": [
-            {"name": "(b)", "variant": "algo.entropy_coef=0.01", "results": ["b"], "not_kept": []},
-            {"name": "(c)", "variant": "algo.min_std=0.25", "results": ["c"]},
-            {"name": "(e)", "variant": "algo.max_std=0.5", "results": ["e"]},  # not run yet
-        ],
-    }
+    rule = _stairs_rule(
+        {"name": "(b)", "variant": "algo.entropy_coef=0.01", "results": ["b"], "not_kept": []},
+        {"name": "(c)", "variant": "algo.min_std=0.25", "results": ["c"]},
+        {"name": "(e)", "variant": "algo.max_std=0.5", "results": ["e"]},  # not run yet
+    )
     arms = load_arms(tmp_path, rule)
     assert [arm.worst for arm in arms[:2]] == [0.8, 0.99] and math.isnan(arms[2].worst)
     chosen, open_ = choice(arms)
@@ -1102,18 +1107,11 @@ def test_an_ablation_rule_drops_an_arm_whose_screen_run_scores_zero(tmp_path: Pa
 
     _arm_run(tmp_path / "a", "ppo", 0, 0.0, [])
     _arm_run(tmp_path / "b", "ppo", 0, 0.5, ["algo.entropy_coef=0.01"])
-    rule = {
-        "out": "x",
-        "task": "staircase",
-        "metric": "eval.success_rate",
-        "methods": ["ppo", "firl"],
-        "seeds": [0, 1],
-        "screen": "ppo 0",
-        "arms": [
-            {"name": "(a)", "variant": "", "results": ["a"]},
-            {"name": "(b)", "variant": "algo.entropy_coef=0.01", "results": ["b"]},
-        ],
-    }
+    rule = _stairs_rule(
+        {"name": "(a)", "variant": "", "results": ["a"]},
+        {"name": "(b)", "variant": "algo.entropy_coef=0.01", "results": ["b"]},
+        screen="ppo 0",
+    )
     arms = load_arms(tmp_path, rule)
     assert [(arm.dropped, arm.missing) for arm in arms] == [(True, ()), (False, (("ppo", 1), ("firl", 0), ("firl", 1)))]
     assert choice(arms) == (None, {"(a)": False, "(b)": True})
