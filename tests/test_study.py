@@ -1129,3 +1129,62 @@ def test_an_ablation_rule_drops_an_arm_whose_screen_run_scores_zero(tmp_path: Pa
     assert "**None chosen**: the screen (ppo 0) dropped every arm" in rule_markdown(rule, load_arms(tmp_path, rule))
     with pytest.raises(InputError, match="screen 'ppo 7'"):
         load_arms(tmp_path, {**rule, "screen": "ppo 7"})
+
+
+def _budget_run(root: Path, seed: int, curve: dict[int, float], iterations: int) -> None:
+    """A budget-finding run's summary: ``curve`` maps checkpoint N (model_N.pt) → success; the final one is ``iterations``."""
+    run = root / "ramp_climb" / "ppo" / f"seed{seed}"
+    for name, value in [("eval", curve.pop(iterations - 1))] + [(f"checkpoints/it{n}", v) for n, v in curve.items()]:
+        (run / name).mkdir(parents=True)
+        (run / name / "metrics.json").write_text(json.dumps({"success_rate": value}))
+    done = {
+        "iterations": iterations,
+        "env_steps": iterations * 8192 * 24,
+        "extra_sets": [],
+        "card": "C",
+        "commit": "abc",
+    }
+    done["checkpoint_evals"] = {str(n): {"condition": "eval"} for n in curve}
+    (run / layout.DONE_FILE).write_text(json.dumps(done))
+
+
+def test_a_budget_is_the_margin_times_the_latest_first_crossing_over_the_seeds(tmp_path: Path):
+    from legged_firl.study.budget import budget_iterations, budget_markdown, load_curves
+
+    spec = {
+        "out": "x",
+        "task": "ramp_climb",
+        "results": ["b"],
+        "method": "ppo",
+        "seeds": [0, 1, 2],
+        "metric": "success_rate",
+        "threshold": 0.9,
+        "margin": 1.25,
+    }
+    _budget_run(tmp_path / "b", 0, {50: 0.95, 100: 0.85, 199: 1.0}, 200)  # crosses at 51: the first crossing counts
+    _budget_run(tmp_path / "b", 1, {50: 0.2, 100: 0.9, 199: 1.0}, 200)  # exactly at the threshold: 101
+    curves = load_curves(tmp_path, spec)
+    assert curves[0].points == ((51, 0.95), (101, 0.85), (200, 1.0)) and curves[1].first_crossing(0.9) == 101
+    assert budget_iterations(curves, spec) is None  # seed 2 not run
+    assert "| 2 | not run | – | – |" in budget_markdown(spec, curves)
+    _budget_run(tmp_path / "b", 2, {50: 0.0, 100: 0.5, 199: 0.8}, 200)
+    text = budget_markdown(spec, load_curves(tmp_path, spec))
+    assert "| 2 | 51 → 0, 101 → 0.5, 200 → 0.8 | not reached | C, abc |" in text
+    assert "**No budget yet**: seed 2 not run or not crossed." in text
+    shutil.rmtree(tmp_path / "b" / "ramp_climb" / "ppo" / "seed2")
+    _budget_run(tmp_path / "b", 2, {50: 0.0, 100: 0.5, 199: 0.91}, 200)
+    curves = load_curves(tmp_path, spec)
+    assert budget_iterations(curves, spec) == 250  # ⌈1.25 × 200⌉
+    assert "**Budget: 250 iterations = 49,152,000 env steps** for every method on `ramp_climb`." in budget_markdown(
+        spec, curves
+    )
+    # The committed ramp_climb budget runs give the budget the plan records: 101 iterations to cross, 127 with the margin.
+    ramp = {**spec, "results": ["results/ramp_climb_budget"]}
+    assert budget_iterations(load_curves(ROOT, ramp), ramp) == 127
+    # A run trained with a --set is no budget run of the task; an unknown key is refused.
+    done = tmp_path / "b" / "ramp_climb" / "ppo" / "seed2" / layout.DONE_FILE
+    done.write_text(json.dumps({**json.loads(done.read_text()), "extra_sets": ["algo.min_std=0.25"]}))
+    with pytest.raises(InputError, match="algo.min_std=0.25"):
+        load_curves(tmp_path, spec)
+    with pytest.raises(InputError, match=r"\['seed'\]"):
+        load_curves(tmp_path, {**spec, "seed": 0})

@@ -10,6 +10,8 @@ The spec (``docs/results/study.toml``, :data:`SPEC_FILE`) lists
   with the lowest and highest seed, for a rule that reads a worst seed);
 - ``[[rule]]``: an ablation's choice fixed before its runs (the arm with the highest worst seed), into
   ``docs/results/<out>/rule.md`` (:mod:`legged_firl.study.rules`);
+- ``[[budget]]``: a task's training budget found by PPO's budget-finding runs, into
+  ``docs/results/<out>/budget.md`` (:mod:`legged_firl.study.budget`);
 - ``[[claim]]``: the paper's claims and the rule each is judged by (:mod:`legged_firl.study.claims`).
 
 Everything is read from the committed run summaries. The Markdown and CSV tables it writes are
@@ -31,6 +33,7 @@ from typing import Any
 from legged_firl.atomic import write_text_atomic
 from legged_firl.errors import InputError
 from legged_firl.eval.compare import compare_runs
+from legged_firl.study.budget import BUDGET_FILE, BUDGET_KEYS, budget_markdown, load_curves
 from legged_firl.study.claims import apply_families, checks_table, evaluate_claim, readme_table, verdict_table
 from legged_firl.study.layout import CONDITIONS
 from legged_firl.study.report import write_report, write_tables
@@ -50,6 +53,7 @@ _KEYS = {
     "report": {"out", "results"},
     "compare": {"out", "runs", "metrics", "sweep", "baseline", "extra", "per_seed"},
     "rule": set(RULE_KEYS),
+    "budget": set(BUDGET_KEYS),
 }
 
 
@@ -95,6 +99,8 @@ def regenerate(root: Path, out: Path, figures: bool = True) -> dict[str, str]:
         _compare(root, out / entry["out"], entry, figures)
     for entry in spec.get("rule", []):
         write_text_atomic(out / entry["out"] / RULE_FILE, rule_markdown(entry, load_arms(root, entry)))
+    for entry in spec.get("budget", []):
+        write_text_atomic(out / entry["out"] / BUDGET_FILE, budget_markdown(entry, load_curves(root, entry)))
     results = apply_families([evaluate_claim(root, claim) for claim in spec.get("claim", [])])
     blocks = {
         "verdicts": verdict_table(results),
