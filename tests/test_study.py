@@ -1072,6 +1072,10 @@ def test_an_ablation_rule_chooses_the_highest_worst_seed_once_no_arm_that_could_
     # last seed gives, so (b) is chosen before (c) has all its runs — once (e), which could still win, is dropped.
     _arm_run(tmp_path / "c", "firl", 0, 0.8, ["algo.min_std=0.25"])
     assert choice(load_arms(tmp_path, rule)) == (None, {"(b)": True, "(c)": False, "(e)": True})
+    # Only the runs that could still change the choice are asked for: (e)'s, not (c)'s last seed.
+    assert "**Not chosen yet**: (e) lacks ppo 0, ppo 1, firl 0, firl 1.\n" in rule_markdown(
+        rule, load_arms(tmp_path, rule)
+    )
     early = {**rule, "arms": rule["arms"][:2]}
     chosen, open_ = choice(load_arms(tmp_path, early))
     assert chosen is not None and chosen.name == "(b)" and open_ == {"(b)": True, "(c)": False}

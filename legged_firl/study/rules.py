@@ -163,7 +163,7 @@ def rule_markdown(rule: Mapping[str, Any], arms: Sequence[Arm]) -> str:
             if arm.missing
             else f"{arm.name} has no kept run"
             for arm in arms
-            if (arm.missing or not arm.values) and not arm.dropped
+            if (arm.missing or not arm.values) and open_[arm.name]  # the runs that could still change the choice
         )
         lines.append(f"**Not chosen yet**: {lacking}.")
     else:
