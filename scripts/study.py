@@ -64,7 +64,12 @@ def build_parser() -> OneLineArgumentParser:
         default="3",
         help="a count N (seeds 0..N-1), or a list of seeds and ranges: 0,4,7 or 1-2 or 3-3 (default 3)",
     )
-    run.add_argument("--env-steps", type=int, required=True, help="env steps per run (the same for every method)")
+    run.add_argument(
+        "--env-steps",
+        required=True,
+        help="env steps per run (the same for every method), or 'budget': each task's budget, computed from its "
+        "budget-finding runs ([[budget]] in docs/results/study.toml)",
+    )
     run.add_argument("--num-envs", type=int, default=4096)
     run.add_argument("--device", default="cuda", help="cpu | cuda | cuda:I")
     run.add_argument("--parallel", type=int, default=1, help="runs at once (default 1)")
@@ -242,23 +247,35 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     if args.plan and not Path(args.plan).is_file():
         parser.error(f"--plan {args.plan!r}: no such file; allowed: the study plan's path, e.g. docs/study-plan.md")
-    runs = plan.plan_study(
-        tasks=_split(args.tasks),
-        methods=_split(args.methods),
-        seeds=parse_seeds(args.seeds),
-        env_steps=args.env_steps,
-        num_envs=args.num_envs,
-        work_root=args.work,
-        results_root=args.results,
-        device=args.device,
-        episodes=args.episodes,
-        extra_sets=args.set,
-        checkpoints=checkpoints,
-        conditions=_split(args.conditions) or tuple(layout.CONDITIONS),
-        step_graph=args.step_graph,
-        rollout_graph=args.rollout_graph,
-        update_graph=args.update_graph,
-    )
+    if args.env_steps == "budget":
+        from legged_firl.study.budget import task_budget
+
+        env_steps = {task: task_budget(SCRIPTS_DIR.parent, task) for task in _split(args.tasks)}
+    elif args.env_steps.isdigit():
+        env_steps = dict.fromkeys(_split(args.tasks), int(args.env_steps))
+    else:
+        parser.error(f"--env-steps {args.env_steps!r} is not allowed; allowed: a whole number of env steps, or budget")
+    runs = [
+        run
+        for task, steps in env_steps.items()  # task-major, as plan_study orders one task's runs
+        for run in plan.plan_study(
+            tasks=[task],
+            methods=_split(args.methods),
+            seeds=parse_seeds(args.seeds),
+            env_steps=steps,
+            num_envs=args.num_envs,
+            work_root=args.work,
+            results_root=args.results,
+            device=args.device,
+            episodes=args.episodes,
+            extra_sets=args.set,
+            checkpoints=checkpoints,
+            conditions=_split(args.conditions) or tuple(layout.CONDITIONS),
+            step_graph=args.step_graph,
+            rollout_graph=args.rollout_graph,
+            update_graph=args.update_graph,
+        )
+    ]
     if args.dry_run:
         for run in runs:
             state, argv = plan.planned_training(run, SCRIPTS_DIR)

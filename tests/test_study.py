@@ -1192,3 +1192,17 @@ def test_a_budget_is_the_margin_times_the_latest_first_crossing_over_the_seeds(t
         load_curves(tmp_path, spec)
     with pytest.raises(InputError, match=r"\['seed'\]"):
         load_curves(tmp_path, {**spec, "seed": 0})
+
+
+def test_study_run_takes_each_tasks_generated_budget(tmp_path: Path):
+    """``--env-steps budget``: ramp_climb's 127 iterations from its committed budget runs; none yet for the stairs."""
+    args = ["--methods", "ppo,firl", "--seeds", "0-0", "--num-envs", "8192", "--work", str(tmp_path / "w")]
+    args += ["--results", str(tmp_path / "r")]
+    done = run_main("study.py", "run", "--tasks", "ramp_climb", "--env-steps", "budget", *args, "--dry-run")
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.count("127 iterations, 24969216 env steps") == 2
+    stairs = run_main("study.py", "run", "--tasks", "ramp_climb,staircase", "--env-steps", "budget", *args, "--dry-run")
+    assert stairs.returncode == 2 and "'staircase' has no budget yet" in stairs.stderr
+    assert len(stairs.stderr.strip().splitlines()) == 1
+    bad = run_main("study.py", "run", "--tasks", "ramp_climb", "--env-steps", "2e7", *args, "--dry-run")
+    assert bad.returncode == 2 and "--env-steps '2e7' is not allowed" in bad.stderr

@@ -18,7 +18,8 @@ it is known only to the checkpoints' spacing. Spec, in docs/results/study.toml::
     margin = 1.25
 
 No budget is written while a seed's run is missing or has not crossed; the table says which. A budget run is of
-the task file's own settings (a run trained with ``--set`` is refused).
+the task file's own settings (a run trained with ``--set`` is refused). ``study.py run --env-steps budget`` trains
+each task for its budget (:func:`task_budget`).
 """
 
 from __future__ import annotations
@@ -113,8 +114,8 @@ def budget_markdown(spec: Mapping[str, Any], curves: Mapping[int, Curve]) -> str
         first = "not reached" if crossing is None else f"{crossing} iterations"
         lines.append(f"| {seed} | {points} | {first} | {curve.card or '–'}, {curve.commit or '–'} |")
     lines.append("")
-    iterations = budget_iterations(curves, spec)
-    if iterations is None:
+    iterations, steps = budget_iterations(curves, spec), budget_env_steps(curves, spec)
+    if iterations is None or steps is None:
         lacking = [
             str(seed) for seed in spec["seeds"] if seed not in curves or curves[seed].first_crossing(threshold) is None
         ]
@@ -122,6 +123,29 @@ def budget_markdown(spec: Mapping[str, Any], curves: Mapping[int, Curve]) -> str
             f"**No budget yet**: seed{'s' if len(lacking) > 1 else ''} {', '.join(lacking)} not run or not crossed."
         )
     else:
-        steps = iterations * next(iter(curves.values())).steps_per_iteration
         lines.append(f"**Budget: {iterations} iterations = {steps:,} env steps** for every method on `{spec['task']}`.")
     return "\n".join(lines) + "\n"
+
+
+def budget_env_steps(curves: Mapping[int, Curve], spec: Mapping[str, Any]) -> int | None:
+    """The budget in env steps (its iterations at the budget runs' env steps per iteration); None while not found."""
+    iterations = budget_iterations(curves, spec)
+    return None if iterations is None else iterations * next(iter(curves.values())).steps_per_iteration
+
+
+def task_budget(root: Path, task: str) -> int:
+    """``task``'s budget in env steps, from its ``[[budget]]`` in the study's spec (``study.py run --env-steps budget``)."""
+    from legged_firl.study.publish import SPEC_FILE, load_spec  # publish imports this module
+
+    specs = [spec for spec in load_spec(root / SPEC_FILE).get("budget", []) if spec["task"] == task]
+    if not specs:
+        raise InputError(
+            f"--env-steps budget: {task!r} has no [[budget]] in {SPEC_FILE}; allowed: a number of env steps"
+        )
+    steps = budget_env_steps(load_curves(root, specs[0]), specs[0])
+    if steps is None:
+        raise InputError(
+            f"--env-steps budget: {task!r} has no budget yet (docs/results/{specs[0]['out']}/{BUDGET_FILE} says which "
+            "seeds it lacks); allowed: a number of env steps"
+        )
+    return steps
