@@ -247,6 +247,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     if args.plan and not Path(args.plan).is_file():
         parser.error(f"--plan {args.plan!r}: no such file; allowed: the study plan's path, e.g. docs/study-plan.md")
+    if not _split(args.tasks):
+        parser.error(f"--tasks {args.tasks!r} is not allowed; allowed: one or more comma-separated task names")
     if args.env_steps == "budget":
         from legged_firl.study.budget import task_budget
 

@@ -1206,3 +1206,5 @@ def test_study_run_takes_each_tasks_generated_budget(tmp_path: Path):
     assert len(stairs.stderr.strip().splitlines()) == 1
     bad = run_main("study.py", "run", "--tasks", "ramp_climb", "--env-steps", "2e7", *args, "--dry-run")
     assert bad.returncode == 2 and "--env-steps '2e7' is not allowed" in bad.stderr
+    none = run_main("study.py", "run", "--tasks", ",", "--env-steps", "budget", *args, "--dry-run")
+    assert none.returncode == 2 and "--tasks ',' is not allowed" in none.stderr
