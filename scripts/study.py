@@ -250,9 +250,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not _split(args.tasks):
         parser.error(f"--tasks {args.tasks!r} is not allowed; allowed: one or more comma-separated task names")
     if args.env_steps == "budget":
+        from legged_firl.errors import InputError
         from legged_firl.study.budget import task_budget
 
-        env_steps = {task: task_budget(SCRIPTS_DIR.parent, task) for task in _split(args.tasks)}
+        try:
+            env_steps = {task: task_budget(SCRIPTS_DIR.parent, task) for task in _split(args.tasks)}
+        except InputError as error:
+            parser.error(f"--env-steps budget: {error}; allowed: a number of env steps, or budget for a task with one")
     elif args.env_steps.isdigit():
         env_steps = dict.fromkeys(_split(args.tasks), int(args.env_steps))
     else:

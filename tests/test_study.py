@@ -1208,3 +1208,38 @@ def test_study_run_takes_each_tasks_generated_budget(tmp_path: Path):
     assert bad.returncode == 2 and "--env-steps '2e7' is not allowed" in bad.stderr
     none = run_main("study.py", "run", "--tasks", ",", "--env-steps", "budget", *args, "--dry-run")
     assert none.returncode == 2 and "--tasks ',' is not allowed" in none.stderr
+
+
+def test_a_claim_at_budget_holds_its_runs_to_the_generated_budget_and_the_budget_runs_task(tmp_path: Path):
+    """The committed ramp comparison passes (24,969,216 env steps, the budget runs' task settings); runs of another
+    budget or with a task setting moved make the claim inconclusive, as does a task without a budget."""
+    from legged_firl.study.claims import evaluate_claim
+    from legged_firl.study.publish import SPEC_FILE, load_spec
+
+    claim = next(c for c in load_spec(ROOT / SPEC_FILE)["claim"] if c["id"] == "ramp-cvar-budget")
+    assert claim["at_budget"] and evaluate_claim(ROOT, claim).failed == ()
+    # The same claim on a copy whose FiRL seed 3 trained with a heavier fall penalty: held to the budget runs' task.
+    (tmp_path / SPEC_FILE).parent.mkdir(parents=True)
+    (tmp_path / SPEC_FILE).write_text((ROOT / SPEC_FILE).read_text())
+    for folder in ("results/ramp_budget", "results/ramp_climb_budget"):
+        shutil.copytree(ROOT / folder, tmp_path / folder)
+    config = tmp_path / "results/ramp_budget/ramp_climb/firl/seed3/config.json"
+    moved = json.loads(config.read_text())
+    moved["task"]["reward"]["fall_penalty"] += 1.0
+    config.write_text(json.dumps(moved))
+    result = evaluate_claim(tmp_path, claim)
+    assert result.verdict == "inconclusive"
+    assert result.failed == (
+        "1 run(s) not of the budget runs' task settings: results/ramp_budget/ramp_climb/firl/seed3",
+    )
+    # The first round's runs (9.93M env steps) were not trained for the budget.
+    short = {**claim, "groups": {name: {**group, "results": ["results"]} for name, group in claim["groups"].items()}}
+    assert any("not trained for the budget, 24,969,216 env steps" in why for why in evaluate_claim(ROOT, short).failed)
+    # A task without a budget yet: nothing to hold the runs to.
+    stairs = {**claim, "task": "staircase", "check": claim["check"][1:]}
+    stairs["groups"] = {name: {**group, "results": ["results"]} for name, group in claim["groups"].items()}
+    assert (
+        evaluate_claim(ROOT, stairs)
+        .failed[-1]
+        .startswith("no budget to hold its runs to: 'staircase' has no budget yet")
+    )

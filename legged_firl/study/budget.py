@@ -133,19 +133,39 @@ def budget_env_steps(curves: Mapping[int, Curve], spec: Mapping[str, Any]) -> in
     return None if iterations is None else iterations * next(iter(curves.values())).steps_per_iteration
 
 
-def task_budget(root: Path, task: str) -> int:
-    """``task``'s budget in env steps, from its ``[[budget]]`` in the study's spec (``study.py run --env-steps budget``)."""
+def _task_spec(root: Path, task: str) -> Mapping[str, Any]:
     from legged_firl.study.publish import SPEC_FILE, load_spec  # publish imports this module
 
     specs = [spec for spec in load_spec(root / SPEC_FILE).get("budget", []) if spec["task"] == task]
     if not specs:
-        raise InputError(
-            f"--env-steps budget: {task!r} has no [[budget]] in {SPEC_FILE}; allowed: a number of env steps"
-        )
-    steps = budget_env_steps(load_curves(root, specs[0]), specs[0])
+        raise InputError(f"{task!r} has no [[budget]] in {SPEC_FILE}")
+    return specs[0]
+
+
+def task_budget(root: Path, task: str) -> int:
+    """``task``'s budget in env steps, from its ``[[budget]]`` in the study's spec (``study.py run --env-steps budget``)."""
+    spec = _task_spec(root, task)
+    steps = budget_env_steps(load_curves(root, spec), spec)
     if steps is None:
         raise InputError(
-            f"--env-steps budget: {task!r} has no budget yet (docs/results/{specs[0]['out']}/{BUDGET_FILE} says which "
-            "seeds it lacks); allowed: a number of env steps"
+            f"{task!r} has no budget yet (docs/results/{spec['out']}/{BUDGET_FILE} says which seeds it lacks)"
         )
     return steps
+
+
+def budget_task_config(root: Path, task: str) -> dict[str, Any]:
+    """The task settings ``task``'s budget runs trained with (train.py's ``config.json`` ``task``), which every
+    comparison run at that budget must share (docs/study-plan.md: the tasks are held fixed)."""
+    spec = _task_spec(root, task)
+    roots = [root / path for path in spec["results"] if finished_runs(root / path)]
+    pooled = sorted(pooled_runs(roots).items()) if roots else []
+    configs = [
+        read_json(run / "config.json").get("task")
+        for (name, method, _), run in pooled
+        if (name, method) == (task, spec["method"])
+    ]
+    if not configs:
+        raise InputError(f"{task!r}'s budget runs are not there ({', '.join(spec['results'])})")
+    if any(config != configs[0] for config in configs):
+        raise InputError(f"{task!r}'s budget runs differ in their task settings; allowed: runs of one task file")
+    return configs[0]

@@ -25,6 +25,10 @@ repository, e.g. ``docs/study-plan.md``): every run it rests on must record that
 or none, cannot confirm what the plan fixed — and git must show the plan committed before every one of those
 runs' summaries (:mod:`legged_firl.study.provenance`), since a hash proves which text, not when.
 
+With ``at_budget = true`` every run must have trained its task's generated budget (``[[budget]]``,
+:mod:`legged_firl.study.budget`) with the budget runs' task settings, else the verdict is inconclusive: the plan
+holds the tasks fixed and gives every method the same budget.
+
 A gate says when the claim can be tested at all (``ppo``'s success above 0 for a claim about the
 energy of a crossing): a failed gate makes the verdict **inconclusive**. Otherwise any *against* makes it
 **does not hold**, all *for* **holds**, and anything else **inconclusive**.
@@ -274,6 +278,30 @@ def _plan_problem(root: Path, claim: Mapping[str, Any]) -> str | None:
     return f"{len(off)} run(s) not made under {plan} (sha256 {digest[:12]}): {named}"
 
 
+def _budget_problem(root: Path, claim: Mapping[str, Any]) -> str | None:
+    """With ``at_budget = true``: None where every run of the claim trained its task's generated budget with the
+    task settings of the budget runs; else why not (:mod:`legged_firl.study.budget`)."""
+    if not claim.get("at_budget"):
+        return None
+    from legged_firl.study.budget import budget_task_config, task_budget
+
+    try:
+        steps, config = task_budget(root, claim["task"]), budget_task_config(root, claim["task"])
+    except InputError as error:
+        return f"no budget to hold its runs to: {error}"
+    runs = _claim_runs(root, claim)
+    off = [run for run in runs if read_json(run / DONE_FILE).get("env_steps") != steps]
+    moved = [run for run in runs if read_json(run / "config.json").get("task") != config]
+    for what, bad in (
+        (f"not trained for the budget, {steps:,} env steps", off),
+        ("not of the budget runs' task settings", moved),
+    ):
+        if bad:
+            named = ", ".join(run.relative_to(root).as_posix() for run in bad[:3]) + (" …" if len(bad) > 3 else "")
+            return f"{len(bad)} run(s) {what}: {named}"
+    return None
+
+
 def _gate(root: Path, claim: Mapping[str, Any], gate: Mapping[str, Any]) -> str | None:
     """None where ``gate`` passes; else why the claim cannot be tested."""
     group = load_group(root, claim, gate["group"], gate["metric"])
@@ -293,6 +321,8 @@ def evaluate_claim(root: Path, claim: Mapping[str, Any]) -> ClaimResult:
         raise InputError(f"claim {claim['id']!r}: needs at least one [[claim.check]]")
     failed = [why for gate in claim.get("gate", []) if (why := _gate(root, claim, gate)) is not None]
     if (problem := _plan_problem(root, claim)) is not None:
+        failed.append(problem)
+    if (problem := _budget_problem(root, claim)) is not None:
         failed.append(problem)
     verdict, reason = _verdict(checks, failed)
     first = claim["check"][0]
