@@ -53,16 +53,23 @@ class Curve:
         return next((iterations for iterations, value in self.points if value >= threshold), None)
 
 
-def load_curves(root: Path, spec: Mapping[str, Any]) -> dict[int, Curve]:
-    """The budget runs of ``spec`` that are there, by seed (a seed not run is absent)."""
+def _budget_runs(root: Path, spec: Mapping[str, Any]) -> list[tuple[int, Path]]:
+    """The result folders of ``spec``'s budget runs that are there, as (seed, folder), seed order."""
     if unknown := set(spec) - BUDGET_KEYS:
         raise InputError(f"[[budget]] {sorted(unknown)}: allowed: {', '.join(sorted(BUDGET_KEYS))}")
     roots = [root / path for path in spec["results"] if finished_runs(root / path)]
-    curves = {}
+    runs = []
     for (task, method, seed_name), run in sorted(pooled_runs(roots).items() if roots else []):
         seed = int(seed_name.removeprefix("seed"))
-        if task != spec["task"] or method != spec["method"] or seed not in spec["seeds"]:
-            continue
+        if (task, method) == (spec["task"], spec["method"]) and seed in spec["seeds"]:
+            runs.append((seed, run))
+    return sorted(runs)
+
+
+def load_curves(root: Path, spec: Mapping[str, Any]) -> dict[int, Curve]:
+    """The budget runs of ``spec`` that are there, by seed (a seed not run is absent)."""
+    curves = {}
+    for seed, run in _budget_runs(root, spec):
         done = read_json(run / DONE_FILE)
         if sets := done.get("extra_sets"):
             raise InputError(f"{run}: trained with --set {sets}; allowed: a budget run of the task's own settings")
@@ -114,8 +121,8 @@ def budget_markdown(spec: Mapping[str, Any], curves: Mapping[int, Curve]) -> str
         first = "not reached" if crossing is None else f"{crossing} iterations"
         lines.append(f"| {seed} | {points} | {first} | {curve.card or '–'}, {curve.commit or '–'} |")
     lines.append("")
-    iterations, steps = budget_iterations(curves, spec), budget_env_steps(curves, spec)
-    if iterations is None or steps is None:
+    iterations = budget_iterations(curves, spec)
+    if iterations is None:
         lacking = [
             str(seed) for seed in spec["seeds"] if seed not in curves or curves[seed].first_crossing(threshold) is None
         ]
@@ -123,6 +130,7 @@ def budget_markdown(spec: Mapping[str, Any], curves: Mapping[int, Curve]) -> str
             f"**No budget yet**: seed{'s' if len(lacking) > 1 else ''} {', '.join(lacking)} not run or not crossed."
         )
     else:
+        steps = _env_steps(curves, iterations)
         lines.append(f"**Budget: {iterations} iterations = {steps:,} env steps** for every method on `{spec['task']}`.")
     return "\n".join(lines) + "\n"
 
@@ -130,7 +138,11 @@ def budget_markdown(spec: Mapping[str, Any], curves: Mapping[int, Curve]) -> str
 def budget_env_steps(curves: Mapping[int, Curve], spec: Mapping[str, Any]) -> int | None:
     """The budget in env steps (its iterations at the budget runs' env steps per iteration); None while not found."""
     iterations = budget_iterations(curves, spec)
-    return None if iterations is None else iterations * next(iter(curves.values())).steps_per_iteration
+    return None if iterations is None else _env_steps(curves, iterations)
+
+
+def _env_steps(curves: Mapping[int, Curve], iterations: int) -> int:
+    return iterations * next(iter(curves.values())).steps_per_iteration  # one rate: budget_iterations checks it
 
 
 def _task_spec(root: Path, task: str) -> Mapping[str, Any]:
@@ -157,13 +169,7 @@ def budget_task_config(root: Path, task: str) -> dict[str, Any]:
     """The task settings ``task``'s budget runs trained with (train.py's ``config.json`` ``task``), which every
     comparison run at that budget must share (docs/study-plan.md: the tasks are held fixed)."""
     spec = _task_spec(root, task)
-    roots = [root / path for path in spec["results"] if finished_runs(root / path)]
-    pooled = sorted(pooled_runs(roots).items()) if roots else []
-    configs = [
-        read_json(run / "config.json").get("task")
-        for (name, method, _), run in pooled
-        if (name, method) == (task, spec["method"])
-    ]
+    configs = [read_json(run / "config.json").get("task") for _, run in _budget_runs(root, spec)]
     if not configs:
         raise InputError(f"{task!r}'s budget runs are not there ({', '.join(spec['results'])})")
     if any(config != configs[0] for config in configs):
