@@ -1118,11 +1118,19 @@ def test_an_ablation_rule_drops_an_arm_whose_screen_run_scores_zero(tmp_path: Pa
     )
     arms = load_arms(tmp_path, rule)
     assert [(arm.dropped, arm.missing) for arm in arms] == [(True, ()), (False, (("ppo", 1), ("firl", 0), ("firl", 1)))]
-    assert choice(arms) == (None, {"(a)": False, "(b)": True})
+    # (a) dropped, (b) is the only arm left and its screen is in: chosen, whatever its other runs give.
+    assert choice(arms) == (arms[1], {"(a)": False, "(b)": True})
     text = rule_markdown(rule, arms)
     assert "| (a) | `defaults` | 0 | not run | not run | not run | 0 | dropped at the screen |" in text
-    assert "**Not chosen yet**: (b) lacks ppo 1, firl 0, firl 1." in text
+    assert "**Chosen: (b)** (`algo.entropy_coef=0.01`), worst seed 0.5; decided before (b) had all its runs" in text
+    # While (b)'s screen is not in, the screen could still drop it: nothing is chosen.
+    shutil.rmtree(tmp_path / "b")
+    _arm_run(tmp_path / "b", "ppo", 1, 0.5, ["algo.entropy_coef=0.01"])
+    assert choice(load_arms(tmp_path, rule)) == (None, {"(a)": False, "(b)": True})
+    assert "**Not chosen yet**: (b) lacks ppo 0, firl 0, firl 1." in rule_markdown(rule, load_arms(tmp_path, rule))
     # (b)'s runs land: chosen, though (a) — listed first, the tie-break's favourite — never ran its other seeds.
+    _arm_run(tmp_path / "b", "ppo", 0, 0.5, ["algo.entropy_coef=0.01"])
+    shutil.rmtree(tmp_path / "b" / "staircase" / "ppo" / "seed1")
     for method, seed in [("ppo", 1), ("firl", 0), ("firl", 1)]:
         _arm_run(tmp_path / "b", method, seed, 0.9, ["algo.entropy_coef=0.01"])
     chosen, _ = choice(load_arms(tmp_path, rule))
@@ -1133,6 +1141,37 @@ def test_an_ablation_rule_drops_an_arm_whose_screen_run_scores_zero(tmp_path: Pa
     assert "**None chosen**: the screen (ppo 0) dropped every arm" in rule_markdown(rule, load_arms(tmp_path, rule))
     with pytest.raises(InputError, match="screen 'ppo 7'"):
         load_arms(tmp_path, {**rule, "screen": "ppo 7"})
+
+
+def test_an_arm_at_the_metrics_floor_loses_to_every_settled_arm_listed_before_it(tmp_path: Path):
+    """With ``floor = 0``, an arm at 0 % can at best tie an earlier arm, and ties go first: once the screen can no
+    longer drop that earlier arm, the floored one is out, and a single arm left is chosen with runs missing."""
+    from legged_firl.study.rules import choice, load_arms, rule_markdown
+
+    beam = "terrain.params.difficulty.rows=[1.0,0.5]"
+    _arm_run(tmp_path / "a", "ppo", 0, 0.0, [])
+    _arm_run(tmp_path / "b", "ppo", 1, 0.9, [beam])
+    _arm_run(tmp_path / "d", "ppo", 1, 0.935, [beam, "algo.max_std=0.5"])
+    _arm_run(tmp_path / "d", "firl", 0, 0.0, [beam, "algo.max_std=0.5"])
+    arms = [
+        {"name": "(a)", "variant": "", "results": ["a"]},
+        {"name": "(b)", "variant": beam, "results": ["b"], "not_kept": ["ppo 0"]},
+        {"name": "(d)", "variant": f"algo.max_std=0.5,{beam}", "results": ["d"], "not_kept": ["ppo 0"]},
+    ]
+    rule = _stairs_rule(*arms, screen="ppo 0", floor=0.0)
+    chosen, open_ = choice(load_arms(tmp_path, rule), 0.0)
+    assert chosen is not None and chosen.name == "(b)" and open_ == {"(a)": False, "(b)": True, "(d)": False}
+    assert (
+        f"**Chosen: (b)** (`{beam}`), worst seed 0.9 (over the kept runs; 2 runs not kept); decided before (b), (d)"
+        " had all their runs: a worst seed can only fall as seeds are added, and none below the metric's floor 0."
+    ) in rule_markdown(rule, load_arms(tmp_path, rule))
+    # Without the floor the rule cannot tell: (d) might still end above (b).
+    assert choice(load_arms(tmp_path, rule))[0] is None
+    # While the screen may still drop (b) (its screen run neither in nor named not kept), (d) stays open.
+    unsettled = _stairs_rule(arms[0], {**arms[1], "not_kept": []}, arms[2], screen="ppo 0", floor=0.0)
+    assert choice(load_arms(tmp_path, unsettled), 0.0) == (None, {"(a)": False, "(b)": True, "(d)": True})
+    with pytest.raises(InputError, match="floor '0' is not allowed"):
+        rule_markdown({**rule, "floor": "0"}, load_arms(tmp_path, rule))
 
 
 def _budget_run(root: Path, seed: int, curve: dict[int, float], iterations: int) -> None:
@@ -1243,3 +1282,30 @@ def test_a_claim_at_budget_holds_its_runs_to_the_generated_budget_and_the_budget
         .failed[-1]
         .startswith("no budget to hold its runs to: 'staircase' has no budget yet")
     )
+
+
+def test_a_claim_without_runs_yet_is_inconclusive_and_stays_in_its_family(tmp_path: Path):
+    """A pre-registered claim whose results folder is not made yet: inconclusive, saying which runs it lacks, its
+    test p = 1 in the family's Holm correction; the README's table lists only the claims marked ``readme``."""
+    from legged_firl.errors import InputError
+    from legged_firl.study.claims import apply_families, evaluate_claim, readme_table
+
+    root = _claim_results(tmp_path)
+    testable = _test_claim("made", "primary")
+    testable["check"][0]["test"]["alpha"] = 0.12
+    later = _test_claim("later", "primary")
+    later["check"][0]["test"]["results"] = ["results/round2"]
+    later["groups"] = {name: {"results": ["results/round2"], "method": name} for name in ("firl", "ppo")}
+    later["readme"] = True
+    later.update(claim="FiRL later", evidence="study-plan.md")
+    results = apply_families([evaluate_claim(root, c) for c in (testable, later)])
+    assert results[1].verdict == "inconclusive" and results[1].budget == "not run yet"
+    assert results[1].reason == "no finished run yet of firl, ppo in results/round2"
+    assert results[1].checks[0].p_value == 1.0
+    # 0.05 alone would hold at α = 0.12; over the family of two (the missing one as p = 1) Holm gives 0.1 < 0.12
+    assert results[0].checks[0].ours.endswith("Holm p = 0.100 (2 tests)") and results[0].verdict == "holds"
+    table = readme_table(results)
+    assert "FiRL later | **inconclusive** | not run yet | [→](docs/study-plan.md)" in table
+    assert table.count("\n") == 3  # header, rule, the one marked row
+    with pytest.raises(InputError, match="readme 'yes' is not allowed"):
+        evaluate_claim(root, {**later, "readme": "yes"})

@@ -24,10 +24,10 @@ def test_flat_task_loads_with_overrides():
 
 def test_each_quadruped_task_has_one_exploration_rule_for_every_algorithm():
     """Each quadruped task's exploration rule (its ablation's choice) holds for every method: no entropy bonus on
-    ramp_climb and platform_beam, rsl-rl's 0.01 on staircase."""
+    ramp_climb, rsl-rl's 0.01 on staircase and platform_beam."""
     from legged_firl.rl.presets import ALGORITHMS, make_train_cfg
 
-    for name, rule in (("ramp_climb", 0.0), ("staircase", 0.01), ("platform_beam", 0.0)):
+    for name, rule in (("ramp_climb", 0.0), ("staircase", 0.01), ("platform_beam", 0.01)):
         task = load_task(name)
         coefs = {algo: make_train_cfg(algo, dict(task.algo))["algorithm"]["entropy_coef"] for algo in ALGORITHMS}
         assert set(coefs.values()) == {rule}, (name, coefs)

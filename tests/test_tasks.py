@@ -12,6 +12,11 @@ from legged_firl.envs.task import load_task, split_overrides
 SMALL = ["terrain.num_rows=2", "terrain.num_cols=1", "randomization.observation_noise=0.0"]
 
 
+def small(task: str) -> list[str]:
+    """SMALL for ``task``: the beam's task file lists one width per row, so two rows need two widths."""
+    return SMALL + (["terrain.params.difficulty.rows=[1.0,0.2]"] if task == "platform_beam" else [])
+
+
 def _settle_at(env: LocomotionEnv, xy: torch.Tensor, seconds: float = 1.5) -> torch.Tensor:
     """Drop every world's robot at ``xy`` [N, 2] in the standing pose; return base height above ground."""
     n = env.num_envs
@@ -38,7 +43,7 @@ def _settle_at(env: LocomotionEnv, xy: torch.Tensor, seconds: float = 1.5) -> to
     ],
 )
 def test_robot_comes_to_rest_at_standing_height(task: str, local_xy: tuple[float, float]):
-    env = LocomotionEnv(load_task(task, split_overrides(SMALL)), num_envs=2, device="cpu", seed=0)
+    env = LocomotionEnv(load_task(task, split_overrides(small(task))), num_envs=2, device="cpu", seed=0)
     tile_x0 = env.grid.starts[0, 0, 0] - 1.0 if task != "platform_beam" else env.grid.starts[0, 0, 0] - 1.5
     tile_y0 = env.grid.starts[0, 0, 1] - 4.0 if task != "platform_beam" else env.grid.starts[0, 0, 1] - 5.0
     xy = torch.tensor([[tile_x0 + local_xy[0], tile_y0 + local_xy[1]]]).expand(2, 2).clone()
@@ -157,7 +162,7 @@ def test_each_task_trains_one_iteration(task: str, tmp_path):
     from legged_firl.training import TrainRequest, plan_training, train
 
     plan = plan_training(
-        TrainRequest(task=task, num_envs=8, max_iterations=1, run_dir=str(tmp_path / task), overrides=SMALL)
+        TrainRequest(task=task, num_envs=8, max_iterations=1, run_dir=str(tmp_path / task), overrides=small(task))
     )
     run_dir = train(plan)
     checkpoint = torch.load(run_dir / "model_0.pt", weights_only=True)

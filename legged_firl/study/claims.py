@@ -29,6 +29,9 @@ With ``at_budget = true`` every run must have trained its task's generated budge
 :mod:`legged_firl.study.budget`) with the budget runs' task settings, else the verdict is inconclusive: the plan
 holds the tasks fixed and gives every method the same budget.
 
+A claim whose groups have no finished run yet (a results folder not made) is **inconclusive**, its family
+tests counting as p = 1. ``readme = true`` puts a claim into the README's short table (:func:`readme_table`).
+
 A gate says when the claim can be tested at all (``ppo``'s success above 0 for a claim about the
 energy of a crossing): a failed gate makes the verdict **inconclusive**. Otherwise any *against* makes it
 **does not hold**, all *for* **holds**, and anything else **inconclusive**.
@@ -113,7 +116,8 @@ def _group_runs(root: Path, claim: Mapping[str, Any], name: str) -> tuple[Mappin
     spec = _groups(claim).get(name)
     if spec is None:
         raise InputError(f"claim {claim['id']!r}: group {name!r} is not defined; defined: {', '.join(claim['groups'])}")
-    runs = pooled_runs([root / path for path in spec["results"]])
+    folders = [root / path for path in spec["results"] if (root / path).exists()]  # a folder not made yet: no runs
+    runs = pooled_runs(folders) if folders else {}
     wanted = spec.get("seeds")
     variant = spec.get("variant", "")
     chosen: list[tuple[int, Path]] = []
@@ -124,8 +128,6 @@ def _group_runs(root: Path, claim: Mapping[str, Any], name: str) -> tuple[Mappin
         if variant_name(read_json(path / DONE_FILE).get("extra_sets") or []) != variant:
             continue
         chosen.append((seed, path))
-    if not chosen:
-        raise InputError(f"claim {claim['id']!r}: group {name!r} has no finished run ({spec})")
     chosen.sort()
     return spec, chosen
 
@@ -314,11 +316,26 @@ def _gate(root: Path, claim: Mapping[str, Any], gate: Mapping[str, Any]) -> str 
     return f"{gate.get('why', 'not testable')}: {group.name}'s `{gate['metric']}` is {_fmt(mean)}"
 
 
+def _not_run(check: Mapping[str, Any]) -> CheckResult:
+    """A check whose runs are not made yet: unclear, and p = 1 in its family (the plan fixed it)."""
+    spec = check.get("test", check)
+    family = str(spec.get("family", "")) if "test" in check else ""
+    return CheckResult(f"`{spec['metric']}`", "no runs yet", "–", "unclear", 1.0 if family else None, 0.05, family)
+
+
 def evaluate_claim(root: Path, claim: Mapping[str, Any]) -> ClaimResult:
-    """The verdict of one claim by the module's rule."""
-    checks = tuple(run_check(root, claim, check) for check in claim.get("check", []))
-    if not checks:
+    """The verdict of one claim by the module's rule; inconclusive while a group has no finished run."""
+    if not claim.get("check"):
         raise InputError(f"claim {claim['id']!r}: needs at least one [[claim.check]]")
+    if not isinstance(claim.get("readme", False), bool):
+        raise InputError(f"claim {claim['id']!r}: readme {claim['readme']!r} is not allowed; must be true or false")
+    empty = [name for name in claim.get("groups", {}) if not _group_runs(root, claim, name)[1]]
+    if empty:
+        where = sorted({path for name in empty for path in _groups(claim)[name]["results"]})
+        missing = f"no finished run yet of {', '.join(empty)} in {', '.join(where)}"
+        checks = tuple(_not_run(check) for check in claim["check"])
+        return ClaimResult(claim, "inconclusive", missing, checks, claim.get("budget", "not run yet"), (missing,))
+    checks = tuple(run_check(root, claim, check) for check in claim["check"])
     failed = [why for gate in claim.get("gate", []) if (why := _gate(root, claim, gate)) is not None]
     if (problem := _plan_problem(root, claim)) is not None:
         failed.append(problem)
@@ -326,10 +343,11 @@ def evaluate_claim(root: Path, claim: Mapping[str, Any]) -> ClaimResult:
         failed.append(problem)
     verdict, reason = _verdict(checks, failed)
     first = claim["check"][0]
-    if "test" in first:
-        budget = claim.get("budget", "")
+    if "test" in first and ("budget" in claim or not claim.get("groups")):  # a test may pool beyond the groups
+        budget = str(claim.get("budget", ""))
     else:
-        group = load_group(root, claim, first["a"], first["metric"])
+        spec = first.get("test", first)
+        group = load_group(root, claim, first.get("a", next(iter(_groups(claim)))), spec["metric"])
         steps = sorted(set(group.env_steps))
         budget = f"{', '.join(f'{s / 1e6:.3g}M' for s in steps)} env steps, {len(group.values)} seeds"
     return ClaimResult(claim, verdict, reason, checks, budget, tuple(failed))
@@ -378,7 +396,7 @@ def verdict_table(results: Sequence[ClaimResult]) -> str:
     for result in results:
         claim, first = result.claim, result.checks[0]
         evidence = claim.get("evidence", "")
-        label = Path(evidence).parent.as_posix().removeprefix("results/").removeprefix("results")
+        label = Path(evidence).parent.as_posix().removeprefix("results/").removeprefix("results").strip(".")
         link = f"[{label or evidence}]({evidence})" if evidence else "–"
         lines.append(
             f"| {claim['claim']} | {claim['paper']} | {first.ours} | {first.ci} | {result.budget} |"
@@ -388,9 +406,10 @@ def verdict_table(results: Sequence[ClaimResult]) -> str:
 
 
 def readme_table(results: Sequence[ClaimResult]) -> str:
-    """The claim → verdict table in short (Markdown) for the README: claim, verdict, budget, evidence link."""
+    """The claim → verdict table in short (Markdown) for the README: the claims marked ``readme = true``, each
+    with its verdict, budget and evidence link (docs/RESULTS.md has them all)."""
     lines = ["| paper claim | verdict | budget | evidence |", "|---|---|---|---|"]
-    for result in results:
+    for result in (result for result in results if result.claim.get("readme")):
         claim = result.claim
         evidence = claim.get("evidence", "")
         link = f"[→](docs/{evidence})" if evidence else "–"

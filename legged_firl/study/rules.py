@@ -26,6 +26,9 @@ is made once every arm that can still be chosen has all its runs (kept or named 
 which runs each arm lacks and whether it can still be chosen. With ``screen`` (one "METHOD SEED" of the rule's),
 an arm whose screen run scores 0 is dropped, as the ablations' screens fix: it cannot be chosen and its other
 runs are not asked for; if the screen drops every arm, none is chosen and the task is unsolved at that budget.
+With ``floor`` (the metric's lowest value, 0 for a success rate) an arm whose worst kept seed is at the floor
+can no longer rise above it, so an arm listed before it that the screen can no longer drop beats it whatever
+either's missing runs give; and once a single arm that the screen can no longer drop is left, it is chosen.
 """
 
 from __future__ import annotations
@@ -42,7 +45,7 @@ from legged_firl.study.layout import DONE_FILE, finished_runs, pooled_runs, vari
 from legged_firl.study.stats import read_metric
 
 RULE_FILE = "rule.md"
-RULE_KEYS = frozenset({"out", "task", "metric", "methods", "seeds", "arms", "title", "screen"})
+RULE_KEYS = frozenset({"out", "task", "metric", "methods", "seeds", "arms", "title", "screen", "floor"})
 ARM_KEYS = frozenset({"name", "variant", "results", "not_kept"})
 
 
@@ -59,6 +62,8 @@ class Arm:
     """Runs the rule asks for that are neither kept nor named as not kept (none once the arm is dropped)."""
     dropped: bool = False
     """Its screen run scored 0."""
+    settled: bool = True
+    """The screen can no longer drop it (its screen run is in or not kept, or the rule has no screen)."""
 
     @property
     def worst(self) -> float:
@@ -100,22 +105,31 @@ def load_arms(root: Path, rule: Mapping[str, Any]) -> list[Arm]:
         wanted = [(method, seed) for method in rule["methods"] for seed in rule["seeds"]]
         dropped = screen is not None and values.get(screen, math.inf) <= 0.0
         missing = () if dropped else tuple(pair for pair in wanted if pair not in values and pair not in not_kept)
-        arms.append(Arm(spec["name"], declared, values, not_kept, missing, dropped))
+        settled = not dropped and (screen is None or screen in values or screen in not_kept)
+        arms.append(Arm(spec["name"], declared, values, not_kept, missing, dropped, settled))
     return arms
 
 
-def choice(arms: Sequence[Arm]) -> tuple[Arm | None, dict[str, bool]]:
+def choice(arms: Sequence[Arm], floor: float | None = None) -> tuple[Arm | None, dict[str, bool]]:
     """The arm chosen (None while an arm that can still be chosen lacks runs) and, per arm, whether it can be."""
     complete = [(index, arm) for index, arm in enumerate(arms) if not arm.missing and arm.values and not arm.dropped]
     open_ = {}
     for index, arm in enumerate(arms):
-        beaten = arm.dropped or any(
-            other.worst > arm.worst or (other.worst == arm.worst and at < index)
-            for at, other in complete
-            if at != index
+        at_floor = floor is not None and bool(arm.values) and arm.worst <= floor
+        beaten = (
+            arm.dropped
+            or any(
+                other.worst > arm.worst or (other.worst == arm.worst and at < index)
+                for at, other in complete
+                if at != index
+            )
+            or (at_floor and any(other.settled for other in arms[:index]))  # it can at best tie, and ties go first
         )
         open_[arm.name] = not beaten
-    if not any(open_.values()) or any(open_[arm.name] and (arm.missing or not arm.values) for arm in arms):
+    left = [arm for arm in arms if open_[arm.name]]
+    if len(left) == 1 and left[0].settled:
+        return left[0], open_  # the only arm that can still be chosen, whatever its missing runs give
+    if not left or any(arm.missing or not arm.values for arm in left):
         return None, open_  # an arm that could still win lacks runs, or the screen dropped every arm
     # Every arm left is complete, and exactly one of them is beaten by none (a strict order with list-position ties).
     return next(arm for arm in arms if open_[arm.name]), open_
@@ -127,7 +141,10 @@ def _pct(value: float) -> str:
 
 def rule_markdown(rule: Mapping[str, Any], arms: Sequence[Arm]) -> str:
     """The rule's table and its choice, as Markdown."""
-    chosen, open_ = choice(arms)
+    floor = rule.get("floor")
+    if floor is not None and (isinstance(floor, bool) or not isinstance(floor, (int, float))):
+        raise InputError(f"[[rule]] {rule['out']!r}: floor {floor!r} is not allowed; must be a number")
+    chosen, open_ = choice(arms, floor)
     methods, seeds = rule["methods"], rule["seeds"]
     lines = [
         f"# {rule.get('title', rule['out'])}",
@@ -174,6 +191,7 @@ def rule_markdown(rule: Mapping[str, Any], arms: Sequence[Arm]) -> str:
             caveat += (
                 f"; decided before {', '.join(early)} had all {'its' if len(early) == 1 else 'their'} runs: "
                 "a worst seed can only fall as seeds are added"
+                + (f", and none below the metric's floor {floor:g}" if floor is not None else "")
             )
         lines.append(
             f"**Chosen: {chosen.name}** (`{chosen.variant or 'defaults'}`), worst seed {_pct(chosen.worst)}{caveat}."

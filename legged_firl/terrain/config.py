@@ -212,6 +212,7 @@ def difficulty_values(spec: DifficultySpec, num_rows: int) -> list[float]:
         if len(spec.rows) != num_rows:
             raise ConfigError(
                 f"difficulty.rows: {len(spec.rows)} values for terrain.num_rows={num_rows}; allowed: one value per row"
+                " (set terrain.params.difficulty.rows with terrain.num_rows)"
             )
         return [float(v) for v in spec.rows]
     if num_rows == 1:
