@@ -320,7 +320,8 @@ def _not_run(check: Mapping[str, Any]) -> CheckResult:
     """A check whose runs are not made yet: unclear, and p = 1 in its family (the plan fixed it)."""
     spec = check.get("test", check)
     family = str(spec.get("family", "")) if "test" in check else ""
-    return CheckResult(f"`{spec['metric']}`", "no runs yet", "–", "unclear", 1.0 if family else None, 0.05, family)
+    alpha = float(spec.get("alpha", 0.05))
+    return CheckResult(f"`{spec['metric']}`", "no runs yet", "–", "unclear", 1.0 if family else None, alpha, family)
 
 
 def evaluate_claim(root: Path, claim: Mapping[str, Any]) -> ClaimResult:
