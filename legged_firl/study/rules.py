@@ -135,6 +135,13 @@ def choice(arms: Sequence[Arm], floor: float | None = None) -> tuple[Arm | None,
     return next(arm for arm in arms if open_[arm.name]), open_
 
 
+def _floored(arms: Sequence[Arm], open_: Mapping[str, bool], floor: float | None) -> bool:
+    """Whether an arm is out because its worst seed is at the metric's ``floor`` (not dropped, not open)."""
+    return floor is not None and any(
+        arm.values and arm.worst <= floor and not arm.dropped and not open_[arm.name] for arm in arms
+    )
+
+
 def _pct(value: float) -> str:
     return "–" if not math.isfinite(value) else f"{value:.4g}"
 
@@ -191,7 +198,7 @@ def rule_markdown(rule: Mapping[str, Any], arms: Sequence[Arm]) -> str:
             caveat += (
                 f"; decided before {', '.join(early)} had all {'its' if len(early) == 1 else 'their'} runs: "
                 "a worst seed can only fall as seeds are added"
-                + (f", and none below the metric's floor {floor:g}" if floor is not None else "")
+                + (f", and none below the metric's floor {floor:g}" if _floored(arms, open_, floor) else "")
             )
         lines.append(
             f"**Chosen: {chosen.name}** (`{chosen.variant or 'defaults'}`), worst seed {_pct(chosen.worst)}{caveat}."
