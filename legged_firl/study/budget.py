@@ -32,7 +32,7 @@ from typing import Any
 
 from legged_firl.errors import InputError
 from legged_firl.eval.compare import read_json
-from legged_firl.study.layout import CHECKPOINTS_DIR, DONE_FILE, finished_runs, pooled_runs
+from legged_firl.study.layout import CHECKPOINTS_DIR, DONE_FILE, pooled_runs
 from legged_firl.study.stats import read_metric
 
 BUDGET_FILE = "budget.md"
@@ -57,9 +57,10 @@ def _budget_runs(root: Path, spec: Mapping[str, Any]) -> list[tuple[int, Path]]:
     """The result folders of ``spec``'s budget runs that are there, as (seed, folder), seed order."""
     if unknown := set(spec) - BUDGET_KEYS:
         raise InputError(f"[[budget]] {sorted(unknown)}: allowed: {', '.join(sorted(BUDGET_KEYS))}")
-    roots = [root / path for path in spec["results"] if finished_runs(root / path)]
     runs = []
-    for (task, method, seed_name), run in sorted(pooled_runs(roots).items() if roots else []):
+    for (task, method, seed_name), run in sorted(
+        pooled_runs([root / path for path in spec["results"]], allow_empty=True).items()
+    ):
         seed = int(seed_name.removeprefix("seed"))
         if (task, method) == (spec["task"], spec["method"]) and seed in spec["seeds"]:
             runs.append((seed, run))

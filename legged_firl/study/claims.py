@@ -116,8 +116,7 @@ def _group_runs(root: Path, claim: Mapping[str, Any], name: str) -> tuple[Mappin
     spec = _groups(claim).get(name)
     if spec is None:
         raise InputError(f"claim {claim['id']!r}: group {name!r} is not defined; defined: {', '.join(claim['groups'])}")
-    folders = [root / path for path in spec["results"] if (root / path).exists()]  # a folder not made yet: no runs
-    runs = pooled_runs(folders) if folders else {}
+    runs = pooled_runs([root / path for path in spec["results"]], allow_empty=True)  # a folder not made yet: none
     wanted = spec.get("seeds")
     variant = spec.get("variant", "")
     chosen: list[tuple[int, Path]] = []

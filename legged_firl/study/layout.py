@@ -140,10 +140,13 @@ def finished_runs(results_root: str | os.PathLike[str]) -> list[Path]:
     return sorted(path.parent for path in Path(results_root).glob(f"*/*/seed*/{DONE_FILE}"))
 
 
-def pooled_runs(results_roots: Sequence[str | os.PathLike[str]]) -> dict[tuple[str, str, str], Path]:
+def pooled_runs(
+    results_roots: Sequence[str | os.PathLike[str]], allow_empty: bool = False
+) -> dict[tuple[str, str, str], Path]:
     """The finished runs of several results folders as one: ``(task, method, "seed<S>")`` → folder.
 
-    A run of one task, method and seed in two of the folders is refused; so is a pool without runs."""
+    A run of one task, method and seed in two of the folders is refused; so is a pool without runs, unless
+    ``allow_empty`` (a spec naming folders not run yet: a rule's arm, a budget, a claim's group)."""
     found: dict[tuple[str, str, str], Path] = {}
     for root in results_roots:
         for run in finished_runs(root):
@@ -153,7 +156,7 @@ def pooled_runs(results_roots: Sequence[str | os.PathLike[str]]) -> dict[tuple[s
                     f"{run}: the same task/method/seed as {found[identity]}; give each run in one folder only"
                 )
             found[identity] = run
-    if not found:
+    if not found and not allow_empty:
         named = ", ".join(str(root) for root in results_roots)
         raise InputError(f"{named}: no finished study run (no */*/seed*/{DONE_FILE}); run `study.py run` first")
     return found

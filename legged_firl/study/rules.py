@@ -41,7 +41,7 @@ from typing import Any
 
 from legged_firl.errors import InputError
 from legged_firl.eval.compare import read_json
-from legged_firl.study.layout import DONE_FILE, finished_runs, pooled_runs, variant_name
+from legged_firl.study.layout import DONE_FILE, pooled_runs, variant_name
 from legged_firl.study.stats import read_metric
 
 RULE_FILE = "rule.md"
@@ -85,8 +85,7 @@ def load_arms(root: Path, rule: Mapping[str, Any]) -> list[Arm]:
         if unknown := set(spec) - ARM_KEYS:
             raise InputError(f"[[rule]] {rule['out']!r} arm {sorted(unknown)}: allowed: {', '.join(sorted(ARM_KEYS))}")
         declared = str(spec.get("variant", ""))
-        roots = [root / path for path in spec["results"] if finished_runs(root / path)]
-        runs = pooled_runs(roots) if roots else {}  # an arm not run yet: every run "not run"
+        runs = pooled_runs([root / path for path in spec["results"]], allow_empty=True)  # not run yet: "not run"
         values: dict[tuple[str, int], float] = {}
         for (task, method, seed_name), path in sorted(runs.items()):
             seed = int(seed_name.removeprefix("seed"))
